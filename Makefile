@@ -1,0 +1,53 @@
+# MLF-ST: the user's entry points. Everything installs itself into .venv on first use.
+SHELL := bash
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+export PATH := $(abspath $(BIN)):$(PATH)
+
+EXPERIMENT ?=
+OVERRIDES ?=
+PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
+
+.PHONY: help install data params repro test lint ui bench data-download clean
+
+help:  ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	@# torch first, pinned to the CPU wheel; the package's range admits it
+	$(BIN)/python -m pip install -q torch==2.13.0
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+install: $(STAMP)  ## create .venv and install the project
+
+data: $(STAMP)  ## dvc pull the raw flights into data/raw
+	$(BIN)/dvc pull data.dvc
+
+params: $(STAMP)  ## compose conf/ into params.yaml (EXPERIMENT=paper, OVERRIDES="train.lr=1e-3")
+	$(BIN)/mlfst params $(PARAMS_ARGS)
+
+repro: data params  ## the whole pipeline: raw flights to an evaluated, tracked model
+	$(BIN)/dvc repro
+
+test: $(STAMP)  ## the test suite
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)  ## ruff
+	$(BIN)/ruff check src tests
+
+ui: $(STAMP)  ## the MLflow UI over this project's runs, on http://127.0.0.1:5000
+	$(BIN)/mlflow ui --backend-store-uri sqlite:///$(abspath mlflow.db) --host 127.0.0.1 --port 5000
+
+bench: data  ## stage wall time and peak memory, training throughput: see BENCHMARKS.md
+	$(BIN)/python -m mlfst.bench
+
+data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (needs internet)
+	$(BIN)/mlfst data-download --dest data/raw
+
+clean:  ## remove derived data, models and reports (keeps data/raw, mlflow.db)
+	rm -rf data/prepared data/labelled data/splits data/windows models reports/*

@@ -1,0 +1,35 @@
+ws: 30            # input steps (3 s at 10 Hz)
+hs: 30            # future steps; t+1, t+2, t+3 s are steps 10, 20, 30
+stride_train: 4   # every 4th training window: neighbours are nearly identical
+stride_val: 2     # every other validation window (early stopping only)
+stride_test: 1    # every test window
+# Per-step input channels, columns of the labelled table; rel_e, rel_n, rel_u are positions
+# relative to the window's last step, computed per window.
+features:
+  - rel_e
+  - rel_n
+  - rel_u
+  - ve
+  - vn
+  - vu
+  - height
+  - wind_speed
+  - wind_angle_sin
+  - wind_angle_cos
+  - battery_voltage
+  - battery_current
+  - orientation_x
+  - orientation_y
+  - orientation_z
+  - orientation_w
+  - yaw_sin
+  - yaw_cos
+  - angular_x
+  - angular_y
+  - angular_z
+  - linear_acceleration_x
+  - linear_acceleration_y
+  - linear_acceleration_z
+# Trajectory target: displacement from the last observed position (ENU metres), or the paper's
+# absolute position relative to the flight's take-off point.
+target: displacement

@@ -1,0 +1,99 @@
+# Raw CMU flights (data.dvc) to an evaluated MLF-ST model. Stages read params.yaml, which
+# `make params` composes from conf/; `make repro` does both.
+stages:
+  prepare:
+    cmd: mlfst prepare
+    deps:
+      - data/raw
+      - src/mlfst/prepare.py
+      - src/mlfst/schema.py
+    params:
+      - data
+    outs:
+      - data/prepared
+    metrics:
+      - reports/prepare.json:
+          cache: false
+  label:
+    cmd: mlfst label
+    deps:
+      - data/prepared
+      - src/mlfst/labels.py
+    params:
+      - data.resample_hz
+      - labels
+    outs:
+      - data/labelled
+    metrics:
+      - reports/labels.json:
+          cache: false
+  split:
+    cmd: mlfst split
+    deps:
+      - data/labelled
+      - src/mlfst/split.py
+    params:
+      - split
+    outs:
+      - data/splits
+  windows:
+    cmd: mlfst windows
+    deps:
+      - data/labelled
+      - data/splits
+      - src/mlfst/windows.py
+    params:
+      - data.resample_hz
+      - windows
+    outs:
+      - data/windows
+  train:
+    cmd: mlfst train
+    deps:
+      - data/windows
+      - src/mlfst/data.py
+      - src/mlfst/model.py
+      - src/mlfst/train.py
+    params:
+      - seed
+      - model
+      - train
+      - evaluate.threshold
+    outs:
+      - models
+  evaluate:
+    cmd: mlfst evaluate
+    deps:
+      - models
+      - data/windows
+      - src/mlfst/evaluate.py
+      - src/mlfst/baselines.py
+      - src/mlfst/metrics.py
+      - src/mlfst/report.py
+    params:
+      - evaluate
+    outs:
+      - reports/figures
+      - reports/report.md:
+          cache: false
+    metrics:
+      - reports/metrics.json:
+          cache: false
+    plots:
+      - reports/plots/error_quantiles.csv:
+          cache: false
+      - reports/plots/states.csv:
+          cache: false
+
+plots:
+  - reports/plots/error_quantiles.csv:
+      title: Test error quantiles per horizon (MLF-ST)
+      x: quantile
+      y: [model_1s_m, model_2s_m, model_3s_m, cv_3s_m]
+      x_label: quantile of test windows
+      y_label: 3-D error (m)
+  - reports/plots/states.csv:
+      title: Current state, actual vs predicted (exact label sets)
+      template: confusion
+      x: actual
+      y: predicted

@@ -1,0 +1,82 @@
+# Generated from conf/ by `mlfst params` (make params): do not edit by hand.
+# `make repro` regenerates it; tests check it matches a fresh composition.
+data:
+  raw_dir: data/raw
+  routes:
+  - R1
+  resample_hz: 10
+  max_gap_s: 1.0
+  min_segment_s: 6.0
+  airborne:
+    min_current_a: 10.0
+    min_height_m: 0.5
+    smooth_s: 1.0
+labels:
+  smooth_s: 1.0
+  ascend_min_vu_mps: 0.5
+  descend_max_vu_mps: -0.5
+  hmsl_min_speed_mps: 1.0
+  turn_min_yaw_rate_dps: 8.0
+  hmsl_excludes_turn: true
+split:
+  train: 0.7
+  val: 0.15
+  test: 0.15
+  seed: 42
+windows:
+  ws: 30
+  hs: 30
+  stride_train: 4
+  stride_val: 2
+  stride_test: 1
+  features:
+  - rel_e
+  - rel_n
+  - rel_u
+  - ve
+  - vn
+  - vu
+  - height
+  - wind_speed
+  - wind_angle_sin
+  - wind_angle_cos
+  - battery_voltage
+  - battery_current
+  - orientation_x
+  - orientation_y
+  - orientation_z
+  - orientation_w
+  - yaw_sin
+  - yaw_cos
+  - angular_x
+  - angular_y
+  - angular_z
+  - linear_acceleration_x
+  - linear_acceleration_y
+  - linear_acceleration_z
+  target: displacement
+model:
+  lstm1: 256
+  lstm2: 128
+  head_hidden: 64
+  traj_head: time_distributed
+  dropout: 0.0
+train:
+  lr: 0.001
+  batch_size: 256
+  max_epochs: 1
+  max_time_min: 11
+  patience: 3
+  w_traj: 1.0
+  w_cls: 1.0
+  num_threads: 2
+  resume: false
+evaluate:
+  horizons_s:
+  - 1
+  - 2
+  - 3
+  ridge_alpha: 1.0
+  ridge_max_windows: 20000
+  threshold: 0.5
+seed: 42

@@ -1,0 +1,68 @@
+"""Batches of windows for Lightning: gathered from the memory-mapped step arrays per batch."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pytorch_lightning as pl
+import torch
+from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
+
+from mlfst.windows import Scaling, future_targets, gather_inputs, load_scaling, load_split
+
+
+class WindowBatches(Dataset):
+    """Indexed by an array of window numbers; returns one batch as a dict of tensors."""
+
+    def __init__(self, arrays: Mapping[str, np.ndarray], scaling: Scaling, ws: int, hs: int,
+                 target: str = "displacement") -> None:
+        self.arrays, self.scaling = arrays, scaling
+        self.ws, self.hs, self.target = ws, hs, target
+        self.ends = np.asarray(arrays["ends"])
+
+    def __len__(self) -> int:
+        return len(self.ends)
+
+    def __getitem__(self, windows: list[int] | np.ndarray) -> dict[str, torch.Tensor]:
+        ends = self.ends[np.asarray(windows)]
+        a = self.arrays
+        x = gather_inputs(a["steps"], a["pos"], ends, self.ws, self.scaling)
+        y = future_targets(a["pos"], ends, self.hs, self.target)
+        return {
+            "x": torch.from_numpy(x),
+            "y_m": torch.from_numpy(y.astype(np.float32)),
+            "state": torch.from_numpy(np.asarray(a["labels"][ends], dtype=np.float32)),
+        }
+
+
+def batch_loader(ds: WindowBatches, batch_size: int, shuffle: bool, seed: int = 0) -> DataLoader:
+    """One dataset call per batch (vectorised gather) instead of one per window."""
+    if shuffle:
+        sampler = RandomSampler(ds, generator=torch.Generator().manual_seed(seed))
+    else:
+        sampler = SequentialSampler(ds)
+    # drop_last in training: BatchNorm cannot normalise a batch of one.
+    drop_last = shuffle and len(ds) > batch_size
+    batches = BatchSampler(sampler, batch_size=batch_size, drop_last=drop_last)
+    return DataLoader(ds, sampler=batches, batch_size=None, num_workers=0)
+
+
+class WindowDataModule(pl.LightningDataModule):
+    def __init__(self, windows_dir: Path, ws: int, hs: int, batch_size: int,
+                 target: str = "displacement", seed: int = 0) -> None:
+        super().__init__()
+        self.windows_dir, self.ws, self.hs = Path(windows_dir), ws, hs
+        self.batch_size, self.target, self.seed = batch_size, target, seed
+        self.scaling = load_scaling(self.windows_dir)
+
+    def split(self, name: str) -> WindowBatches:
+        return WindowBatches(load_split(self.windows_dir / name), self.scaling, self.ws, self.hs,
+                             self.target)
+
+    def train_dataloader(self) -> DataLoader:
+        return batch_loader(self.split("train"), self.batch_size, shuffle=True, seed=self.seed)
+
+    def val_dataloader(self) -> DataLoader:
+        return batch_loader(self.split("val"), 1024, shuffle=False)

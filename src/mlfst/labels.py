@@ -1,0 +1,92 @@
+"""Stage `label`: the paper's annotation rule, made concrete, as multi-hot states per step.
+
+Paper, section IV-B: horizontal position changing is horizontal movement, altitude rising or
+falling is ASCEND or DESCEND, yaw changing is TURN, none of these is IDLE-HOVER. Here "changing"
+is a smoothed speed or rate over a threshold (conf/labels/). The smoother is centred, since the
+labels are offline ground truth; a window's state target is the label at its last input step.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mlfst import STATES, atomic
+from mlfst.paths import resolve
+
+log = logging.getLogger(__name__)
+
+LABEL_COLUMNS = [f"state_{s}" for s in STATES]
+
+
+def centred_mean(x: np.ndarray, size: int) -> np.ndarray:
+    """Centred moving average; the edges average over the samples that exist."""
+    if size <= 1:
+        return np.asarray(x, dtype=float)
+    return pd.Series(x).rolling(size, center=True, min_periods=1).mean().to_numpy()
+
+
+def label_segment(vu: np.ndarray, ve: np.ndarray, vn: np.ndarray, yaw: np.ndarray,
+                  airborne: np.ndarray, hz: float, cfg: Mapping[str, Any]) -> np.ndarray:
+    """Multi-hot states (n, 5) in the order of STATES for one gap-free segment."""
+    size = max(1, int(round(cfg["smooth_s"] * hz)))
+    vu_s = centred_mean(vu, size)
+    speed = centred_mean(np.hypot(ve, vn), size)
+    yaw_rate = centred_mean(np.rad2deg(np.gradient(yaw) * hz), size) if len(yaw) > 1 else (
+        np.zeros_like(yaw))
+    ascend = vu_s > cfg["ascend_min_vu_mps"]
+    descend = vu_s < cfg["descend_max_vu_mps"]
+    turn = (np.abs(yaw_rate) > cfg["turn_min_yaw_rate_dps"]) & airborne
+    hmsl = speed > cfg["hmsl_min_speed_mps"]
+    if cfg["hmsl_excludes_turn"]:
+        hmsl &= ~turn
+    idle = ~(ascend | descend | turn | hmsl)
+    by_name = {"IDLE-HOVER": idle, "ASCEND": ascend, "TURN": turn, "HMSL": hmsl,
+               "DESCEND": descend}
+    return np.column_stack([by_name[s] for s in STATES]).astype(np.uint8)
+
+
+def label_steps(steps: pd.DataFrame, hz: float, cfg: Mapping[str, Any]) -> pd.DataFrame:
+    """The steps with one 0/1 column per state, computed segment by segment."""
+    labels = np.zeros((len(steps), len(STATES)), dtype=np.uint8)
+    for _, idx in steps.groupby(["flight", "segment"], sort=False).indices.items():
+        seg = steps.iloc[idx]
+        labels[idx] = label_segment(seg["vu"].to_numpy(), seg["ve"].to_numpy(),
+                                    seg["vn"].to_numpy(), seg["yaw"].to_numpy(),
+                                    seg["airborne"].to_numpy(), hz, cfg)
+    out = steps.copy()
+    out[LABEL_COLUMNS] = labels
+    return out
+
+
+def prevalence(labelled: pd.DataFrame) -> dict[str, Any]:
+    """Share of steps in each state, overall and while airborne, and multi-label combinations."""
+    air = labelled["airborne"].astype(bool)
+    combos = labelled[LABEL_COLUMNS].astype(str).agg("".join, axis=1).value_counts(normalize=True)
+    return {
+        "steps": len(labelled),
+        "share": {s: float(labelled[c].mean()) for s, c in zip(STATES, LABEL_COLUMNS,
+                                                               strict=True)},
+        "share_airborne": {s: float(labelled.loc[air, c].mean())
+                           for s, c in zip(STATES, LABEL_COLUMNS, strict=True)},
+        "multi_label_share": float((labelled[LABEL_COLUMNS].sum(axis=1) > 1).mean()),
+        "top_combinations": {
+            "+".join(s for s, bit in zip(STATES, k, strict=True) if bit == "1"): float(v)
+            for k, v in combos.head(8).items()
+        },
+    }
+
+
+def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    steps = pd.read_parquet(resolve("data/prepared/steps.parquet"))
+    labelled = label_steps(steps, float(cfg["data"]["resample_hz"]), cfg["labels"])
+    atomic.write_with(resolve("data/labelled/steps.parquet"),
+                      lambda p: labelled.to_parquet(p, index=False))
+    report = prevalence(labelled)
+    atomic.write_json(resolve("reports/labels.json"), report)
+    log.info("label prevalence: %s", report["share"])
+    return report

@@ -1,0 +1,83 @@
+"""Figures of merit: trajectory errors in metres per horizon, and multilabel state metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from sklearn.metrics import (
+    accuracy_score,
+    f1_score,
+    multilabel_confusion_matrix,
+    precision_recall_fscore_support,
+    precision_score,
+    recall_score,
+)
+
+from mlfst import STATES
+
+
+def horizon_steps(horizons_s: Sequence[float], hz: float, hs: int) -> dict[str, int]:
+    """Index into the HS future steps for each horizon, e.g. {"1s": 9, "2s": 19, "3s": 29}."""
+    out = {}
+    for h in horizons_s:
+        k = int(round(h * hz))
+        if not 1 <= k <= hs:
+            raise ValueError(f"horizon {h} s is step {k}, outside the {hs} predicted steps")
+        out[f"{h:g}s"] = k - 1
+    return out
+
+
+def error_stats(err: np.ndarray) -> dict[str, float]:
+    if len(err) == 0:
+        return {"mean": float("nan"), "median": float("nan"), "p90": float("nan")}
+    return {"mean": float(np.mean(err)), "median": float(np.median(err)),
+            "p90": float(np.percentile(err, 90))}
+
+
+def trajectory_errors(pred_m: np.ndarray, true_m: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-window, per-step 3-D and horizontal Euclidean errors (n, HS)."""
+    diff = pred_m - true_m
+    return {"3d": np.linalg.norm(diff, axis=-1), "horizontal": np.linalg.norm(diff[..., :2],
+                                                                              axis=-1)}
+
+
+def trajectory_metrics(pred_m: np.ndarray, true_m: np.ndarray, airborne: np.ndarray,
+                       steps: dict[str, int]) -> dict[str, Any]:
+    """{"all"|"airborne": {"3d"|"horizontal": {"1s": {mean, median, p90}}}} plus the ADE."""
+    errs = trajectory_errors(pred_m, true_m)
+    out: dict[str, Any] = {}
+    for subset, mask in (("all", np.ones(len(true_m), bool)), ("airborne", airborne)):
+        out[subset] = {kind: {h: error_stats(e[mask, k]) for h, k in steps.items()}
+                       for kind, e in errs.items()}
+        out[subset]["ade_3d_mean"] = float(errs["3d"][mask].mean()) if mask.any() else float(
+            "nan")
+        out[subset]["windows"] = int(mask.sum())
+    return out
+
+
+def state_metrics(true: np.ndarray, prob: np.ndarray, threshold: float) -> dict[str, Any]:
+    """Per-class precision, recall, F1 and confusion matrices; micro and macro; exact match."""
+    pred = (prob >= threshold).astype(int)
+    true = true.astype(int)
+    p, r, f, support = precision_recall_fscore_support(true, pred, average=None, zero_division=0)
+    cms = multilabel_confusion_matrix(true, pred)
+    per_class = {
+        s: {"precision": float(p[i]), "recall": float(r[i]), "f1": float(f[i]),
+            "support": int(support[i]), "confusion": cms[i].tolist()}
+        for i, s in enumerate(STATES)
+    }
+    avg = {
+        a: {"precision": float(precision_score(true, pred, average=a, zero_division=0)),
+            "recall": float(recall_score(true, pred, average=a, zero_division=0)),
+            "f1": float(f1_score(true, pred, average=a, zero_division=0))}
+        for a in ("micro", "macro")
+    }
+    return {"per_class": per_class, **avg, "exact_match": float(accuracy_score(true, pred))}
+
+
+def label_set_names(multi_hot: np.ndarray) -> list[str]:
+    """"ASCEND+HMSL"-style names of each row's label set, for an exact-match confusion plot."""
+    names = np.array(STATES)
+    return ["+".join(names[row.astype(bool)]) or "(none)" for row in multi_hot]

@@ -1,0 +1,48 @@
+"""Stage `split`: flights (never windows) into train, validation and test, seeded."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mlfst import atomic
+from mlfst.paths import resolve
+
+log = logging.getLogger(__name__)
+
+SPLITS = ("train", "val", "test")
+
+
+def split_flights(flights: Sequence[int], fractions: Mapping[str, float],
+                  seed: int) -> dict[str, list[int]]:
+    """Shuffle the flight ids with `seed` and cut them by the train/val/test fractions.
+
+    Each set gets at least one flight when there are three or more.
+    """
+    ids = np.array(sorted(set(int(f) for f in flights)))
+    total = sum(fractions[s] for s in SPLITS)
+    if total <= 0:
+        raise ValueError(f"split fractions must add up to a positive number, got {fractions}")
+    if len(ids) < 3:
+        raise ValueError(f"need at least 3 flights to split into {SPLITS}, got {len(ids)}")
+    rng = np.random.default_rng(seed)
+    ids = ids[rng.permutation(len(ids))]
+    n_val = max(1, int(round(len(ids) * fractions["val"] / total)))
+    n_test = max(1, int(round(len(ids) * fractions["test"] / total)))
+    n_train = len(ids) - n_val - n_test
+    if n_train < 1:
+        raise ValueError(f"{len(ids)} flights leave none for training with {fractions}")
+    parts = np.split(ids, [n_train, n_train + n_val])
+    return {s: sorted(p.tolist()) for s, p in zip(SPLITS, parts, strict=True)}
+
+
+def run(cfg: Mapping[str, Any]) -> dict[str, list[int]]:
+    flights = pd.read_parquet(resolve("data/labelled/steps.parquet"), columns=["flight"])
+    splits = split_flights(flights["flight"].unique(), cfg["split"], int(cfg["split"]["seed"]))
+    atomic.write_json(resolve("data/splits/splits.json"), splits)
+    log.info("split flights: %s", {s: len(v) for s, v in splits.items()})
+    return splits

@@ -1,0 +1,80 @@
+"""MLflow tracking in the project's own store: sqlite:///mlflow.db at the repository root."""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from typing import Any
+
+import mlflow
+import yaml
+from mlflow.tracking import MlflowClient
+
+from mlfst.config import flatten
+from mlfst.paths import repo_root
+
+DEFAULT_EXPERIMENT = "mlfst"
+
+
+def tracking_uri() -> str:
+    return f"sqlite:///{repo_root() / 'mlflow.db'}"
+
+
+def artifact_root() -> str:
+    return (repo_root() / "mlartifacts").as_uri()
+
+
+def experiment_id(name: str = DEFAULT_EXPERIMENT) -> str:
+    """The experiment's id, created with an explicit artifact location beside mlflow.db."""
+    client = MlflowClient(tracking_uri())
+    exp = client.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    return client.create_experiment(name, artifact_location=f"{artifact_root()}/{name}")
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo_root(), capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def data_version() -> str:
+    """The md5 of data/raw recorded in data.dvc."""
+    dvc_file = repo_root() / "data.dvc"
+    if not dvc_file.exists():
+        return "unknown"
+    outs = yaml.safe_load(dvc_file.read_text()).get("outs", [{}])
+    return str(outs[0].get("md5", "unknown"))
+
+
+def run_tags(stage: str) -> dict[str, str]:
+    return {"stage": stage, "git_commit": git_commit(), "data_md5": data_version(),
+            "mlflow.source.git.commit": git_commit()}
+
+
+@contextmanager
+def mlflow_run(stage: str, run_name: str | None = None, run_id: str | None = None,
+               experiment: str = DEFAULT_EXPERIMENT,
+               config: Mapping[str, Any] | None = None) -> Iterator[mlflow.ActiveRun]:
+    """An MLflow run (new, or `run_id` resumed) that ends FAILED with the error on an exception."""
+    mlflow.set_tracking_uri(tracking_uri())
+    exp_id = experiment_id(experiment)
+    run = mlflow.start_run(run_id=run_id, experiment_id=None if run_id else exp_id,
+                           run_name=run_name)
+    try:
+        if run_id is None:
+            mlflow.set_tags(run_tags(stage))
+        if config is not None:
+            mlflow.log_params({k: str(v)[:6000] for k, v in flatten(dict(config)).items()})
+            mlflow.log_text(yaml.safe_dump(dict(config), sort_keys=False), "config.yaml")
+        yield run
+    except BaseException as exc:
+        mlflow.set_tag("error", f"{type(exc).__name__}: {exc}"[:5000])
+        mlflow.end_run(status="FAILED")
+        raise
+    else:
+        mlflow.end_run(status="FINISHED")

@@ -1,0 +1,129 @@
+"""Stage `train`: the MLF-ST model on the training windows, early-stopped on validation."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import mlflow
+import pytorch_lightning as pl
+import torch
+from pytorch_lightning.callbacks import Callback, EarlyStopping, ModelCheckpoint
+from pytorch_lightning.loggers import MLFlowLogger
+
+from mlfst import atomic, tracking
+from mlfst.data import WindowDataModule
+from mlfst.model import MLFSTModule
+from mlfst.paths import resolve
+
+log = logging.getLogger(__name__)
+
+
+class TrainThroughput(Callback):
+    """Training windows per second, over the training part of every epoch."""
+
+    def __init__(self) -> None:
+        self.windows = 0
+        self.seconds = 0.0
+        self._start = 0.0
+
+    def on_train_epoch_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._start = time.perf_counter()
+
+    def on_train_batch_end(self, trainer: pl.Trainer, module: pl.LightningModule, outputs: Any,
+                           batch: Any, batch_idx: int) -> None:
+        self.windows += len(batch["x"])
+
+    def _stop_clock(self) -> None:
+        if self._start:
+            self.seconds += time.perf_counter() - self._start
+            self._start = 0.0
+
+    # Validation runs inside the training epoch: stop the clock when it starts.
+    def on_validation_epoch_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._stop_clock()
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self._stop_clock()
+
+    @property
+    def per_second(self) -> float:
+        return self.windows / self.seconds if self.seconds else 0.0
+
+
+def build_module(cfg: Mapping[str, Any], dm: WindowDataModule, hz: float) -> MLFSTModule:
+    m, t, w = cfg["model"], cfg["train"], cfg["windows"]
+    return MLFSTModule(
+        n_features=len(dm.scaling.features), ws=int(w["ws"]), hs=int(w["hs"]), hz=hz,
+        target_mean=dm.scaling.target_mean, target_scale=dm.scaling.target_scale,
+        lstm1=m["lstm1"], lstm2=m["lstm2"], head_hidden=m["head_hidden"],
+        traj_head=m["traj_head"], dropout=m["dropout"], lr=t["lr"], w_traj=t["w_traj"],
+        w_cls=t["w_cls"], threshold=cfg["evaluate"]["threshold"], target=w["target"],
+        scaling=dm.scaling.to_dict(), config=dict(cfg),
+    )
+
+
+def fit(cfg: Mapping[str, Any], windows_dir: Path, models_dir: Path, run_id: str,
+        extra_callbacks: list[Callback] | None = None, progress: bool = True,
+        ) -> tuple[pl.Trainer, ModelCheckpoint, TrainThroughput]:
+    """Train into models_dir (best.ckpt, last.ckpt), logging epochs to the MLflow run."""
+    t = cfg["train"]
+    torch.set_num_threads(int(t["num_threads"]))
+    pl.seed_everything(int(cfg["seed"]), workers=True, verbose=False)
+    dm = WindowDataModule(windows_dir, int(cfg["windows"]["ws"]), int(cfg["windows"]["hs"]),
+                          int(t["batch_size"]), cfg["windows"]["target"], int(cfg["seed"]))
+    module = build_module(cfg, dm, float(cfg["data"]["resample_hz"]))
+    ckpt = ModelCheckpoint(dirpath=models_dir, filename="best", monitor="val/loss", mode="min",
+                           save_last=True, enable_version_counter=False)
+    throughput = TrainThroughput()
+    callbacks: list[Callback] = [
+        ckpt, throughput, EarlyStopping(monitor="val/loss", mode="min", patience=int(t["patience"])),
+        *(extra_callbacks or []),
+    ]
+    max_time = {"minutes": float(t["max_time_min"])} if t.get("max_time_min") else None
+    trainer = pl.Trainer(
+        max_epochs=int(t["max_epochs"]), max_time=max_time, accelerator="cpu",
+        logger=MLFlowLogger(tracking_uri=tracking.tracking_uri(), run_id=run_id),
+        callbacks=callbacks, enable_progress_bar=progress, enable_model_summary=progress,
+        num_sanity_val_steps=0, log_every_n_steps=50, deterministic=True,
+        limit_train_batches=t.get("limit_train_batches", 1.0),
+        limit_val_batches=t.get("limit_val_batches", 1.0),
+    )
+    last = models_dir / "last.ckpt"
+    resume = str(last) if t.get("resume") and last.exists() else None
+    if resume:
+        log.info("resuming from %s", resume)
+    trainer.fit(module, datamodule=dm, ckpt_path=resume)
+    return trainer, ckpt, throughput
+
+
+def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    models_dir = resolve("models")
+    models_dir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    with tracking.mlflow_run("train", config=cfg) as active:
+        run_id = active.info.run_id
+        trainer, ckpt, throughput = fit(cfg, resolve("data/windows"), models_dir, run_id)
+        if not ckpt.best_model_path:
+            raise RuntimeError("training ended without a validated checkpoint")
+        atomic.write_with(models_dir / "model.ckpt",
+                          lambda p: shutil.copyfile(ckpt.best_model_path, p))
+        summary = {
+            "mlflow_run_id": run_id,
+            "epochs": int(trainer.current_epoch),
+            "best_val_loss": float(ckpt.best_model_score),
+            "train_windows_per_s": round(throughput.per_second, 1),
+            "wall_s": round(time.perf_counter() - started, 1),
+            "val": {k: float(v) for k, v in trainer.callback_metrics.items()
+                    if k.startswith("val/")},
+        }
+        mlflow.log_metrics({"val/loss_best": summary["best_val_loss"],
+                            "train/windows_per_s": summary["train_windows_per_s"]})
+    atomic.write_json(models_dir / "train.json", summary)
+    log.info("trained %d epochs, best val/loss %.4f, %.0f windows/s", summary["epochs"],
+             summary["best_val_loss"], summary["train_windows_per_s"])
+    return summary
