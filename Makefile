@@ -51,3 +51,18 @@ data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (n
 
 clean:  ## remove derived data, models and reports (keeps data/raw, mlflow.db)
 	rm -rf data/prepared data/labelled data/splits data/windows models reports/*
+
+# make tune N_TRIALS=40 STUDY=wide WORKERS=2 TUNE_OVERRIDES="tune.space.lr.high=1e-2 model.lstm1=128"
+# Empty variables leave the value to conf/tune/default.yaml.
+N_TRIALS ?=
+STUDY ?=
+WORKERS ?=
+STORAGE ?=
+TUNE_OVERRIDES ?=
+TUNE_ARGS := $(if $(N_TRIALS),--n-trials $(N_TRIALS)) $(if $(STUDY),--study $(STUDY)) \
+	$(if $(WORKERS),--workers $(WORKERS)) $(if $(STORAGE),--storage '$(STORAGE)')
+
+.PHONY: tune
+tune: data params  ## Optuna study (N_TRIALS, STUDY, WORKERS, STORAGE, TUNE_OVERRIDES): conf/experiment/tuned.yaml
+	$(BIN)/dvc repro split
+	$(BIN)/mlfst tune $(TUNE_ARGS) -- $(PARAMS_ARGS) $(TUNE_OVERRIDES)

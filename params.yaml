@@ -54,7 +54,7 @@ windows:
   - linear_acceleration_x
   - linear_acceleration_y
   - linear_acceleration_z
-  target: displacement
+  target: cv_residual
 model:
   lstm1: 256
   lstm2: 128
@@ -64,9 +64,9 @@ model:
 train:
   lr: 0.001
   batch_size: 256
-  max_epochs: 1
+  max_epochs: 30
   max_time_min: 11
-  patience: 3
+  patience: 4
   w_traj: 1.0
   w_cls: 1.0
   num_threads: 2

@@ -64,6 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
                                      "(flights/*.csv or *.csv, parameters.csv optional)")
     p.add_argument("--model", help="checkpoint (default models/model.ckpt)")
     p.add_argument("--no-mlflow", action="store_true", help="do not record an MLflow run")
+    p = sub.add_parser("tune", help="Optuna study over loss weights and window sizes (make tune)")
+    p.add_argument("--n-trials", type=int, help="the study's total of finished trials")
+    p.add_argument("--study", help="study name (a rerun continues it)")
+    p.add_argument("--workers", type=int, help="worker processes on the study")
+    p.add_argument("--storage", help="Optuna storage URL (default sqlite:///optuna.db)")
+    p.add_argument("--worker", type=int, help=argparse.SUPPRESS)
+    p.add_argument("overrides", nargs="*", help="Hydra overrides: tune.* or the base config")
     p = sub.add_parser("data-download", help="fetch flights.zip and parameters.csv from figshare")
     p.add_argument("--dest", default="data/raw")
     return parser
@@ -77,6 +84,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _params(args)
         if args.command == "evaluate":
             return _evaluate(args)
+        if args.command == "tune":
+            from mlfst.tune import main as tune_main
+
+            return tune_main(args)
         if args.command == "data-download":
             from mlfst.download import download
 

@@ -17,9 +17,9 @@ class WindowBatches(Dataset):
     """Indexed by an array of window numbers; returns one batch as a dict of tensors."""
 
     def __init__(self, arrays: Mapping[str, np.ndarray], scaling: Scaling, ws: int, hs: int,
-                 target: str = "displacement") -> None:
+                 hz: float, target: str = "displacement") -> None:
         self.arrays, self.scaling = arrays, scaling
-        self.ws, self.hs, self.target = ws, hs, target
+        self.ws, self.hs, self.hz, self.target = ws, hs, hz, target
         self.ends = np.asarray(arrays["ends"])
 
     def __len__(self) -> int:
@@ -29,7 +29,7 @@ class WindowBatches(Dataset):
         ends = self.ends[np.asarray(windows)]
         a = self.arrays
         x = gather_inputs(a["steps"], a["pos"], ends, self.ws, self.scaling)
-        y = future_targets(a["pos"], ends, self.hs, self.target)
+        y = future_targets(a, ends, self.hs, self.hz, self.target)
         return {
             "x": torch.from_numpy(x),
             "y_m": torch.from_numpy(y.astype(np.float32)),
@@ -50,16 +50,16 @@ def batch_loader(ds: WindowBatches, batch_size: int, shuffle: bool, seed: int = 
 
 
 class WindowDataModule(pl.LightningDataModule):
-    def __init__(self, windows_dir: Path, ws: int, hs: int, batch_size: int,
+    def __init__(self, windows_dir: Path, ws: int, hs: int, hz: float, batch_size: int,
                  target: str = "displacement", seed: int = 0) -> None:
         super().__init__()
-        self.windows_dir, self.ws, self.hs = Path(windows_dir), ws, hs
+        self.windows_dir, self.ws, self.hs, self.hz = Path(windows_dir), ws, hs, hz
         self.batch_size, self.target, self.seed = batch_size, target, seed
         self.scaling = load_scaling(self.windows_dir)
 
     def split(self, name: str) -> WindowBatches:
         return WindowBatches(load_split(self.windows_dir / name), self.scaling, self.ws, self.hs,
-                             self.target)
+                             self.hz, self.target)
 
     def train_dataloader(self) -> DataLoader:
         return batch_loader(self.split("train"), self.batch_size, shuffle=True, seed=self.seed)

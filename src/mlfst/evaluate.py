@@ -35,6 +35,7 @@ from mlfst.windows import (
     load_split,
     scale_steps,
     split_arrays,
+    to_displacement,
     window_ends,
 )
 
@@ -62,9 +63,8 @@ def predict(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndar
             e = ends[a:a + batch_size]
             x = torch.from_numpy(gather_inputs(arrays["steps"], arrays["pos"], e, ws, scaling))
             p, traj = module.predict_metres(x)
-            traj = traj.numpy().astype(np.float64)
-            if module.hparams.target == "absolute":
-                traj = traj - arrays["pos"][e][:, None, :]
+            traj = to_displacement(traj.numpy().astype(np.float64), arrays, e, module.hparams.hz,
+                                   module.hparams.target)
             probs.append(p.numpy())
             trajs.append(traj)
     if not probs:
@@ -78,7 +78,7 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
     """Every figure for the model and the baselines on the windows ending at `ends`."""
     hp = module.hparams
     steps = horizon_steps(eval_cfg["horizons_s"], hp.hz, hp.hs)
-    true = future_targets(arrays["pos"], ends, hp.hs, "displacement")
+    true = future_targets(arrays, ends, hp.hs, hp.hz, "displacement")
     airborne = np.asarray(arrays["airborne"][ends], dtype=bool)
     prob, traj = predict(module, arrays, ends, scaling, progress=progress)
     predictions = {"model": traj,
@@ -91,7 +91,7 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
     labels = np.asarray(arrays["labels"][ends])
     return {
         "windows": len(ends),
-        "flights": int(len(np.unique(np.asarray(arrays["flight"][ends])))),
+        "flights": len(np.unique(np.asarray(arrays["flight"][ends]))),
         "trajectory": {name: trajectory_metrics(p, true, airborne, steps)
                        for name, p in predictions.items()},
         "states": state_metrics(labels, prob, float(eval_cfg["threshold"])),
@@ -101,14 +101,14 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
 
 
 def ridge_from_train(train: Mapping[str, np.ndarray], scaling: Scaling, ws: int, hs: int,
-                     eval_cfg: Mapping[str, Any], seed: int) -> Ridge:
+                     hz: float, eval_cfg: Mapping[str, Any], seed: int) -> Ridge:
     """The ridge baseline fitted on (a seeded sample of) the training windows."""
     ends = np.asarray(train["ends"])
     cap = int(eval_cfg["ridge_max_windows"])
     if len(ends) > cap:
         ends = np.sort(np.random.default_rng(seed).choice(ends, cap, replace=False))
     x = gather_inputs(train["steps"], train["pos"], ends, ws, scaling)
-    y = future_targets(train["pos"], ends, hs, "displacement")
+    y = future_targets(train, ends, hs, hz, "displacement")
     return fit_ridge(x, y, float(eval_cfg["ridge_alpha"]))
 
 
@@ -182,7 +182,7 @@ def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     windows = resolve("data/windows")
     test, train = load_split(windows / "test"), load_split(windows / "train")
     ridge = ridge_from_train(train, scaling, module.hparams.ws, module.hparams.hs,
-                             cfg["evaluate"], int(cfg["seed"]))
+                             module.hparams.hz, cfg["evaluate"], int(cfg["seed"]))
     results = evaluate_windows(module, test, np.asarray(test["ends"]), scaling, cfg["evaluate"],
                                ridge)
     files = write_outputs(results, resolve("reports"), "test flights of the default split")
@@ -219,8 +219,9 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
                          f"steps at {cfg['data']['resample_hz']} Hz")
     arrays["steps"] = scale_steps(arrays["steps"], scaling)
     train_dir = resolve("data/windows/train")
-    ridge = (ridge_from_train(load_split(train_dir), scaling, ws, hs, cfg["evaluate"],
-                              int(cfg["seed"])) if (train_dir / "ends.npy").exists() else None)
+    ridge = (ridge_from_train(load_split(train_dir), scaling, ws, hs,
+                              float(cfg["data"]["resample_hz"]), cfg["evaluate"], int(cfg["seed"]))
+             if (train_dir / "ends.npy").exists() else None)
     results = evaluate_windows(module, arrays, ends, scaling, cfg["evaluate"], ridge)
     print(report.console_table(results))
     if log_mlflow:

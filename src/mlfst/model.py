@@ -85,7 +85,10 @@ class MLFSTModule(pl.LightningModule):
         return self.net(x)
 
     def predict_metres(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """State probabilities (B, 5) and trajectory targets in metres (B, HS, 3)."""
+        """State probabilities (B, 5) and the trajectory in the target space, metres (B, HS, 3).
+
+        `mlfst.windows.to_displacement` turns the trajectory into displacements from t.
+        """
         logits, traj = self.net(x)
         return torch.sigmoid(logits), traj * self.t_scale + self.t_mean
 

@@ -6,6 +6,7 @@ reads parameters.csv, keeps the configured routes, and writes data/prepared/step
 
 from __future__ import annotations
 
+import itertools
 import logging
 from collections.abc import Mapping
 from pathlib import Path
@@ -50,7 +51,7 @@ def segment_bounds(t: np.ndarray, max_gap_s: float) -> list[tuple[int, int]]:
     """Row ranges [start, stop) between gaps longer than max_gap_s."""
     cuts = np.flatnonzero(np.diff(t) > max_gap_s) + 1
     edges = [0, *cuts.tolist(), len(t)]
-    return list(zip(edges[:-1], edges[1:], strict=True))
+    return list(itertools.pairwise(edges))
 
 
 def uniform_grid(t0: float, t1: float, hz: float) -> np.ndarray:
@@ -95,7 +96,8 @@ def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -
             continue
         ts = t[a:b]
 
-        def interp(values: np.ndarray, ts: np.ndarray = ts, a: int = a, b: int = b) -> np.ndarray:
+        def interp(values: np.ndarray, grid: np.ndarray = grid, ts: np.ndarray = ts, a: int = a,
+                   b: int = b) -> np.ndarray:
             return np.interp(grid, ts, values[a:b])
 
         out = {"flight": np.full(len(grid), flight, dtype=np.int32),

@@ -9,10 +9,10 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from mlfst import STATES, atomic  # noqa: E402
+from mlfst import STATES, atomic
 
 # Palamas et al., Dataset-1: Table II (mean Euclidean error, m), Table III, Table IV.
 PAPER_TABLE2 = {"1s": 2.5521, "2s": 2.6637, "3s": 3.4412}

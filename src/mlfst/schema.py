@@ -64,12 +64,19 @@ def read_flight(path: str | Path) -> pd.DataFrame:
     if path.stat().st_size == 0:
         raise DataError(path, "empty file: expected a header and rows")
     try:
-        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
+        # blank lines are kept (as bad rows) so that row numbers stay file line numbers
+        raw = pd.read_csv(path, dtype=str, keep_default_na=False, skip_blank_lines=False)
+    except pd.errors.EmptyDataError as exc:
+        raise DataError(path, "no header: expected a comma-separated header and rows") from exc
     except pd.errors.ParserError as exc:
         raise DataError(path, f"not a readable CSV ({exc})") from exc
     _check_columns(path, list(raw.columns), FLIGHT_COLUMNS)
     if raw.empty:
         raise DataError(path, "header only: expected at least one data row")
+    blank = (raw == "").all(axis=1).to_numpy()
+    if blank.any():
+        raise DataError(path, "blank line: expected a row of numbers",
+                        row=int(np.flatnonzero(blank)[0]) + 2)
     out = pd.DataFrame(index=raw.index)
     for col in FLIGHT_COLUMNS:
         values = pd.to_numeric(raw[col].str.strip(), errors="coerce")

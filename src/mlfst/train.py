@@ -12,7 +12,7 @@ from typing import Any
 import mlflow
 import pytorch_lightning as pl
 import torch
-from pytorch_lightning.callbacks import Callback, EarlyStopping, ModelCheckpoint
+from pytorch_lightning.callbacks import Callback, EarlyStopping, ModelCheckpoint, TQDMProgressBar
 from pytorch_lightning.loggers import MLFlowLogger
 
 from mlfst import atomic, tracking
@@ -55,6 +55,19 @@ class TrainThroughput(Callback):
         return self.windows / self.seconds if self.seconds else 0.0
 
 
+class EpochSummary(Callback):
+    """One plain line per epoch, readable in `dvc repro` logs where bars are redrawn."""
+
+    KEYS = ("train/loss", "val/loss", "val/fde_1s_m", "val/fde_3s_m", "val/f1_macro")
+
+    # After validation, which runs inside the training epoch: both sets of metrics are in.
+    def on_train_epoch_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        m = trainer.callback_metrics
+        parts = [f"{k} {float(m[k]):.4f}" for k in self.KEYS if k in m]
+        print(f"epoch {trainer.current_epoch + 1}/{trainer.max_epochs}: " + ", ".join(parts),
+              flush=True)
+
+
 def build_module(cfg: Mapping[str, Any], dm: WindowDataModule, hz: float) -> MLFSTModule:
     m, t, w = cfg["model"], cfg["train"], cfg["windows"]
     return MLFSTModule(
@@ -74,16 +87,21 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, models_dir: Path, run_id: str
     t = cfg["train"]
     torch.set_num_threads(int(t["num_threads"]))
     pl.seed_everything(int(cfg["seed"]), workers=True, verbose=False)
-    dm = WindowDataModule(windows_dir, int(cfg["windows"]["ws"]), int(cfg["windows"]["hs"]),
+    hz = float(cfg["data"]["resample_hz"])
+    dm = WindowDataModule(windows_dir, int(cfg["windows"]["ws"]), int(cfg["windows"]["hs"]), hz,
                           int(t["batch_size"]), cfg["windows"]["target"], int(cfg["seed"]))
-    module = build_module(cfg, dm, float(cfg["data"]["resample_hz"]))
+    module = build_module(cfg, dm, hz)
     ckpt = ModelCheckpoint(dirpath=models_dir, filename="best", monitor="val/loss", mode="min",
                            save_last=True, enable_version_counter=False)
     throughput = TrainThroughput()
     callbacks: list[Callback] = [
-        ckpt, throughput, EarlyStopping(monitor="val/loss", mode="min", patience=int(t["patience"])),
+        ckpt, throughput,
+        EarlyStopping(monitor="val/loss", mode="min", patience=int(t["patience"])),
         *(extra_callbacks or []),
     ]
+    if progress:
+        # tqdm rather than rich: rich draws nothing until the end when output is not a terminal
+        callbacks += [TQDMProgressBar(refresh_rate=20), EpochSummary()]
     max_time = {"minutes": float(t["max_time_min"])} if t.get("max_time_min") else None
     trainer = pl.Trainer(
         max_epochs=int(t["max_epochs"]), max_time=max_time, accelerator="cpu",

@@ -69,6 +69,14 @@ class Scaling:
         return cls(**{k: list(d[k]) for k in cls.__dataclass_fields__})
 
 
+def run_ids(*keys: np.ndarray) -> np.ndarray:
+    """A new id wherever any key changes from the step before: one id per contiguous run."""
+    changed = np.zeros(len(keys[0]), dtype=bool)
+    for k in keys:
+        changed[1:] |= k[1:] != k[:-1]
+    return np.cumsum(changed)
+
+
 def split_arrays(labelled: pd.DataFrame, flights: Sequence[int],
                  features: Sequence[str]) -> dict[str, np.ndarray]:
     """The unscaled step arrays of the given flights, in flight then time order."""
@@ -85,8 +93,7 @@ def split_arrays(labelled: pd.DataFrame, flights: Sequence[int],
         "airborne": part["airborne"].to_numpy(bool),
         "flight": part["flight"].to_numpy(np.int32),
         "t": part["t"].to_numpy(np.float64),
-        "segment_key": (part["flight"].to_numpy(np.int64) * 1000
-                        + part["segment"].to_numpy(np.int64)),
+        "segment_key": run_ids(part["flight"].to_numpy(), part["segment"].to_numpy()),
     }
 
 
@@ -98,23 +105,54 @@ def future_index(ends: np.ndarray, hs: int) -> np.ndarray:
     return ends[:, None] + np.arange(1, hs + 1)
 
 
-def future_targets(pos: np.ndarray, ends: np.ndarray, hs: int, target: str) -> np.ndarray:
-    """(n, HS, 3) metres: displacement from the last input position, or absolute ENU."""
-    future = pos[future_index(ends, hs)]
-    if target == "displacement":
-        return future - pos[ends][:, None, :]
+TARGETS = ("displacement", "cv_residual", "absolute")
+
+
+def _cv_displacement(vel_t: np.ndarray, hs: int, hz: float) -> np.ndarray:
+    """Displacement (n, HS, 3) of holding the ENU velocity at t (the constant-velocity model)."""
+    return vel_t[:, None, :] * (np.arange(1, hs + 1) / hz)[None, :, None]
+
+
+def future_targets(arrays: Mapping[str, np.ndarray], ends: np.ndarray, hs: int, hz: float,
+                   target: str) -> np.ndarray:
+    """(n, HS, 3) metres: what the trajectory head learns for the windows ending at `ends`.
+
+    displacement: future position minus the last input position (the default);
+    cv_residual: that displacement minus the constant-velocity extrapolation from t;
+    absolute: ENU position relative to the flight's take-off point (the paper's variant).
+    The error of a prediction is the same in all three spaces.
+    """
+    pos = arrays["pos"]
+    future = np.asarray(pos[future_index(ends, hs)], dtype=np.float64)
     if target == "absolute":
         return future
-    raise ValueError(f"windows.target must be 'displacement' or 'absolute', got '{target}'")
+    disp = future - np.asarray(pos[ends], dtype=np.float64)[:, None, :]
+    if target == "displacement":
+        return disp
+    if target == "cv_residual":
+        return disp - _cv_displacement(np.asarray(arrays["vel"][ends], np.float64), hs, hz)
+    raise ValueError(f"windows.target must be one of {', '.join(TARGETS)}, got '{target}'")
+
+
+def to_displacement(pred: np.ndarray, arrays: Mapping[str, np.ndarray], ends: np.ndarray,
+                    hz: float, target: str) -> np.ndarray:
+    """Predictions in the target space back to displacements from the last input position."""
+    if target == "displacement":
+        return pred
+    if target == "absolute":
+        return pred - np.asarray(arrays["pos"][ends], dtype=np.float64)[:, None, :]
+    if target == "cv_residual":
+        return pred + _cv_displacement(np.asarray(arrays["vel"][ends], np.float64),
+                                       pred.shape[1], hz)
+    raise ValueError(f"windows.target must be one of {', '.join(TARGETS)}, got '{target}'")
 
 
 def fit_scaling(arrays: Mapping[str, np.ndarray], ends: np.ndarray, features: Sequence[str],
-                ws: int, hs: int, target: str) -> Scaling:
+                ws: int, hs: int, hz: float, target: str) -> Scaling:
     steps = StandardScaler().fit(arrays["steps"])
     rel = arrays["pos"][input_index(ends, ws)] - arrays["pos"][ends][:, None, :]
     rel_scale = StandardScaler(with_mean=False).fit(rel.reshape(-1, 3))
-    tgt = StandardScaler().fit(future_targets(arrays["pos"], ends, hs, target).reshape(len(ends),
-                                                                                       -1))
+    tgt = StandardScaler().fit(future_targets(arrays, ends, hs, hz, target).reshape(len(ends), -1))
     return Scaling(
         features=list(features),
         step_mean=steps.mean_.tolist(), step_scale=steps.scale_.tolist(),
@@ -140,7 +178,8 @@ def gather_inputs(steps_scaled: np.ndarray, pos: np.ndarray, ends: np.ndarray, w
 
 
 def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
-                  win_cfg: Mapping[str, Any]) -> tuple[dict[str, dict[str, np.ndarray]], Scaling]:
+                  win_cfg: Mapping[str, Any], hz: float,
+                  ) -> tuple[dict[str, dict[str, np.ndarray]], Scaling]:
     """Arrays and window ends for each split, steps scaled with the training flights' scaler."""
     ws, hs, features = int(win_cfg["ws"]), int(win_cfg["hs"]), list(win_cfg["features"])
     strides = {"train": win_cfg["stride_train"], "val": win_cfg["stride_val"],
@@ -152,7 +191,7 @@ def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
         if len(arrays["ends"]) == 0:
             raise ValueError(f"the {name} flights give no window of {ws} + {hs} steps")
         out[name] = arrays
-    scaling = fit_scaling(out["train"], out["train"]["ends"], features, ws, hs,
+    scaling = fit_scaling(out["train"], out["train"]["ends"], features, ws, hs, hz,
                           win_cfg["target"])
     for arrays in out.values():
         arrays["steps"] = scale_steps(arrays["steps"], scaling)
@@ -171,7 +210,8 @@ def load_scaling(windows_dir: Path) -> Scaling:
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     labelled = pd.read_parquet(resolve("data/labelled/steps.parquet"))
     splits = json.loads(resolve("data/splits/splits.json").read_text())
-    per_split, scaling = build_windows(labelled, splits, cfg["windows"])
+    per_split, scaling = build_windows(labelled, splits, cfg["windows"],
+                                       float(cfg["data"]["resample_hz"]))
     root = resolve("data/windows")
     for name, arrays in per_split.items():
         for key, arr in arrays.items():

@@ -1,0 +1,82 @@
+# `mlfst tune` (make tune): an Optuna study over the loss weights, the window size and the
+# learning rate. Not part of the pipeline's config (params.yaml): `mlfst tune` composes it as
+# `+tune=default`; override anything here as `tune.<key>=...`, e.g. `tune.space.lr.high=1e-2`.
+#
+# Budget: 24 trials in about 20 minutes on 2 CPU cores on the real data (a trial trains a few
+# short epochs on every 16th training window, pruning cuts the poor ones), leaving room under
+# the 30-minute target.
+
+study: default
+# The study's total of finished (complete or pruned) trials: a rerun with the same study name
+# continues until there are this many; raise it to extend a finished study.
+n_trials: 24
+workers: 1
+# Optuna storage: a relative sqlite path is under the repository root. Any SQLAlchemy URL works,
+# e.g. postgresql://user@host/optuna for workers on several machines.
+storage: sqlite:///optuna.db
+seed: ${seed}
+mlflow_experiment: mlfst-tune
+# Windows per (WS, HS, strides), built by the windows stage's code once and reused by later trials.
+cache_dir: data/tune_cache
+# Where the best trial is written, as a Hydra overlay: `make repro EXPERIMENT=tuned`.
+tuned_path: conf/experiment/tuned.yaml
+
+# Minimised: val mean 3-D error at horizon_s / the constant-velocity baseline's on the same
+# validation windows, plus (1 - val macro F1). Neither term depends on the loss weights.
+objective:
+  horizon_s: 3
+
+sampler:              # seeded TPE
+  n_startup_trials: 8
+  constant_liar: true   # parallel workers do not all sample next to a running trial
+pruner:               # median of the completed trials' value at the same epoch
+  n_startup_trials: 4
+  n_warmup_steps: 0
+  interval_steps: 1
+# Stale-trial detection for workers that die (kill -9) on another machine; on this machine a
+# dead worker's trial is failed at once (its pid is gone).
+heartbeat_s: 10
+grace_s: 60
+
+# The search space. Each entry: an Optuna parameter of that name, setting config `key`.
+#   type float | int (low, high, log) or categorical (choices);
+#   key "a/b": the ratio a/b, keeping the base config's a + b (the loss weights);
+#   requires: searched only when the base config has that key (e.g. a weighting strategy).
+# When windows.ws < windows.hs the trial uses model.traj_head=flat (the paper's head needs
+# hs <= ws); the tuned config then says so.
+space:
+  loss_ratio:
+    key: train.w_traj/train.w_cls
+    type: float
+    low: 0.05
+    high: 20.0
+    log: true
+  ws:
+    key: windows.ws
+    type: categorical
+    choices: [10, 20, 30, 45, 60]
+  lr:
+    key: train.lr
+    type: float
+    low: 3.0e-4
+    high: 3.0e-3
+    log: true
+  weighting:
+    key: train.weighting
+    type: categorical
+    choices: [fixed, uncertainty]
+    requires: train.weighting
+
+# Merged over every trial's config (not written to the tuned config): the short-trial budget.
+# Validation always covers all the cache's validation windows (the baseline is computed on them).
+trial:
+  windows:
+    stride_train: 16
+    stride_val: 8
+  train:
+    max_epochs: 4
+    patience: 2
+    max_time_min: 2.5
+    resume: false
+    limit_train_batches: 1.0
+    limit_val_batches: 1.0

@@ -1,0 +1,40 @@
+"""The committed params.yaml is exactly what conf/ composes to, and experiments compose."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from mlfst.config import compose_config, to_params_yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_committed_params_yaml_matches_a_fresh_composition_of_conf() -> None:
+    fresh = to_params_yaml(compose_config(conf_dir=ROOT / "conf"))
+    committed = (ROOT / "params.yaml").read_text()
+    assert committed == fresh, "params.yaml is stale: run `make params` and commit it"
+
+
+def test_paper_experiment_overlays_the_papers_protocol() -> None:
+    cfg = compose_config(["experiment=paper"], conf_dir=ROOT / "conf")
+    assert cfg.train.lr == 1e-4
+    assert cfg.train.batch_size == 64
+    assert cfg.train.max_epochs == 100
+    assert cfg.windows.stride_train == 1
+    # the architecture stays the paper's in every experiment
+    assert (cfg.model.lstm1, cfg.model.lstm2, cfg.model.head_hidden) == (256, 128, 64)
+
+
+def test_conf_has_no_interpolations_that_dvc_would_bake_in() -> None:
+    for path in (ROOT / "conf").rglob("*.yaml"):
+        text = path.read_text()
+        for forbidden in ("${hydra:", "${oc.env:", "${now:"):
+            assert forbidden not in text, f"{path} uses {forbidden}"
+
+
+def test_params_yaml_is_plain_yaml_with_every_stage_section() -> None:
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    for section in ("data", "labels", "split", "windows", "model", "train", "evaluate", "seed"):
+        assert section in params

@@ -1,0 +1,109 @@
+"""One tiny end-to-end run of the real stages: real DVC, real MLflow store, in a temp project."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from mlflow.tracking import MlflowClient
+
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic import write_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "model.lstm1=16", "model.lstm2=8", "model.head_hidden=8",
+    "train.max_epochs=2", "train.batch_size=64", "train.patience=1",
+    "windows.stride_train=4", "windows.stride_val=4", "evaluate.ridge_max_windows=500",
+]
+
+
+def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFST_ROOT", "DVC_ROOT")}
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n" \
+                                 f"{proc.stderr[-3000:]}"
+    return proc
+
+
+@pytest.fixture(scope="module")
+def tiny_project(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A fresh project (conf/, dvc.yaml, synthetic data/raw) after `dvc repro`."""
+    root = tmp_path_factory.mktemp("project")
+    shutil.copytree(ROOT / "conf", root / "conf")
+    shutil.copy(ROOT / "dvc.yaml", root / "dvc.yaml")
+    # stage deps; the code that runs is the installed package
+    shutil.copytree(ROOT / "src", root / "src", ignore=shutil.ignore_patterns("__pycache__"))
+    write_dataset(root / "data" / "raw", n_flights=7, gap_flight=2, ground_tests=1)
+    _run(["git", "init", "-q"], root)
+    _run(["dvc", "init", "-q"], root)
+    _run(["mlfst", "params", *TINY], root)
+    _run(["dvc", "repro"], root)
+    return root
+
+
+@pytest.mark.slow
+def test_repro_runs_every_stage_and_writes_the_declared_outputs(tiny_project: Path) -> None:
+    for out in ("data/prepared/steps.parquet", "data/labelled/steps.parquet",
+                "data/splits/splits.json", "data/windows/train/steps.npy", "models/model.ckpt",
+                "reports/metrics.json", "reports/report.md", "reports/labels.json",
+                "reports/figures/error_cdf.png", "reports/plots/error_quantiles.csv"):
+        assert (tiny_project / out).exists(), out
+    status = _run(["dvc", "status"], tiny_project).stdout
+    assert "changed" not in status, status
+
+
+@pytest.mark.slow
+def test_metrics_cover_model_and_baselines_in_metres(tiny_project: Path) -> None:
+    metrics = json.loads((tiny_project / "reports/metrics.json").read_text())
+    assert set(metrics["trajectory"]) == {"model", "constant_velocity", "ridge"}
+    for subset in ("all", "airborne"):
+        for kind in ("3d", "horizontal"):
+            assert set(metrics["trajectory"]["model"][subset][kind]) == {"1s", "2s", "3s"}
+    assert 0.0 <= metrics["states"]["macro"]["f1"] <= 1.0
+    # the ground-test flight (no GPS fix) is not on route R1 and never reaches the windows
+    splits = json.loads((tiny_project / "data/splits/splits.json").read_text())
+    assert all(8 not in flights for flights in splits.values())
+    # params record what ran: the tiny model, not the default
+    params = yaml.safe_load((tiny_project / "params.yaml").read_text())
+    assert params["model"]["lstm1"] == 16
+
+
+@pytest.mark.slow
+def test_train_and_evaluate_are_one_mlflow_run_with_params_metrics_and_model(
+        tiny_project: Path) -> None:
+    client = MlflowClient(f"sqlite:///{tiny_project / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("mlfst")
+    assert exp is not None
+    assert exp.artifact_location.startswith((tiny_project / "mlartifacts").as_uri())
+    (run,) = client.search_runs([exp.experiment_id])
+    assert run.info.status == "FINISHED"
+    assert run.data.params["model.lstm1"] == "16"
+    assert run.data.tags["data_md5"]
+    assert {"val/loss", "val/fde_3s_m", "test/fde_3s_m", "test/f1_macro",
+            "test_constant_velocity/fde_3s_m"} <= set(run.data.metrics)
+    history = client.get_metric_history(run.info.run_id, "val/loss")
+    assert len(history) == 2  # one point per epoch
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"config.yaml", "reports", "figures"} <= artifacts
+    models = client.search_logged_models([exp.experiment_id])
+    assert models and models[0].source_run_id == run.info.run_id
+
+
+@pytest.mark.slow
+def test_mlfst_evaluate_on_a_folder_of_new_flights_prints_the_table(
+        tiny_project: Path, tmp_path: Path) -> None:
+    flights = write_dataset(tmp_path / "mine", n_flights=2, first_id=100)
+    (flights / "parameters.csv").unlink()  # optional for a user's own flights
+    out = _run(["mlfst", "evaluate", "--flights", str(flights)], tiny_project).stdout
+    assert "constant velocity" in out and "MLF-ST" in out and "macro F1" in out
+    client = MlflowClient(f"sqlite:///{tiny_project / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("mlfst-evaluate")
+    assert exp is not None and len(client.search_runs([exp.experiment_id])) == 1

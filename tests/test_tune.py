@@ -1,0 +1,199 @@
+"""mlfst.tune: Optuna studies on synthetic flights, with a temporary storage and MLflow store."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import optuna
+import pytest
+from mlflow.tracking import MlflowClient
+from optuna.trial import TrialState
+
+from mlfst import tune
+from mlfst.config import as_dict, compose_config
+from mlfst.paths import repo_root
+
+sys.path.insert(0, str(Path(__file__).parent))  # tests/synthetic.py
+from synthetic import write_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+MLFLOW_PARENT = "mlflow.parentRunId"
+# A tiny model and short trials; two window sizes, one below HS (the flat head) and one not.
+TINY = ["model.lstm1=16", "model.lstm2=8", "model.head_hidden=8", "train.max_epochs=2",
+        "train.batch_size=64", "train.num_threads=1", "tune.trial.train.max_epochs=2",
+        "tune.trial.windows.stride_train=8", "tune.trial.windows.stride_val=4",
+        "tune.space.ws.choices=[10,30]", "tune.sampler.n_startup_trials=2",
+        "tune.pruner.n_startup_trials=1", "tune.heartbeat_s=2", "tune.grace_s=30"]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """A project root with conf/ and the prepare, label and split outputs of synthetic flights."""
+    from mlfst import labels, prepare, split
+
+    root = tmp_path_factory.mktemp("tune_root")
+    shutil.copytree(REPO / "conf", root / "conf", ignore=shutil.ignore_patterns("tuned.yaml"))
+    write_dataset(root / "data" / "raw", n_flights=6)
+    old = os.environ.get("MLFST_ROOT")
+    os.environ["MLFST_ROOT"] = str(root)
+    repo_root.cache_clear()
+    try:
+        cfg = as_dict(compose_config())
+        prepare.run(cfg)
+        labels.run(cfg)
+        split.run(cfg)
+        yield root
+    finally:
+        if old is None:
+            os.environ.pop("MLFST_ROOT", None)
+        else:
+            os.environ["MLFST_ROOT"] = old
+        repo_root.cache_clear()
+
+
+def settings(n: int, study: str, storage: str | None = None, workers: int = 1,
+             ) -> tune.Settings:
+    return tune.Settings(n_trials=n, study=study, workers=workers, storage=storage,
+                         overrides=tuple(TINY))
+
+
+def load(study: str, storage: str) -> optuna.Study:
+    return optuna.load_study(study_name=study, storage=storage)
+
+
+def children(parent: str) -> list:
+    client = MlflowClient(f"sqlite:///{repo_root() / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("mlfst-tune")
+    return client.search_runs([exp.experiment_id],
+                              filter_string=f"tags.mlflow.parentRunId = '{parent}'")
+
+
+def progress(db: Path) -> tuple[int, list[int]]:
+    """(finished, numbers running with an MLflow run) read straight from the sqlite file.
+
+    Read-only: opening it through Optuna could create its tables while the tuner does.
+    """
+    query = ("SELECT t.number, t.state, EXISTS (SELECT 1 FROM trial_user_attributes a WHERE "
+             "a.trial_id = t.trial_id AND a.key = 'mlflow_run_id') FROM trials t")
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as con:
+            rows = con.execute(query).fetchall()
+    except sqlite3.Error:
+        return 0, []
+    finished = sum(state in ("COMPLETE", "PRUNED") for _, state, _ in rows)
+    return finished, [n for n, state, has_run in rows if state == "RUNNING" and has_run]
+
+
+def finished_numbers(study: optuna.Study) -> list[int]:
+    return sorted(t.number for t in study.get_trials(states=tune.FINISHED))
+
+
+def test_missing_inputs_say_run_split(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MLFST_ROOT", str(tmp_path))
+    repo_root.cache_clear()
+    try:
+        with pytest.raises(ValueError, match="dvc repro split"):
+            tune.require_inputs()
+    finally:
+        monkeypatch.undo()
+        repo_root.cache_clear()
+
+
+def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    builds: list[int] = []
+    real_build = tune.build_cache
+    monkeypatch.setattr(tune, "build_cache",
+                        lambda cfg, out, fp: (builds.append(cfg["windows"]["ws"]),
+                                              real_build(cfg, out, fp)))
+    summary = tune.run_study(settings(3, "three"))
+
+    study = load("three", f"sqlite:///{root / 'optuna.db'}")  # the default storage
+    assert (summary["finished"], len(study.trials)) == (3, 3)
+    # Each window size is built once, into the cache, and reused by later trials.
+    used = {t.params["ws"] for t in study.trials}
+    assert sorted(builds) == sorted(used)
+    assert {p.name for p in (root / "data" / "tune_cache").iterdir() if p.is_dir()} == {
+        f"ws{ws}_hs30_s8_v4" for ws in used}
+
+    runs = children(summary["mlflow_parent_run_id"])
+    assert sorted(int(r.data.tags["optuna.trial"]) for r in runs) == [0, 1, 2]
+    client = MlflowClient(f"sqlite:///{root / 'mlflow.db'}")
+    for r in runs:
+        assert r.data.tags["trial_state"] in ("complete", "pruned")
+        assert "tune.loss_ratio" in r.data.params and "final/objective" in r.data.metrics
+        assert len(client.get_metric_history(r.info.run_id, "val/fde_3s_m")) >= 1
+    parent = client.get_run(summary["mlflow_parent_run_id"])
+    assert parent.info.status == "FINISHED" and MLFLOW_PARENT not in parent.data.tags
+    artifacts = {a.path for a in client.list_artifacts(parent.info.run_id)}
+    assert {"optimization_history.png", "study_summary.json"} <= artifacts
+
+    # tuned.yaml is a Hydra overlay of the best trial that composes and trains.
+    tuned = root / "conf" / "experiment" / "tuned.yaml"
+    assert tuned.read_text().startswith("# @package _global_")
+    cfg = as_dict(compose_config(["experiment=tuned"]))
+    best = study.best_trial
+    assert cfg["windows"]["ws"] == best.params["ws"]
+    assert cfg["train"]["lr"] == pytest.approx(best.params["lr"])
+    assert cfg["train"]["w_traj"] / cfg["train"]["w_cls"] == pytest.approx(
+        best.params["loss_ratio"])
+    assert cfg["model"]["lstm1"] == 16
+    from mlfst import train, windows
+
+    windows.run(cfg)
+    out = train.run(cfg)
+    assert out["epochs"] >= 1 and (root / "models" / "model.ckpt").exists()
+
+
+
+def test_killed_study_resumes_without_duplicates(root: Path, tmp_path: Path) -> None:
+    """Run, kill -9 after two trials (in the third), rerun: four finished, none lost or repeated."""
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    cmd = [sys.executable, "-m", "mlfst.cli", "tune", "--n-trials", "4", "--study", "resume",
+           "--storage", storage, "--", *TINY]
+    proc = subprocess.Popen(cmd, env={**os.environ, "MLFST_ROOT": str(root)},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    running: list[int] = []
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+            finished, running = progress(tmp_path / "optuna.db")
+            if finished >= 2 and running:
+                break
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    before = load("resume", storage)
+    assert len(finished_numbers(before)) >= 2
+
+    summary = tune.run_study(settings(4, "resume", storage))
+    study = load("resume", storage)
+    assert summary["finished"] == 4 and len(finished_numbers(study)) == 4
+    # The trials finished before the kill are kept as they were.
+    assert set(finished_numbers(before)) <= set(finished_numbers(study))
+    assert not study.get_trials(states=(TrialState.RUNNING,))
+    # A trial killed while running is failed (its place freed), never left running.
+    assert all(study.trials[n].state in (TrialState.FAIL, *tune.FINISHED) for n in running)
+    runs = children(summary["mlflow_parent_run_id"])
+    done = [r for r in runs if r.data.tags["trial_state"] in ("complete", "pruned")]
+    assert sorted(int(r.data.tags["optuna.trial"]) for r in done) == finished_numbers(study)
+    assert all(r.info.status != "RUNNING" for r in runs)
+
+
+def test_two_workers_share_one_study(root: Path, tmp_path: Path) -> None:
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    summary = tune.run_study(settings(4, "parallel", storage, workers=2))
+    study = load("parallel", storage)
+    assert summary["finished"] == 4 and len(finished_numbers(study)) == 4
+    pids = {t.user_attrs["worker"]["pid"] for t in study.get_trials(states=tune.FINISHED)}
+    assert len(pids) == 2
+    assert len(children(summary["mlflow_parent_run_id"])) >= 4
