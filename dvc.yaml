@@ -7,12 +7,18 @@ stages:
       - data/raw
       - src/mlfst/prepare.py
       - src/mlfst/schema.py
+      - src/mlfst/validate.py
     params:
       - data
+      - windows.ws
+      - windows.hs
     outs:
       - data/prepared
     metrics:
       - reports/prepare.json:
+          cache: false
+      # every skipped flight with its reason, and the warnings (gaps): also on the MLflow run
+      - reports/data_quality.json:
           cache: false
   label:
     cmd: mlfst label
@@ -61,6 +67,9 @@ stages:
       - evaluate.threshold
     outs:
       - models
+      - checkpoints:
+          persist: true
+          cache: false
   evaluate:
     cmd: mlfst evaluate
     deps:

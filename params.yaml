@@ -11,6 +11,14 @@ data:
     min_current_a: 10.0
     min_height_m: 0.5
     smooth_s: 1.0
+  on_bad_flight: skip
+  site:
+    lat:
+    - 40.0
+    - 41.0
+    lon:
+    - -80.5
+    - -79.0
 labels:
   smooth_s: 1.0
   ascend_min_vu_mps: 0.5

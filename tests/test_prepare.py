@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pymap3d
@@ -10,15 +13,18 @@ from scipy.spatial.transform import Rotation
 
 from mlfst.prepare import (
     mark_airborne,
+    prepare_checked,
     prepare_flight,
     prepare_folder,
     rotate_body_to_enu,
+    run,
     segment_bounds,
     sign_continuous,
     uniform_grid,
 )
 from mlfst.schema import FLIGHT_COLUMNS, DataError
-from synthetic import ORIGIN, make_flight
+from mlfst.validate import FlightRules
+from synthetic import ORIGIN, make_flight, write_dataset
 
 
 def still_flight(seconds: float = 10.0, dt: float = 0.1) -> pd.DataFrame:
@@ -223,7 +229,132 @@ def test_prepare_folder_raises_when_no_flight_is_on_the_route(cfg, synthetic_raw
 
 def test_prepare_folder_raises_when_a_listed_flight_file_is_missing(cfg, synthetic_raw):
     (synthetic_raw / "flights" / "3.csv").unlink()
+    cfg["data"]["on_bad_flight"] = "error"
     with pytest.raises(DataError) as info:
         prepare_folder(synthetic_raw, cfg["data"], routes=["R1"], progress=False)
     assert info.value.file.endswith("3.csv")
-    assert "missing" in str(info.value)
+    assert "missing" in str(info.value) and "on_bad_flight is error" in str(info.value)
+
+
+# bad flights under data.on_bad_flight
+
+
+def quality_of(report: Path) -> dict:
+    return json.loads(report.read_text())
+
+
+def corrupt_cell(path: Path, line: int, column: str, value: str) -> None:
+    df = pd.read_csv(path, dtype=str)
+    df.loc[line - 2, column] = value
+    df.to_csv(path, index=False)
+
+
+def test_skip_records_a_bad_flight_and_uses_the_others(cfg, synthetic_raw, tmp_path):
+    corrupt_cell(synthetic_raw / "flights" / "2.csv", 9, "battery_current", "??")
+    report = tmp_path / "data_quality.json"
+    result = prepare_checked(synthetic_raw, cfg["data"], routes=["R1"], progress=False,
+                             report=report)
+    assert sorted(result.steps["flight"].unique()) == [1, 3, 4]
+    q = quality_of(report)
+    assert (q["flights_selected"], q["flights_used"], q["flights_skipped"]) == (4, 3, 1)
+    (skipped,) = q["skipped"]
+    assert skipped["flight"] == 2 and skipped["file"].endswith("flights/2.csv")
+    assert skipped["reason"] == ("row 9, column 'battery_current': '??' is not a number: "
+                                 "expected a finite number")
+    assert q["not_selected"] == [5] and q["error"] is None
+    assert result.dropped == [{"flight": 2, "file": skipped["file"], "reason": skipped["reason"]}]
+
+
+def test_error_policy_names_file_row_and_column(cfg, synthetic_raw):
+    corrupt_cell(synthetic_raw / "flights" / "2.csv", 9, "battery_current", "??")
+    cfg["data"]["on_bad_flight"] = "error"
+    with pytest.raises(DataError) as info:
+        prepare_folder(synthetic_raw, cfg["data"], routes=["R1"], progress=False)
+    err = info.value
+    assert err.file.endswith("2.csv") and (err.row, err.column) == (9, "battery_current")
+    assert "expected a finite number" in str(err)
+
+
+def test_unknown_policy_is_refused(cfg, synthetic_raw):
+    cfg["data"]["on_bad_flight"] = "ignore"
+    with pytest.raises(ValueError, match="on_bad_flight is 'ignore': expected one of skip, error"):
+        prepare_folder(synthetic_raw, cfg["data"], routes=["R1"], progress=False)
+
+
+def test_a_duplicated_parameters_row_skips_that_flight_only(cfg, synthetic_raw, tmp_path):
+    params = pd.read_csv(synthetic_raw / "parameters.csv")
+    pd.concat([params, params.iloc[[2]]]).to_csv(synthetic_raw / "parameters.csv", index=False)
+    result = prepare_checked(synthetic_raw, cfg["data"], routes=["R1"], progress=False)
+    assert sorted(result.steps["flight"].unique()) == [1, 2, 4]
+    (d,) = result.dropped
+    assert d["flight"] == 3 and "flight 3 is listed twice" in d["reason"]
+    assert d["file"].endswith("parameters.csv")
+    cfg["data"]["on_bad_flight"] = "error"
+    with pytest.raises(DataError, match="flight 3 is listed twice") as info:
+        prepare_folder(synthetic_raw, cfg["data"], routes=["R1"], progress=False)
+    assert (info.value.row, info.value.column) == (7, "flight")
+
+
+def test_a_csv_without_a_parameters_row_is_skipped(cfg, synthetic_raw):
+    params = pd.read_csv(synthetic_raw / "parameters.csv")
+    params[params["flight"] != 4].to_csv(synthetic_raw / "parameters.csv", index=False)
+    result = prepare_checked(synthetic_raw, cfg["data"], routes=["R1"], progress=False)
+    assert sorted(result.steps["flight"].unique()) == [1, 2, 3]
+    assert "flight 4 is not in parameters.csv" in result.dropped[0]["reason"]
+
+
+def test_a_listed_flight_without_its_csv_is_skipped(cfg, synthetic_raw):
+    (synthetic_raw / "flights" / "3.csv").unlink()
+    result = prepare_checked(synthetic_raw, cfg["data"], routes=["R1"], progress=False)
+    assert sorted(result.steps["flight"].unique()) == [1, 2, 4]
+    assert "but the file is missing" in result.dropped[0]["reason"]
+
+
+def test_a_flight_shorter_than_one_window_plus_horizon_is_skipped(cfg, synthetic_raw):
+    df = pd.read_csv(synthetic_raw / "flights" / "4.csv")
+    df[df["time"] <= 4.0].to_csv(synthetic_raw / "flights" / "4.csv", index=False)
+    rules = FlightRules.from_config(cfg)
+    assert rules.min_steps == cfg["windows"]["ws"] + cfg["windows"]["hs"]
+    result = prepare_checked(synthetic_raw, cfg["data"], routes=["R1"], rules=rules,
+                             progress=False)
+    assert sorted(result.steps["flight"].unique()) == [1, 2, 3]
+    reason = result.dropped[0]["reason"]
+    assert "too short" in reason and "windows.ws + windows.hs = 60 steps" in reason
+
+
+def test_gaps_are_recorded_as_warnings_and_the_flight_is_used(cfg, tmp_path):
+    raw = write_dataset(tmp_path / "raw", n_flights=2, gap_flight=2)
+    result = prepare_checked(raw, cfg["data"], routes=["R1"], progress=False)
+    assert sorted(result.steps["flight"].unique()) == [1, 2]
+    (w,) = result.quality.warnings
+    assert w["file"].endswith("2.csv") and w["column"] == "time" and "gap of" in w["problem"]
+
+
+def test_no_flight_left_stops_with_an_error_and_a_record(cfg, synthetic_raw, tmp_path):
+    for f in (1, 2, 3, 4):
+        corrupt_cell(synthetic_raw / "flights" / f"{f}.csv", 5, "time", "x")
+    report = tmp_path / "data_quality.json"
+    with pytest.raises(DataError, match="no usable flight left: all 4 selected flight"):
+        prepare_checked(synthetic_raw, cfg["data"], routes=["R1"], progress=False, report=report)
+    q = quality_of(report)
+    assert q["flights_skipped"] == 4 and "no usable flight left" in q["error"]
+
+
+def test_stage_writes_the_quality_report(cfg, synthetic_raw, tmp_path, monkeypatch):
+    from mlfst.paths import repo_root
+
+    corrupt_cell(synthetic_raw / "flights" / "1.csv", 3, "position_y", "inf")
+    cfg["data"]["raw_dir"] = str(synthetic_raw)
+    monkeypatch.setenv("MLFST_ROOT", str(tmp_path))
+    repo_root.cache_clear()
+    try:
+        summary = run(cfg)
+    finally:
+        monkeypatch.delenv("MLFST_ROOT")
+        repo_root.cache_clear()
+    assert summary["flights"] == 3 and summary["skipped_flights"] == 1
+    q = quality_of(tmp_path / "reports" / "data_quality.json")
+    assert q["skipped"][0]["file"] == "raw/flights/1.csv"  # relative to the project root
+    assert "row 3, column 'position_y': 'inf' is infinite" in q["skipped"][0]["reason"]
+    assert json.loads((tmp_path / "reports" / "prepare.json").read_text())["dropped"] == \
+        [{"flight": 1, "file": "raw/flights/1.csv", "reason": q["skipped"][0]["reason"]}]

@@ -206,3 +206,11 @@ def test_parameters_with_duplicated_flight_id(tmp_path):
     # Flight 2 appears again in table row 3, i.e. line 5.
     assert_names(info.value, path, 5, "flight")
     assert "flight 2" in str(info.value)
+
+
+def test_read_flight_raises_the_first_problem_and_counts_the_others(tmp_path, flight):
+    text = with_cell(flight, "wind_speed", "bad")
+    text.loc[ROW + 2, "angular_y"] = "inf"
+    err = error_of(write(tmp_path / "1.csv", text))
+    assert_names(err, tmp_path / "1.csv", LINE, "wind_speed")
+    assert "(and 1 more problem(s): mlfst validate" in str(err)

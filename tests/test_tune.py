@@ -61,9 +61,9 @@ def root(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 
 
 def settings(n: int, study: str, storage: str | None = None, workers: int = 1,
-             ) -> tune.Settings:
+             extra: tuple[str, ...] = ()) -> tune.Settings:
     return tune.Settings(n_trials=n, study=study, workers=workers, storage=storage,
-                         overrides=tuple(TINY))
+                         overrides=(*TINY, *extra))
 
 
 def load(study: str, storage: str) -> optuna.Study:
@@ -118,6 +118,10 @@ def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> N
 
     study = load("three", f"sqlite:///{root / 'optuna.db'}")  # the default storage
     assert (summary["finished"], len(study.trials)) == (3, 3)
+    # The first trial is the untuned config, the reference the summary reports.
+    assert study.trials[0].user_attrs["baseline"] and study.trials[0].params == {
+        "loss_ratio": 1.0, "ws": 30, "lr": 1e-3}
+    assert summary["baseline_trial"] == 0
     # Each window size is built once, into the cache, and reused by later trials.
     used = {t.params["ws"] for t in study.trials}
     assert sorted(builds) == sorted(used)
@@ -152,6 +156,18 @@ def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> N
     out = train.run(cfg)
     assert out["epochs"] >= 1 and (root / "models" / "model.ckpt").exists()
 
+
+def test_rerun_continues_the_study(root: Path, tmp_path: Path) -> None:
+    """Two trials, then the same study to four: two more, under the same parent run."""
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    first = tune.run_study(settings(2, "again", storage))
+    second = tune.run_study(settings(4, "again", storage))
+    assert (first["finished"], second["finished"]) == (2, 4)
+    assert finished_numbers(load("again", storage)) == [0, 1, 2, 3]
+    assert first["mlflow_parent_run_id"] == second["mlflow_parent_run_id"]
+    runs = children(second["mlflow_parent_run_id"])
+    assert sorted(int(r.data.tags["optuna.trial"]) for r in runs) == [0, 1, 2, 3]
+    assert tune.run_study(settings(4, "again", storage))["finished"] == 4  # nothing left to do
 
 
 def test_killed_study_resumes_without_duplicates(root: Path, tmp_path: Path) -> None:
@@ -191,7 +207,9 @@ def test_killed_study_resumes_without_duplicates(root: Path, tmp_path: Path) -> 
 
 def test_two_workers_share_one_study(root: Path, tmp_path: Path) -> None:
     storage = f"sqlite:///{tmp_path / 'optuna.db'}"
-    summary = tune.run_study(settings(4, "parallel", storage, workers=2))
+    # Trials of a few seconds, so that a worker that starts a little later still gets some.
+    summary = tune.run_study(settings(4, "parallel", storage, workers=2,
+                                      extra=("tune.trial.windows.stride_train=2",)))
     study = load("parallel", storage)
     assert summary["finished"] == 4 and len(finished_numbers(study)) == 4
     pids = {t.user_attrs["worker"]["pid"] for t in study.get_trials(states=tune.FINISHED)}

@@ -13,3 +13,12 @@ airborne:
   min_height_m: 0.5
   # Short flickers of the airborne flag (seconds) are removed with a centred median filter.
   smooth_s: 1.0
+# A flight that fails a check (mlfst validate lists them all) is skipped and recorded in
+# reports/data_quality.json (skip), or stops the stage with the file, row and column (error).
+on_bad_flight: skip
+# Where the flights are (the CMU take-off site near Pittsburgh, with a wide margin): a fix outside
+# is an error, reported as "latitude and longitude swapped" when it lies inside exchanged.
+# null: no site check (the checks of the coordinate ranges remain).
+site:
+  lat: [40.0, 41.0]
+  lon: [-80.5, -79.0]

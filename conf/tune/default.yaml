@@ -2,9 +2,11 @@
 # learning rate. Not part of the pipeline's config (params.yaml): `mlfst tune` composes it as
 # `+tune=default`; override anything here as `tune.<key>=...`, e.g. `tune.space.lr.high=1e-2`.
 #
-# Budget: 24 trials in about 20 minutes on 2 CPU cores on the real data (a trial trains a few
-# short epochs on every 16th training window, pruning cuts the poor ones), leaving room under
-# the 30-minute target.
+# Budget: 24 trials, sized for under 30 minutes on 2 CPU cores on the real data. A trial trains
+# at most 3 epochs on every 16th training window (about 14k windows, a quarter of the pipeline's
+# epoch; an epoch at WS=60 costs twice one at WS=30) and validates on every 8th validation
+# window; median pruning stops poor trials after their first epochs. BENCHMARKS.md has the
+# measured time.
 
 study: default
 # The study's total of finished (complete or pruned) trials: a rerun with the same study name
@@ -20,6 +22,9 @@ mlflow_experiment: mlfst-tune
 cache_dir: data/tune_cache
 # Where the best trial is written, as a Hydra overlay: `make repro EXPERIMENT=tuned`.
 tuned_path: conf/experiment/tuned.yaml
+# A new study's first trial is the untuned base config (when it lies in the search space), on
+# the same short-trial budget: the figure the tuned trials are compared with.
+baseline_trial: true
 
 # Minimised: val mean 3-D error at horizon_s / the constant-velocity baseline's on the same
 # validation windows, plus (1 - val macro F1). Neither term depends on the loss weights.
@@ -74,7 +79,7 @@ trial:
     stride_train: 16
     stride_val: 8
   train:
-    max_epochs: 4
+    max_epochs: 3
     patience: 2
     max_time_min: 2.5
     resume: false

@@ -30,6 +30,7 @@ features:
   - linear_acceleration_x
   - linear_acceleration_y
   - linear_acceleration_z
-# Trajectory target: displacement from the last observed position (ENU metres), or the paper's
-# absolute position relative to the flight's take-off point.
-target: displacement
+# Trajectory target (what the head learns, ENU metres): cv_residual = displacement from the last
+# observed position minus the constant-velocity extrapolation (the head learns the correction);
+# displacement = the plain displacement; absolute = position relative to take-off (the paper's).
+target: cv_residual

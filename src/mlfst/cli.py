@@ -13,12 +13,24 @@ STAGES = ("prepare", "label", "split", "windows", "train", "evaluate")
 
 
 def _stage(name: str) -> None:
-    from mlfst.config import as_dict, load_params
+    """Run one stage with params.yaml; record its wall time and peak memory for `make bench`."""
+    import resource
+    import time
 
+    from mlfst import atomic
+    from mlfst.config import as_dict, load_params
+    from mlfst.paths import resolve
+
+    start = time.perf_counter()
     cfg = as_dict(load_params())
     module = __import__(f"mlfst.{ {'label': 'labels'}.get(name, name) }", fromlist=["run"])
     print(f"== stage {name} ==", flush=True)
     module.run(cfg)
+    wall = time.perf_counter() - start
+    peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    atomic.write_json(resolve(f"reports/stage_times/{name}.json"),
+                      {"stage": name, "wall_s": round(wall, 1), "peak_rss_mib": round(peak_mib)})
+    print(f"== stage {name} done in {wall:.1f} s, peak memory {peak_mib:.0f} MiB ==", flush=True)
 
 
 def _params(args: argparse.Namespace) -> int:
@@ -51,6 +63,24 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _validate(args: argparse.Namespace) -> int:
+    from mlfst.validate import FlightRules, format_report, validate_paths
+
+    rules, source = FlightRules(), "defaults (no params.yaml found)"
+    try:
+        from mlfst.config import as_dict, load_params
+
+        rules = FlightRules.from_config(as_dict(load_params()), use_site=not args.any_site)
+        source = "params.yaml"
+    except (RuntimeError, FileNotFoundError):
+        pass  # outside a project: the checks that need no configuration
+    print(f"checks from {source}: gaps over {rules.max_gap_s:g} s, at least "
+          f"{rules.min_steps or 1} steps at {rules.hz:g} Hz, site {rules.site or 'any'}")
+    text, ok = format_report(validate_paths(args.paths, rules, args.routes))
+    print(text)
+    return 0 if ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mlfst", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -71,6 +101,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--storage", help="Optuna storage URL (default sqlite:///optuna.db)")
     p.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     p.add_argument("overrides", nargs="*", help="Hydra overrides: tune.* or the base config")
+    p = sub.add_parser("validate", help="check flight CSVs, parameters.csv or folders; exit 0 "
+                                        "only when every file is usable")
+    p.add_argument("paths", nargs="+", help="flight CSVs, parameters.csv, or folders of them")
+    p.add_argument("--routes", nargs="+", help="in a folder, only the flights on these routes")
+    p.add_argument("--any-site", action="store_true", help="skip the data.site check")
+    p = sub.add_parser("monitor", help="live state and 3-s trajectory from streaming telemetry "
+                                       "(one JSON line per step)")
+    p.add_argument("source", help="a flight CSV in the CMU per-flight format, or - for CSV rows "
+                                  "on stdin with a drone id column (several drones at once)")
+    p.add_argument("--model", help="checkpoint, .onnx, MLflow run id, runs:/ID/model or "
+                                   "models:/NAME/VERSION (default models/model.ckpt)")
+    p.add_argument("--backend", choices=("auto", "torch", "onnxruntime"), default="auto",
+                   help="auto: onnxruntime for .onnx, torch otherwise")
+    p.add_argument("--speed", type=float, help="replay speed: 1 real time, 0 as fast as it can "
+                                               "(default 1 for a file, 0 for stdin)")
+    p.add_argument("--alert-m", type=float, help="alert when the drone is more than this many "
+                                                 "metres from where it was predicted 1 s earlier")
+    p.add_argument("--id-column", default="drone", help="the drone id column (default drone)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="inference threads (default 1: on a shared CPU more threads spin-wait "
+                        "against other work; 2 on a dedicated 2-core machine)")
+    p.add_argument("--bf16", action="store_true",
+                   help="torch backend in bfloat16: ~3x the fleet throughput on CPUs with AMX / "
+                        "AVX-512 BF16, outputs within ~1e-3 of their scale")
+    p = sub.add_parser("export", help="the model for other runtimes (ONNX for onnxruntime)")
+    p.add_argument("--format", choices=("onnx",), default="onnx")
+    p.add_argument("--model", help="checkpoint (default models/model.ckpt)")
+    p.add_argument("--out", default="exports/model.onnx",
+                   help="the .onnx to write; its metadata goes beside it as .json")
+    p.add_argument("--quantize", action="store_true", help="int8 weights (faster, less exact)")
     p = sub.add_parser("data-download", help="fetch flights.zip and parameters.csv from figshare")
     p.add_argument("--dest", default="data/raw")
     return parser
@@ -88,6 +148,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             from mlfst.tune import main as tune_main
 
             return tune_main(args)
+        if args.command == "validate":
+            return _validate(args)
+        if args.command == "monitor":
+            from mlfst.monitor import monitor_main
+
+            return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
+                                args.id_column, args.threads, args.bf16)
+        if args.command == "export":
+            from mlfst.export import run_export
+
+            onnx, side = run_export(args.model, args.format, args.out, args.quantize)
+            print(f"wrote {onnx} and {side}")
+            return 0
         if args.command == "data-download":
             from mlfst.download import download
 

@@ -162,18 +162,14 @@ def write_outputs(results: Mapping[str, Any], out_dir: Path, title: str) -> list
 
 def log_to_mlflow(results: Mapping[str, Any], files: list[Path], module: MLFSTModule,
                   sample_x: np.ndarray) -> None:
-    from mlflow.models import infer_signature
+    from mlfst import export
 
     mlflow.log_metrics({k: v for k, v in headline(results).items() if np.isfinite(v)})
     for f in files:
         mlflow.log_artifact(str(f), artifact_path="reports" if f.suffix != ".png" else "figures")
-    exported = module.exportable()
-    with torch.no_grad():
-        sample_out = exported(torch.from_numpy(sample_x)).numpy()
-    mlflow.pytorch.log_model(exported, name="model",
-                             signature=infer_signature(sample_x, sample_out),
-                             input_example=sample_x,
-                             pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"])
+    # the exportable network with its metadata, registered (evaluate.registered_model, default
+    # "mlfst") so that `mlfst monitor --model models:/mlfst/N` finds it
+    export.log_model(module, sample_x, export.registered_model_name(module))
 
 
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:

@@ -6,9 +6,9 @@ reads parameters.csv, keeps the configured routes, and writes data/prepared/step
 
 from __future__ import annotations
 
-import itertools
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -20,8 +20,19 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from mlfst import atomic
-from mlfst.paths import resolve
-from mlfst.schema import DataError, flight_id, read_flight, read_parameters
+from mlfst.paths import repo_root, resolve
+from mlfst.schema import DataError
+
+# segment_bounds and uniform_grid live in validate: its length check lays the same grid as the
+# resampling here.
+from mlfst.validate import (
+    FlightRules,
+    Problem,
+    check_flight,
+    plan_folder,
+    segment_bounds,
+    uniform_grid,
+)
 
 log = logging.getLogger(__name__)
 
@@ -45,19 +56,6 @@ def sign_continuous(q: np.ndarray) -> np.ndarray:
     sign = np.cumprod(np.where(flips, -1.0, 1.0))
     q[1:] *= sign[:, None]
     return q
-
-
-def segment_bounds(t: np.ndarray, max_gap_s: float) -> list[tuple[int, int]]:
-    """Row ranges [start, stop) between gaps longer than max_gap_s."""
-    cuts = np.flatnonzero(np.diff(t) > max_gap_s) + 1
-    edges = [0, *cuts.tolist(), len(t)]
-    return list(itertools.pairwise(edges))
-
-
-def uniform_grid(t0: float, t1: float, hz: float) -> np.ndarray:
-    """Times k / hz inside [t0, t1]; rounding keeps the grid exact on the logged 0.01 s clock."""
-    k0, k1 = int(np.ceil(round(t0 * hz, 6))), int(np.floor(round(t1 * hz, 6)))
-    return np.arange(k0, k1 + 1) / hz
 
 
 def rotate_body_to_enu(quat_xyzw: np.ndarray, body: np.ndarray) -> np.ndarray:
@@ -128,57 +126,144 @@ def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -
     return pd.concat(parts, ignore_index=True)
 
 
-def select_flights(params: pd.DataFrame, routes: list[str], params_file: Path) -> list[int]:
-    chosen = params.index[params["route"].isin(routes)].tolist()
-    if not chosen:
-        raise DataError(params_file, f"no flight is on route(s) {', '.join(routes)}; routes "
-                                     f"present: {', '.join(sorted(params['route'].unique()))}",
-                        column="route")
-    return sorted(chosen)
+POLICIES = ("skip", "error")
+
+
+def _rel(file: str) -> str:
+    """Relative to the project root when inside it: reports that do not depend on the checkout."""
+    try:
+        return str(Path(file).resolve().relative_to(repo_root()))
+    except (RuntimeError, ValueError):
+        return file
+
+
+@dataclass
+class Quality:
+    """What prepare did with every flight: reports/data_quality.json. Nothing leaves unrecorded."""
+
+    on_bad_flight: str
+    routes: list[str] | None
+    flights_found: int = 0
+    flights_selected: int = 0
+    flights_used: int = 0
+    skipped: list[dict[str, Any]] = field(default_factory=list)
+    warnings: list[dict[str, Any]] = field(default_factory=list)
+    not_selected: list[int] = field(default_factory=list)   # on other routes: left out by design
+    other_problems: list[dict[str, Any]] = field(default_factory=list)  # of flights not selected
+    error: str | None = None
+
+    def bad(self, problems: list[Problem], flight: int | None, file: str) -> None:
+        """Record a flight (or file) as skipped; under `error`, raise its first problem instead."""
+        errors = [p for p in problems if p.severity == "error"]
+        if self.on_bad_flight == "error":
+            first, n = errors[0], len(errors) - 1
+            more = f"; {n} more problem(s): mlfst validate {first.file}" if n else ""
+            raise DataError(first.file, f"{first.problem} (data.on_bad_flight is error{more})",
+                            row=first.row, column=first.column)
+        log.warning("skipping %s: %s", file, errors[0].describe())
+        self.skipped.append({"flight": flight, "file": _rel(file), "reason": errors[0].describe(),
+                             "problems": [_record(p) for p in errors]})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"on_bad_flight": self.on_bad_flight, "routes": self.routes,
+                "flights_found": self.flights_found, "flights_selected": self.flights_selected,
+                "flights_used": self.flights_used, "flights_skipped": len(self.skipped),
+                "warnings_count": len(self.warnings), "skipped": self.skipped,
+                "warnings": self.warnings, "not_selected": self.not_selected,
+                "other_problems": self.other_problems, "error": self.error}
+
+
+def _record(p: Problem) -> dict[str, Any]:
+    return {**p.to_dict(), "file": _rel(p.file)}
+
+
+@dataclass
+class Prepared:
+    steps: pd.DataFrame
+    quality: Quality
+
+    @property
+    def dropped(self) -> list[dict[str, Any]]:
+        return [{"flight": d["flight"], "file": d["file"], "reason": d["reason"]}
+                for d in self.quality.skipped]
+
+
+def prepare_checked(raw_dir: Path, data_cfg: Mapping[str, Any],
+                    routes: Sequence[str] | None = None, rules: FlightRules | None = None,
+                    progress: bool = True, report: Path | None = None) -> Prepared:
+    """All flights of a raw folder (flights/*.csv and parameters.csv, or CSVs directly), checked.
+
+    A bad flight is skipped with a record or raises, as data.on_bad_flight says (default skip);
+    a folder that cannot be read as a whole (unknown parameters.csv header, no CSV, a route
+    filter that selects nothing, no usable flight left) always raises. With `report`, the
+    record is written there (reports/data_quality.json) even when it raises.
+    """
+    policy = str(data_cfg.get("on_bad_flight", "skip"))
+    if policy not in POLICIES:
+        raise ValueError(f"data.on_bad_flight is {policy!r}: expected one of {', '.join(POLICIES)}")
+    rules = rules or FlightRules(float(data_cfg["max_gap_s"]), float(data_cfg["resample_hz"]))
+    q = Quality(policy, list(routes) if routes is not None else None)
+    try:
+        plan = plan_folder(raw_dir, routes)
+        q.flights_found, q.flights_selected = len(plan.files), len(plan.selected)
+        q.not_selected = plan.not_selected
+        # Problems found before reading flights: per flight (duplicated in parameters.csv, file
+        # missing, not listed) or per file (a bad file name, a parameters row without an id).
+        by_key: dict[tuple[int | None, str], list[Problem]] = {}
+        for p in plan.problems:
+            if p.flight is not None and p.flight not in plan.selected:
+                q.other_problems.append(_record(p))
+                continue
+            by_key.setdefault((p.flight, p.file), []).append(p)
+        for (flight, file), problems in by_key.items():
+            q.bad(problems, flight, file)
+        frames = []
+        for f in tqdm(plan.chosen, desc="prepare", unit="flight", disable=not progress):
+            path = plan.files[f]
+            checked = check_flight(path, rules)
+            q.warnings += [_record(p) for p in checked.warnings]
+            if not checked.ok:
+                q.bad(checked.problems, f, str(path))
+                continue
+            assert checked.table is not None
+            steps = prepare_flight(checked.table, f, data_cfg)
+            if steps.empty:
+                q.bad([Problem(str(path), "no gap-free segment of at least data.min_segment_s = "
+                                          f"{data_cfg['min_segment_s']} s", column="time")],
+                      f, str(path))
+                continue
+            if plan.params is not None:
+                for col in ("speed", "payload", "altitude"):
+                    steps[col] = float(plan.params.loc[f, col])
+            frames.append(steps)
+        q.flights_used = len(frames)
+        if not frames:
+            reasons = "; ".join(f"{d['file']}: {d['reason']}" for d in q.skipped[:3])
+            raise DataError(raw_dir, f"no usable flight left: all {len(q.skipped)} selected "
+                                     f"flight(s) skipped ({reasons}"
+                                     + ("; ..." if len(q.skipped) > 3 else "") + ")")
+        return Prepared(pd.concat(frames, ignore_index=True), q)
+    except DataError as exc:
+        q.error = str(exc)
+        raise
+    finally:
+        if report is not None:
+            atomic.write_json(report, q.to_dict())
 
 
 def prepare_folder(raw_dir: Path, data_cfg: Mapping[str, Any], routes: list[str] | None = None,
                    progress: bool = True) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
-    """All flights of a raw folder (flights/*.csv and parameters.csv, or CSVs directly).
-
-    Without parameters.csv every CSV is taken. Returns the steps and a record per dropped part.
-    """
-    flights_dir = raw_dir / "flights" if (raw_dir / "flights").is_dir() else raw_dir
-    files = {flight_id(p): p for p in sorted(flights_dir.glob("*.csv"))
-             if p.name != "parameters.csv"}
-    params_file = raw_dir / "parameters.csv"
-    params = read_parameters(params_file) if params_file.exists() else None
-    if params is not None and routes is not None:
-        chosen = select_flights(params, routes, params_file)
-        missing = [f for f in chosen if f not in files]
-        if missing:
-            raise DataError(flights_dir / f"{missing[0]}.csv",
-                            f"listed in {params_file.name} but missing ({len(missing)} "
-                            f"flight(s) missing: {missing[:10]})")
-    else:
-        chosen = sorted(files)
-    if not chosen:
-        raise DataError(flights_dir, "no flight CSV found")
-    frames, dropped = [], []
-    for f in tqdm(chosen, desc="prepare", unit="flight", disable=not progress):
-        steps = prepare_flight(read_flight(files[f]), f, data_cfg)
-        if steps.empty:
-            dropped.append({"flight": f, "reason": "no segment of at least "
-                            f"{data_cfg['min_segment_s']} s"})
-            continue
-        if params is not None and f in params.index:
-            for col in ("speed", "payload", "altitude"):
-                steps[col] = params.loc[f, col]
-        frames.append(steps)
-    if not frames:
-        raise DataError(raw_dir, "no usable flight left after preparation")
-    return pd.concat(frames, ignore_index=True), dropped
+    """`prepare_checked` with the default rules: the steps and a record per skipped flight."""
+    result = prepare_checked(Path(raw_dir), data_cfg, routes=routes, progress=progress)
+    return result.steps, result.dropped
 
 
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     data_cfg = cfg["data"]
-    steps, dropped = prepare_folder(resolve(data_cfg["raw_dir"]), data_cfg,
-                                    routes=list(data_cfg["routes"]))
+    result = prepare_checked(resolve(data_cfg["raw_dir"]), data_cfg,
+                             routes=list(data_cfg["routes"]), rules=FlightRules.from_config(cfg),
+                             report=resolve("reports/data_quality.json"))
+    steps = result.steps
     out = resolve("data/prepared/steps.parquet")
     atomic.write_with(out, lambda p: steps.to_parquet(p, index=False))
     summary = {
@@ -186,9 +271,11 @@ def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
         "segments": int(steps.groupby(["flight", "segment"]).ngroups),
         "steps": len(steps),
         "airborne_fraction": float(steps["airborne"].mean()),
-        "dropped": dropped,
+        "skipped_flights": len(result.quality.skipped),
+        "dropped": result.dropped,
     }
     atomic.write_json(resolve("reports/prepare.json"), summary)
-    log.info("prepared %d flights, %d segments, %d steps", summary["flights"],
-             summary["segments"], summary["steps"])
+    log.info("prepared %d flights, %d segments, %d steps; %d skipped (reports/data_quality.json)",
+             summary["flights"], summary["segments"], summary["steps"],
+             summary["skipped_flights"])
     return summary

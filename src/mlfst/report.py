@@ -48,7 +48,7 @@ def figures(results: Mapping[str, Any], out_dir: Path) -> list[Path]:
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].set_ylabel("share of test windows")
     np.atleast_1d(axes)[-1].legend(loc="lower right")
-    fig.suptitle("Error CDF per horizon (dotted: 90th percentile)")
+    fig.suptitle("Error CDF per horizon (dotted: 90th percentile)", y=1.04)
     paths = [_save(fig, out_dir / "error_cdf.png")]
 
     fig, axes = plt.subplots(1, len(STATES), figsize=(3.0 * len(STATES), 3.0))
@@ -63,7 +63,7 @@ def figures(results: Mapping[str, Any], out_dir: Path) -> list[Path]:
         ax.set_xlabel("predicted")
         ax.set_title(f"{s}\nF1 {results['states']['per_class'][s]['f1']:.3f}")
     axes[0].set_ylabel("actual")
-    fig.suptitle("Multilabel confusion matrices (test windows)")
+    fig.suptitle("Multilabel confusion matrices (test windows)", y=1.06)
     paths.append(_save(fig, out_dir / "confusion.png"))
     return paths
 

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import json
+import signal
 import subprocess
+import threading
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import mlflow
@@ -18,7 +22,9 @@ DEFAULT_EXPERIMENT = "mlfst"
 
 
 def tracking_uri() -> str:
-    return f"sqlite:///{repo_root() / 'mlflow.db'}"
+    # timeout: a writer waits up to 60 s for another process's lock on mlflow.db (a concurrent
+    # train, evaluate or tune) instead of failing after sqlite's default 5 s.
+    return f"sqlite:///{repo_root() / 'mlflow.db'}?timeout=60"
 
 
 def artifact_root() -> str:
@@ -56,15 +62,40 @@ def run_tags(stage: str) -> dict[str, str]:
             "mlflow.source.git.commit": git_commit()}
 
 
+def log_data_quality(path: Path | None = None) -> None:
+    """What prepare skipped and why (reports/data_quality.json), on the active run."""
+    path = path or repo_root() / "reports" / "data_quality.json"
+    if not path.exists():
+        return
+    skipped = json.loads(path.read_text()).get("skipped", [])
+    mlflow.log_artifact(str(path))
+    mlflow.log_metric("data/skipped_flights", len(skipped))
+    if skipped:
+        mlflow.set_tag("data.skipped_flights", "; ".join(
+            f"{d['file']}: {d['reason']}" for d in skipped)[:5000])
+
+
+def _sigterm_to_exit(signum: int, frame: Any) -> None:
+    raise SystemExit(f"terminated by signal {signal.Signals(signum).name}")
+
+
 @contextmanager
 def mlflow_run(stage: str, run_name: str | None = None, run_id: str | None = None,
                experiment: str = DEFAULT_EXPERIMENT,
                config: Mapping[str, Any] | None = None) -> Iterator[mlflow.ActiveRun]:
-    """An MLflow run (new, or `run_id` resumed) that ends FAILED with the error on an exception."""
+    """An MLflow run (new, or `run_id` resumed) that ends FAILED with the error on an exception.
+
+    SIGTERM (kill, a timeout) becomes a SystemExit inside the run, so it ends FAILED too rather
+    than RUNNING; only SIGKILL still leaves a run RUNNING.
+    """
     mlflow.set_tracking_uri(tracking_uri())
     exp_id = experiment_id(experiment)
     run = mlflow.start_run(run_id=run_id, experiment_id=None if run_id else exp_id,
                            run_name=run_name)
+    previous = None
+    if (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL):
+        previous = signal.signal(signal.SIGTERM, _sigterm_to_exit)
     try:
         if run_id is None:
             mlflow.set_tags(run_tags(stage))
@@ -78,3 +109,6 @@ def mlflow_run(stage: str, run_name: str | None = None, run_id: str | None = Non
         raise
     else:
         mlflow.end_run(status="FINISHED")
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)

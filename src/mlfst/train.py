@@ -80,10 +80,10 @@ def build_module(cfg: Mapping[str, Any], dm: WindowDataModule, hz: float) -> MLF
     )
 
 
-def fit(cfg: Mapping[str, Any], windows_dir: Path, models_dir: Path, run_id: str,
+def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
         extra_callbacks: list[Callback] | None = None, progress: bool = True,
         ) -> tuple[pl.Trainer, ModelCheckpoint, TrainThroughput]:
-    """Train into models_dir (best.ckpt, last.ckpt), logging epochs to the MLflow run."""
+    """Train into ckpt_dir (best.ckpt, last.ckpt), logging epochs to the MLflow run."""
     t = cfg["train"]
     torch.set_num_threads(int(t["num_threads"]))
     pl.seed_everything(int(cfg["seed"]), workers=True, verbose=False)
@@ -91,7 +91,7 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, models_dir: Path, run_id: str
     dm = WindowDataModule(windows_dir, int(cfg["windows"]["ws"]), int(cfg["windows"]["hs"]), hz,
                           int(t["batch_size"]), cfg["windows"]["target"], int(cfg["seed"]))
     module = build_module(cfg, dm, hz)
-    ckpt = ModelCheckpoint(dirpath=models_dir, filename="best", monitor="val/loss", mode="min",
+    ckpt = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/loss", mode="min",
                            save_last=True, enable_version_counter=False)
     throughput = TrainThroughput()
     callbacks: list[Callback] = [
@@ -111,7 +111,7 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, models_dir: Path, run_id: str
         limit_train_batches=t.get("limit_train_batches", 1.0),
         limit_val_batches=t.get("limit_val_batches", 1.0),
     )
-    last = models_dir / "last.ckpt"
+    last = ckpt_dir / "last.ckpt"
     resume = str(last) if t.get("resume") and last.exists() else None
     if resume:
         log.info("resuming from %s", resume)
@@ -122,10 +122,14 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, models_dir: Path, run_id: str
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     models_dir = resolve("models")
     models_dir.mkdir(parents=True, exist_ok=True)
+    # A persistent DVC output: `dvc repro` keeps it, so `train.resume` can pick up last.ckpt
+    # after a killed run (models/ itself is removed by DVC before the stage reruns).
+    ckpt_dir = resolve("checkpoints")
     started = time.perf_counter()
     with tracking.mlflow_run("train", config=cfg) as active:
         run_id = active.info.run_id
-        trainer, ckpt, throughput = fit(cfg, resolve("data/windows"), models_dir, run_id)
+        tracking.log_data_quality()  # what prepare skipped, and why
+        trainer, ckpt, throughput = fit(cfg, resolve("data/windows"), ckpt_dir, run_id)
         if not ckpt.best_model_path:
             raise RuntimeError("training ended without a validated checkpoint")
         atomic.write_with(models_dir / "model.ckpt",

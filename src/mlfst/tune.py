@@ -171,12 +171,44 @@ def make_storage(ctx: Context) -> optuna.storages.RDBStorage:
             heartbeat_interval=int(ctx.tune["heartbeat_s"]), grace_period=int(ctx.tune["grace_s"]))
 
 
-def make_sampler(ctx: Context, seed: int) -> optuna.samplers.TPESampler:
+class BaselineFirst(optuna.samplers.BaseSampler):
+    """TPE, except that a trial marked `baseline` takes the base config's values.
+
+    Not enqueue_trial: on sqlite two workers can pop the same waiting trial and both run it.
+    """
+
+    def __init__(self, inner: optuna.samplers.BaseSampler, baseline: Mapping[str, Any]) -> None:
+        self.inner, self.baseline = inner, dict(baseline)
+
+    def infer_relative_search_space(self, study: optuna.Study, trial: FrozenTrial,
+                                    ) -> dict[str, Any]:
+        return self.inner.infer_relative_search_space(study, trial)
+
+    def sample_relative(self, study: optuna.Study, trial: FrozenTrial,
+                        search_space: dict[str, Any]) -> dict[str, Any]:
+        return self.inner.sample_relative(study, trial, search_space)
+
+    def sample_independent(self, study: optuna.Study, trial: FrozenTrial, param_name: str,
+                           param_distribution: Any) -> Any:
+        if trial.user_attrs.get("baseline") and param_name in self.baseline:
+            return self.baseline[param_name]
+        return self.inner.sample_independent(study, trial, param_name, param_distribution)
+
+    def before_trial(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        self.inner.before_trial(study, trial)
+
+    def after_trial(self, study: optuna.Study, trial: FrozenTrial, state: TrialState,
+                    values: Sequence[float] | None) -> None:
+        self.inner.after_trial(study, trial, state, values)
+
+
+def make_sampler(ctx: Context, seed: int) -> BaselineFirst:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return optuna.samplers.TPESampler(
+        tpe = optuna.samplers.TPESampler(
             seed=seed, n_startup_trials=int(ctx.tune["sampler"]["n_startup_trials"]),
             constant_liar=bool(ctx.tune["sampler"]["constant_liar"]))
+    return BaselineFirst(tpe, baseline_params(ctx.tune["space"], ctx.base) or {})
 
 
 def open_study(ctx: Context, create: bool = False) -> optuna.Study:
@@ -287,6 +319,35 @@ def suggest(trial: optuna.Trial, space: Mapping[str, Any], base: Mapping[str, An
     return values
 
 
+def in_space(spec: Mapping[str, Any], value: Any) -> bool:
+    if spec["type"] == "categorical":
+        return value in list(spec["choices"])
+    return float(spec["low"]) <= float(value) <= float(spec["high"])
+
+
+def baseline_params(space: Mapping[str, Any], base: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The base config as a point of the search space; None when it lies outside the space."""
+    params = {}
+    for name, spec in space.items():
+        if not spec or (spec.get("requires") and not has_key(base, spec["requires"])):
+            continue
+        num, _, den = str(spec["key"]).partition("/")
+        value = (float(get_key(base, num)) / float(get_key(base, den)) if den
+                 else get_key(base, num))
+        if not in_space(spec, value):
+            return None
+        params[name] = value
+    return params
+
+
+def wants_baseline(study: optuna.Study, ctx: Context) -> bool:
+    """The study has no baseline trial yet, and the base config lies in the search space."""
+    if not ctx.tune.get("baseline_trial") or baseline_params(ctx.tune["space"], ctx.base) is None:
+        return False
+    return not any(t.user_attrs.get("baseline") for t in study.get_trials(
+        deepcopy=False, states=(*FINISHED, TrialState.RUNNING)))
+
+
 def hydra_value(value: Any) -> str:
     if isinstance(value, bool):
         return str(value).lower()
@@ -315,6 +376,9 @@ def trial_config(ctx: Context, overrides: Sequence[str]) -> dict[str, Any]:
     cfg["train"]["num_threads"] = max(1, int(cfg["train"]["num_threads"]) // ctx.workers)
     # The baseline figure is computed on all validation windows: validate on all of them.
     cfg["train"]["limit_val_batches"] = 1.0
+    h, hs, hz = ctx.tune["objective"]["horizon_s"], cfg["windows"]["hs"], cfg["data"]["resample_hz"]
+    if int(hs / hz) < int(h):
+        raise ValueError(f"tune.objective.horizon_s={h} is beyond the {hs} steps predicted")
     return cfg
 
 
@@ -443,12 +507,16 @@ class Objective:
             return float("nan")
         trial.set_user_attr("worker", {"host": socket.gethostname(), "pid": os.getpid(),
                                        "index": self.worker})
+        if self.worker == 0 and wants_baseline(trial.study, self.ctx):
+            trial.set_user_attr("baseline", True)  # BaselineFirst gives it the base values
         values = suggest(trial, self.ctx.tune["space"], self.ctx.base)
         overrides = as_overrides(values)
         trial.set_user_attr("overrides", overrides)
         cfg = trial_config(self.ctx, overrides)
+        started = time.perf_counter()
         windows_dir, built = cached_windows(cfg, self.cache_root)
-        trial.set_user_attr("windows_built", built)
+        trial.set_user_attr("windows_built_s", round(time.perf_counter() - started, 1)
+                            if built else 0.0)
         horizon = int(self.ctx.tune["objective"]["horizon_s"])
         cv = cv_fde(windows_dir / "val", int(cfg["windows"]["hs"]),
                     float(cfg["data"]["resample_hz"]), horizon)
@@ -487,8 +555,13 @@ class Objective:
         reporter = TrialReporter(trial, cv, horizon, self.client, run_id)
         started = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="mlfst-trial-") as models:
-            fit(cfg, windows_dir, Path(models), run_id, extra_callbacks=[reporter],
-                progress=False)
+            try:
+                fit(cfg, windows_dir, Path(models), run_id, extra_callbacks=[reporter],
+                    progress=False)
+            except SystemExit as exc:
+                # Lightning turns Ctrl-C into sys.exit(1), which Optuna would not record:
+                # make it the interrupt it was, so the trial is failed and the study stops.
+                raise KeyboardInterrupt from exc
         if not reporter.epochs:
             raise RuntimeError("training ended before its first validation")
         e = reporter.chosen()
@@ -529,10 +602,10 @@ class AfterTrial:
         self.ctx, self.worker, self.failures = ctx, worker, 0
 
     def __call__(self, study: optuna.Study, t: FrozenTrial) -> None:
-        if not t.user_attrs.get("surplus"):
-            print(progress_line(t, self.ctx.workers > 1 and self.worker), flush=True)
-        self.failures = self.failures + 1 if t.state == TrialState.FAIL and not \
-            t.user_attrs.get("surplus") else 0
+        if t.user_attrs.get("surplus"):
+            return
+        print(progress_line(t, self.worker if self.ctx.workers > 1 else None), flush=True)
+        self.failures = self.failures + 1 if t.state == TrialState.FAIL else 0
         if self.failures >= MAX_CONSECUTIVE_FAILURES:
             print(f"[tune] {self.failures} trials in a row failed: this worker stops",
                   file=sys.stderr, flush=True)
@@ -542,11 +615,12 @@ class AfterTrial:
             study.stop()
 
 
-def progress_line(t: FrozenTrial, worker: int | bool = False) -> str:
+def progress_line(t: FrozenTrial, worker: int | None = None) -> str:
     a = t.user_attrs
     params = " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                       for k, v in t.params.items())
-    where = f" [worker {worker}]" if worker is not False else ""
+    where = (" [conf/ defaults]" if a.get("baseline") else "") + (
+        f" [worker {worker}]" if worker is not None else "")
     if t.state == TrialState.FAIL:
         return f"[tune] trial {t.number:3d} failed     {params}{where}"
     state = "complete" if t.state == TrialState.COMPLETE else "pruned  "
@@ -565,7 +639,7 @@ def quiet_logs() -> None:
     for name in ("pytorch_lightning", "lightning.pytorch", "lightning_fabric", "lightning"):
         logging.getLogger(name).setLevel(logging.WARNING)
     for msg in (".*does not have many workers.*", ".*smaller than the logging interval.*",
-                ".*Checkpoint directory.*exists and is not empty.*"):
+                ".*Checkpoint directory.*exists and is not empty.*", ".*treespec.*"):
         warnings.filterwarnings("ignore", message=msg)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
 
@@ -673,7 +747,7 @@ def overlay(cfg: Mapping[str, Any], default: Mapping[str, Any]) -> dict[str, Any
 
 
 def tuned_text(ctx: Context, best: FrozenTrial, counts: Mapping[str, int],
-               body: Mapping[str, Any]) -> str:
+               body: Mapping[str, Any], baseline: FrozenTrial | None = None) -> str:
     a, h = best.user_attrs, int(ctx.tune["objective"]["horizon_s"])
     params = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                        for k, v in best.params.items())
@@ -686,6 +760,8 @@ def tuned_text(ctx: Context, best: FrozenTrial, counts: Mapping[str, int],
         f"# = val FDE@{h}s / constant velocity's ({a.get(f'fde_{h}s_rel_cv', float('nan')):.3f})"
         f" + (1 - val macro F1 {a.get('val_f1_macro', float('nan')):.3f}), on short trials.",
         f"# Parameters: {params}.",
+        *([f"# The untuned conf/ defaults scored {baseline.value:.4f} on the same budget "
+           f"(trial {baseline.number})."] if baseline is not None else []),
         f"# Base overrides: {' '.join(ctx.base_overrides) or '(none)'}.",
         "# Below: where that trial's config differs from conf/'s defaults (the short-trial",
         "# budget tune.trial is not part of it). Reproduce: make repro EXPERIMENT=tuned",
@@ -693,11 +769,12 @@ def tuned_text(ctx: Context, best: FrozenTrial, counts: Mapping[str, int],
     return "\n".join(header) + "\n" + yaml.safe_dump(dict(body), sort_keys=False)
 
 
-def write_tuned(ctx: Context, best: FrozenTrial, counts: Mapping[str, int]) -> Path:
+def write_tuned(ctx: Context, best: FrozenTrial, counts: Mapping[str, int],
+                baseline: FrozenTrial | None = None) -> Path:
     cfg = as_dict(compose_config([*ctx.base_overrides, *best.user_attrs["overrides"]]))
     body = overlay(cfg, as_dict(compose_config([])))
     path = resolve(str(ctx.tune["tuned_path"]))
-    atomic.write_text(path, tuned_text(ctx, best, counts, body))
+    atomic.write_text(path, tuned_text(ctx, best, counts, body, baseline))
     if path.parent == repo_root() / "conf" / "experiment":
         composed = as_dict(compose_config([f"experiment={path.stem}"]))
         if composed != cfg:
@@ -771,11 +848,16 @@ def summarise(ctx: Context, study: optuna.Study, client: MlflowClient, parent: s
     summary: dict[str, Any] = {"study": ctx.study, "storage": shown_url(ctx.storage),
                                "n_trials": ctx.n_trials, **counts, "wall_s": round(wall_s, 1),
                                "mlflow_parent_run_id": parent, "tuned_path": None}
+    baseline = next((t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+                     if t.user_attrs.get("baseline")), None)
+    if baseline is not None:
+        summary.update(baseline_trial=baseline.number, baseline_value=baseline.value,
+                       baseline=dict(baseline.user_attrs))
     if counts["complete"]:
         best = study.best_trial
         summary.update(best_trial=best.number, best_value=best.value, best_params=best.params,
                        best=dict(best.user_attrs),
-                       tuned_path=str(write_tuned(ctx, best, counts)))
+                       tuned_path=str(write_tuned(ctx, best, counts, baseline)))
     log_summary(client, parent, study, summary, ctx)
     status = "FINISHED" if counts["finished"] >= ctx.n_trials else "KILLED"
     with_retry(client.set_terminated, parent, status)
@@ -794,6 +876,12 @@ def print_summary(s: Mapping[str, Any]) -> None:
     print(f"[tune] best: trial {s['best_trial']}, objective {s['best_value']:.4f} "
           f"(FDE {rel:.3f}x constant velocity, macro F1 {b.get('val_f1_macro', float('nan')):.3f})")
     print(f"[tune] best params: {s['best_params']}")
+    if s.get("baseline_value") is not None:
+        c = s["baseline"]
+        rel = next((v for k, v in c.items() if k.endswith("_rel_cv")), float("nan"))
+        print(f"[tune] untuned conf/ defaults: trial {s['baseline_trial']}, objective "
+              f"{s['baseline_value']:.4f} (FDE {rel:.3f}x constant velocity, macro F1 "
+              f"{c.get('val_f1_macro', float('nan')):.3f})")
     print(f"[tune] tuned config: {s['tuned_path']} (make repro EXPERIMENT=tuned)")
     print(f"[tune] MLflow: parent run {s['mlflow_parent_run_id']} (make ui)")
 

@@ -1,0 +1,263 @@
+"""`make bench-monitor`: how fast `mlfst monitor` is, per drone and for a fleet.
+
+Per-step latency (p50, p99) for one drone, and throughput for 10, 100 and 1000 drones at once
+(all drones' windows in one forward pass per step), for the torch and onnxruntime backends in
+fp32, torch in bfloat16 and onnxruntime with int8 weights, at 1 and 2 inference threads. A
+step is the whole path of one 10 Hz telemetry row per drone: CSV parsing, resampling, ENU,
+scaling, the forward pass, conversion back to lat/lon and the JSON line. A fleet "keeps up"
+when it is processed faster than 10 windows per drone per second.
+
+The model is models/model.ckpt when present, else an untrained one of the default size (speed
+does not depend on training). Results go to reports/bench_monitor.json and are printed as a
+Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import gc
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pymap3d
+import torch
+from scipy.spatial.transform import Rotation
+
+from mlfst import atomic
+from mlfst.export import ModelMeta, export_net_onnx
+from mlfst.model import MLFSTModule
+from mlfst.monitor import Monitor, Predictor, RowParser, onnx_predictor, torch_predictor
+from mlfst.paths import resolve
+from mlfst.schema import FLIGHT_COLUMNS
+from mlfst.windows import Scaling, step_features
+
+ORIGIN = (40.4590233, -79.7827988, 267.9)
+HEADER = ["drone", *FLIGHT_COLUMNS]
+
+
+def default_module() -> MLFSTModule:
+    """An untrained MLF-ST module of the configured (paper) size, with a neutral scaler."""
+    from mlfst.config import as_dict, compose_config
+
+    cfg = as_dict(compose_config())
+    w, m, hz = cfg["windows"], cfg["model"], float(cfg["data"]["resample_hz"])
+    ws, hs, features = int(w["ws"]), int(w["hs"]), list(w["features"])
+    n = len(step_features(features))
+    scaling = Scaling(features, [0.0] * n, [1.0] * n, [5.0] * 3, [0.0] * 3 * hs, [1.0] * 3 * hs)
+    torch.manual_seed(0)
+    return MLFSTModule(n_features=len(features), ws=ws, hs=hs, hz=hz,
+                       target_mean=scaling.target_mean, target_scale=scaling.target_scale,
+                       lstm1=m["lstm1"], lstm2=m["lstm2"], head_hidden=m["head_hidden"],
+                       traj_head=m["traj_head"], target=w["target"], scaling=scaling.to_dict(),
+                       config=copy.deepcopy(cfg)).eval()
+
+
+def load_module(model: str | None) -> tuple[MLFSTModule, str]:
+    from mlfst.evaluate import load_model
+
+    path = Path(model) if model else resolve("models/model.ckpt")
+    if path.exists():
+        return load_model(path), str(path)
+    return default_module(), "untrained, default size (no models/model.ckpt)"
+
+
+def telemetry(n_drones: int, n_steps: int, seed: int = 0) -> list[list[str]]:
+    """CSV lines, one list per 10 Hz step with a row per drone: each drone on its own circle."""
+    rng = np.random.default_rng(seed)
+    phase, radius = rng.uniform(0, 2 * np.pi, n_drones), rng.uniform(30, 200, n_drones)
+    omega = rng.uniform(0.02, 0.1, n_drones) * rng.choice([-1, 1], n_drones)
+    out = []
+    for j in range(n_steps):
+        t = j / 10
+        a = phase + omega * t
+        e, n, u = radius * np.cos(a), radius * np.sin(a), 25 + 0.5 * np.sin(0.3 * t) + 0 * a
+        lat, lon, alt = pymap3d.enu2geodetic(e, n, u, *ORIGIN)
+        heading = a + np.sign(omega) * np.pi / 2
+        rot = Rotation.from_euler("z", (heading - np.pi / 2)[:, None])
+        speed = radius * np.abs(omega)
+        v_body = rot.inv().apply(np.column_stack([speed * np.cos(heading),
+                                                  speed * np.sin(heading), 0 * a]))
+        q = rot.as_quat()
+        rows = []
+        for d in range(n_drones):
+            values = {"time": t, "wind_speed": 2.0, "wind_angle": 130.0,
+                      "battery_voltage": 24.0 - 1e-4 * j, "battery_current": 20.0,
+                      "position_x": lon[d], "position_y": lat[d], "position_z": alt[d],
+                      "orientation_x": q[d, 0], "orientation_y": q[d, 1],
+                      "orientation_z": q[d, 2], "orientation_w": q[d, 3],
+                      "velocity_x": v_body[d, 0], "velocity_y": v_body[d, 1],
+                      "velocity_z": v_body[d, 2], "angular_x": 0.0, "angular_y": 0.0,
+                      "angular_z": omega[d], "linear_acceleration_x": 0.0,
+                      "linear_acceleration_y": 0.0, "linear_acceleration_z": -9.81}
+            rows.append(",".join([f"d{d}", *(repr(float(values[c])) for c in FLIGHT_COLUMNS)]))
+        out.append(rows)
+    return out
+
+
+def step(monitor: Monitor, parser: RowParser, lines: Sequence[str]) -> int:
+    """One step of the monitor's whole path; returns the number of JSON lines made."""
+    rows = [parser.parse(f) for f in csv.reader(lines)]
+    records, _ = monitor.push(rows)
+    "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records)  # what is written
+    return len(records)
+
+
+def latency(predictor: Predictor, n_steps: int) -> dict[str, float]:
+    """p50 / p99 of one drone's step, in ms, once its window is full."""
+    ws = predictor.meta.ws
+    ticks = telemetry(1, ws + 20 + n_steps, seed=1)
+    monitor, parser = Monitor(predictor), RowParser(HEADER, "bench")
+    for lines in ticks[:ws + 20]:
+        step(monitor, parser, lines)
+    times = []
+    for lines in ticks[ws + 20:]:
+        start = time.perf_counter()
+        step(monitor, parser, lines)
+        times.append(time.perf_counter() - start)
+    ms = np.array(times) * 1e3
+    return {"p50_ms": round(float(np.percentile(ms, 50)), 3),
+            "p99_ms": round(float(np.percentile(ms, 99)), 3)}
+
+
+def throughput(predictor: Predictor, n_drones: int, seconds: float) -> dict[str, float]:
+    """Windows per second with every drone stepping together; the model's share alone too."""
+    ws = predictor.meta.ws
+    warm = ws + 2
+    monitor, parser = Monitor(predictor), RowParser(HEADER, "bench")
+    ticks = telemetry(n_drones, warm + 1, seed=2)
+    for lines in ticks[:warm]:
+        step(monitor, parser, lines)
+    # estimate the steps that fill `seconds`, then generate (untimed) and run that many
+    start = time.perf_counter()
+    step(monitor, parser, ticks[warm])
+    per_step = time.perf_counter() - start
+    n = int(min(400, max(3, seconds / max(per_step, 1e-6))))
+    more = telemetry(n_drones, warm + 1 + n, seed=2)[warm + 1:]
+    windows, start = 0, time.perf_counter()
+    for lines in more:
+        windows += step(monitor, parser, lines)
+    wall = time.perf_counter() - start
+    rate = windows / wall
+    x = np.random.default_rng(0).standard_normal(
+        (n_drones, ws, predictor.meta.n_features)).astype(np.float32)
+    predictor.run(x)
+    reps, start = max(1, n // 2), time.perf_counter()
+    for _ in range(reps):
+        predictor.run(x)
+    model_rate = n_drones * reps / (time.perf_counter() - start)
+    return {"windows_per_s": round(rate, 1), "model_windows_per_s": round(model_rate, 1),
+            "steps_timed": n, "keeps_up_10hz": bool(rate >= 10 * n_drones)}
+
+
+def predictors(module: MLFSTModule, backends: Sequence[str], threads: int, tmp: Path,
+               ) -> dict[str, Predictor]:
+    meta = ModelMeta.from_module(module)
+    out = {}
+    for b in backends:
+        if b in ("torch", "torch-bf16"):
+            out[b] = torch_predictor(module.exportable(), meta, "bench", threads,
+                                     bf16=b.endswith("bf16"))
+        elif b in ("onnxruntime", "onnxruntime-int8"):
+            path = tmp / f"{b}.onnx"
+            if not path.exists():
+                export_net_onnx(module.exportable(), meta, path, quantize=b.endswith("int8"))
+            out[b] = onnx_predictor(path, threads)
+        else:
+            raise ValueError(f"unknown backend {b!r}")
+    return out
+
+
+def deviation(module: MLFSTModule, backends: Sequence[str], tmp: Path) -> dict[str, Any]:
+    """How far reduced precision moves the outputs from fp32 torch, on random windows."""
+    meta = ModelMeta.from_module(module)
+    x = np.random.default_rng(3).standard_normal((256, meta.ws, meta.n_features)).astype(
+        np.float32)
+    runs = predictors(module, ["torch", *backends], 1, tmp)
+    ref = runs.pop("torch").run(x)
+    out = {}
+    for name, p in runs.items():
+        y = p.run(x)
+        out[name] = {"max_abs_prob": round(float(np.abs(y[:, :5] - ref[:, :5]).max()), 5),
+                     "max_abs_m": round(float(np.abs(y[:, 5:] - ref[:, 5:]).max()), 4)}
+    return out
+
+
+def machine() -> str:
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
+            f"Python {platform.python_version()}, torch {torch.__version__}, load average "
+            f"{load} at start")
+
+
+def markdown(result: dict[str, Any]) -> str:
+    drones = result["drones"]
+    head = ("| backend | threads | 1 drone p50 (ms) | p99 (ms) | "
+            + " | ".join(f"{n} drones (win/s)" for n in drones)
+            + f" | model only, batch {drones[-1]} (win/s) | {drones[-1]} drones at 10 Hz |")
+    lines = [head, "|" + "---|" * (5 + len(drones) + 1)]
+    for r in result["rows"]:
+        tp = r["throughput"]
+        big = tp[str(drones[-1])]
+        lines.append(f"| {r['backend']} | {r['threads']} | {r['latency']['p50_ms']} | "
+                     f"{r['latency']['p99_ms']} | "
+                     + " | ".join(f"{tp[str(n)]['windows_per_s']:.0f}" for n in drones)
+                     + f" | {big['model_windows_per_s']:.0f} | "
+                     + ("keeps up" if big["keeps_up_10hz"] else
+                        f"no ({big['windows_per_s'] / (10 * drones[-1]):.0%})") + " |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m mlfst.bench_monitor", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", help="checkpoint (default models/model.ckpt, else untrained)")
+    ap.add_argument("--backends", nargs="+",
+                    default=["torch", "torch-bf16", "onnxruntime", "onnxruntime-int8"])
+    ap.add_argument("--threads", nargs="+", type=int, default=[1, 2])
+    ap.add_argument("--drones", nargs="+", type=int, default=[10, 100, 1000])
+    ap.add_argument("--steps", type=int, default=1000, help="latency steps per backend")
+    ap.add_argument("--seconds", type=float, default=3.0, help="per throughput figure")
+    ap.add_argument("--out", default="reports/bench_monitor.json")
+    args = ap.parse_args(argv)
+    module, source = load_module(args.model)
+    hp = module.hparams
+    result: dict[str, Any] = {
+        "machine": machine(), "model": source,
+        "size": {"ws": hp.ws, "hs": hp.hs, "lstm1": hp.lstm1, "lstm2": hp.lstm2,
+                 "features": hp.n_features},
+        "drones": args.drones, "rows": []}
+    print(f"model: {source}", file=sys.stderr)
+    gc.freeze()  # as `mlfst monitor` does once its model is loaded
+    with tempfile.TemporaryDirectory() as tmp:
+        for threads in args.threads:
+            for name, pred in predictors(module, args.backends, threads, Path(tmp)).items():
+                print(f"{name}, {threads} thread(s) ...", file=sys.stderr, flush=True)
+                row = {"backend": name, "threads": threads,
+                       "latency": latency(pred, args.steps),
+                       "throughput": {str(n): throughput(pred, n, args.seconds)
+                                      for n in args.drones}}
+                result["rows"].append(row)
+        reduced = [b for b in args.backends if b.endswith(("int8", "bf16"))]
+        result["deviation_from_torch_fp32"] = deviation(module, reduced, Path(tmp))
+    atomic.write_json(resolve(args.out), result)
+    print(f"\nMachine: {result['machine']}\nModel: {source}, ws {hp.ws}, lstm "
+          f"{hp.lstm1}/{hp.lstm2}\n")
+    print(markdown(result))
+    for name, d in result["deviation_from_torch_fp32"].items():
+        print(f"\n{name}: outputs within {d['max_abs_prob']} in probability and "
+              f"{d['max_abs_m']} m of torch fp32 (256 random windows).")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,504 @@
+"""Checks of CMU flight CSVs and parameters.csv that collect every problem, not just the first.
+
+Pure core: `check_flight_rows` and `check_parameter_rows` take the parsed text (header, and rows
+with their file line numbers) and return the table with a list of `Problem` records (file, row,
+column, problem, severity). `check_flight` / `check_parameters` read a file, `plan_folder`
+cross-checks a folder against its parameters.csv, and `validate_paths` is `mlfst validate`.
+`schema.read_flight` and the prepare stage use the same checks, so they never disagree.
+
+Severity "error" makes a file unusable; "warning" (a gap in time) does not, prepare splits the
+flight into segments there. Row numbers are file lines: the header is line 1.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+
+from mlfst.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError, flight_id
+
+# Rows reported one by one per check and column; the rest are counted in one more record, so a
+# corrupt column of 5000 rows gives six lines, not 5000.
+MAX_ROWS_PER_CHECK = 5
+OTHER_DELIMITERS = (";", "\t", "|")
+NAN_WORDS = {"nan", "-nan", "+nan", "na", "n/a", "null", "none"}
+
+Severity = Literal["error", "warning"]
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with one file, where it is (row = file line), and what was expected."""
+
+    file: str
+    problem: str
+    row: int | None = None
+    column: str | None = None
+    severity: Severity = "error"
+    flight: int | None = None
+
+    @property
+    def where(self) -> str:
+        parts = ([f"row {self.row}"] if self.row is not None else []) + (
+            [f"column '{self.column}'"] if self.column is not None else [])
+        return ", ".join(parts)
+
+    def describe(self) -> str:
+        """The problem with its row and column, without the file."""
+        return f"{self.where}: {self.problem}" if self.where else self.problem
+
+    def __str__(self) -> str:
+        return f"{self.file}, {self.describe()}" if self.where else f"{self.file}: {self.problem}"
+
+    def error(self) -> DataError:
+        return DataError(self.file, self.problem, row=self.row, column=self.column)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class Checked:
+    """A checked file: its table (None when it has errors) and every problem found."""
+
+    file: Path
+    table: pd.DataFrame | None
+    problems: list[Problem] = field(default_factory=list)
+
+    @property
+    def errors(self) -> list[Problem]:
+        return [p for p in self.problems if p.severity == "error"]
+
+    @property
+    def warnings(self) -> list[Problem]:
+        return [p for p in self.problems if p.severity == "warning"]
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+
+@dataclass(frozen=True)
+class FlightRules:
+    """What a usable flight is, from the config (defaults: the checks that need no config).
+
+    min_steps: one window plus horizon (windows.ws + windows.hs) on the resample_hz grid.
+    site: {"lat": [lo, hi], "lon": [lo, hi]}, the area the flights are expected in (data.site);
+    it is what tells latitude and longitude swapped from plausible coordinates elsewhere.
+    """
+
+    max_gap_s: float = 1.0
+    hz: float = 10.0
+    min_steps: int | None = None
+    site: Mapping[str, Sequence[float]] | None = None
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any], use_site: bool = True) -> FlightRules:
+        data, win = cfg["data"], cfg.get("windows")
+        return cls(max_gap_s=float(data["max_gap_s"]), hz=float(data["resample_hz"]),
+                   min_steps=int(win["ws"]) + int(win["hs"]) if win else None,
+                   site=data.get("site") if use_site else None)
+
+
+# --- the time axis (shared with prepare's resampling) -----------------------------------------
+
+def segment_bounds(t: np.ndarray, max_gap_s: float) -> list[tuple[int, int]]:
+    """Row ranges [start, stop) between gaps longer than max_gap_s."""
+    cuts = np.flatnonzero(np.diff(t) > max_gap_s) + 1
+    edges = [0, *cuts.tolist(), len(t)]
+    return list(itertools.pairwise(edges))
+
+
+def uniform_grid(t0: float, t1: float, hz: float) -> np.ndarray:
+    """Times k / hz inside [t0, t1]; rounding keeps the grid exact on the logged 0.01 s clock."""
+    k0, k1 = int(np.ceil(round(t0 * hz, 6))), int(np.floor(round(t1 * hz, 6)))
+    return np.arange(k0, k1 + 1) / hz
+
+
+# --- reading text -------------------------------------------------------------------------------
+
+Rows = list[tuple[int, list[str]]]
+
+
+def read_rows(path: Path) -> tuple[list[str] | None, Rows, list[Problem]]:
+    """The header and (file line, fields) rows of a CSV, or the problem that stops reading it."""
+    f = str(path)
+    if not path.exists():
+        return None, [], [Problem(f, "file not found")]
+    data = path.read_bytes()
+    if not data:
+        return None, [], [Problem(f, "empty file: expected a header and rows")]
+    try:
+        # utf-8-sig: tolerate the byte-order mark that spreadsheet tools add
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        return None, [], [Problem(f, f"not UTF-8 text (byte {exc.start}): a corrupted or "
+                                     "binary file? expected a CSV", row=line)]
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows: Rows = []
+    try:
+        header = next(reader, None)
+        for fields in reader:
+            rows.append((reader.line_num, fields))
+    except csv.Error as exc:
+        return None, [], [Problem(f, f"not a readable CSV ({exc})", row=reader.line_num)]
+    if not header:
+        return None, [], [Problem(f, "no header: line 1 is blank, expected a comma-separated "
+                                     "header")]
+    return [c.strip() for c in header], rows, []
+
+
+def _capped(file: str, rows: Iterable[int], column: str | None, message: Any,
+            severity: Severity = "error") -> list[Problem]:
+    """One record per row for the first MAX_ROWS_PER_CHECK rows, then one counting the rest.
+
+    `message(i, row)` gives the text for the i-th offending row.
+    """
+    rows = list(rows)
+    out = [Problem(file, message(i, r), row=r, column=column, severity=severity)
+           for i, r in enumerate(rows[:MAX_ROWS_PER_CHECK])]
+    if len(rows) > MAX_ROWS_PER_CHECK:
+        rest = rows[MAX_ROWS_PER_CHECK:]
+        out.append(Problem(file, f"and {len(rest)} more row(s) like these, up to row {rest[-1]}",
+                           row=rest[0], column=column, severity=severity))
+    return out
+
+
+def check_header(file: str, header: list[str], expected: tuple[str, ...]
+                 ) -> tuple[list[Problem], bool]:
+    """Problems of a header, and whether reading on is hopeless (one column: wrong delimiter)."""
+    if len(header) == 1 and len(expected) > 1:
+        delim = next((d for d in OTHER_DELIMITERS if d in header[0]), None)
+        what = (f"the header is separated by {delim!r}" if delim
+                else f"one column '{header[0]}' only")
+        return [Problem(file, f"{what}: expected a comma-separated header with "
+                              f"{', '.join(expected)}")], True
+    problems = []
+    missing = [c for c in expected if c not in header]
+    extra = [c for c in header if c not in expected]
+    hint = f" (found unexpected {', '.join(repr(c) for c in extra)}: renamed?)" if extra else ""
+    problems += [Problem(file, f"missing column: expected {c}{hint}", column=c) for c in missing]
+    problems += [Problem(file, f"unexpected column: expected only {', '.join(expected)}",
+                         column=c) for c in extra]
+    problems += [Problem(file, "the column appears more than once: expected it once", column=c)
+                 for c in sorted({c for c in header if header.count(c) > 1})]
+    return problems, False
+
+
+def _row_shape(file: str, header: list[str], rows: Rows) -> tuple[Rows, list[Problem]]:
+    """Rows with as many fields as the header; blank and ragged rows become problems."""
+    good: Rows = []
+    blank, ragged = [], []
+    for line, fields in rows:
+        if not fields or all(not v.strip() for v in fields):
+            blank.append(line)
+        elif len(fields) != len(header):
+            ragged.append((line, len(fields)))
+        else:
+            good.append((line, fields))
+    problems = _capped(file, blank, None, lambda i, r: "blank line: expected a row of numbers")
+    problems += _capped(file, [r for r, _ in ragged], None,
+                        lambda i, r: f"{ragged[i][1]} fields: expected {len(header)} as in the "
+                                     "header (a different delimiter, or a cut line?)")
+    return good, problems
+
+
+def _numeric_column(file: str, name: str, text: pd.Series, lines: np.ndarray
+                    ) -> tuple[np.ndarray, list[Problem]]:
+    """A text column as float64 (NaN where bad), and a record per cell that is not finite."""
+    stripped = text.str.strip()
+    values = pd.to_numeric(stripped, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+    bad = np.flatnonzero(~np.isfinite(values))
+
+    def message(i: int, row: int) -> str:
+        cell, v = stripped.iloc[bad[i]], values[bad[i]]
+        if cell == "":
+            return "empty cell: expected a finite number"
+        if np.isinf(v):
+            return f"'{cell}' is infinite: expected a finite number"
+        if cell.lower() in NAN_WORDS:
+            return f"'{cell}' is NaN: expected a finite number"
+        return f"'{cell}' is not a number: expected a finite number"
+
+    return values, _capped(file, lines[bad].tolist(), name, message)
+
+
+def _check_time(file: str, t: np.ndarray, lines: np.ndarray, max_gap_s: float) -> list[Problem]:
+    dt = np.diff(t)
+    later = lines[1:]
+    repeat, back, gap = (np.flatnonzero(dt == 0), np.flatnonzero(dt < 0),
+                         np.flatnonzero(dt > max_gap_s))
+    out = _capped(file, later[repeat].tolist(), "time",
+                  lambda i, r: f"time {t[repeat[i] + 1]:g} repeats the previous row's timestamp "
+                               "(a duplicate timestamp): expected strictly increasing time")
+    out += _capped(file, later[back].tolist(), "time",
+                   lambda i, r: f"time {t[back[i] + 1]:g} goes back in time from "
+                                f"{t[back[i]]:g} (row {lines[back[i]]}): expected strictly "
+                                "increasing time")
+    out += _capped(file, later[gap].tolist(), "time",
+                   lambda i, r: f"gap of {dt[gap[i]]:.2f} s after time {t[gap[i]]:g} (over "
+                                f"data.max_gap_s = {max_gap_s:g} s): a new segment starts here",
+                   severity="warning")
+    return out
+
+
+def _in(values: np.ndarray, bounds: Sequence[float]) -> np.ndarray:
+    return (values >= bounds[0]) & (values <= bounds[1])
+
+
+def _check_position(file: str, lon: np.ndarray, lat: np.ndarray, lines: np.ndarray,
+                    site: Mapping[str, Sequence[float]] | None) -> list[Problem]:
+    """position_x is longitude and position_y latitude (degrees)."""
+    if len(lat) and ((lat == 0) & (lon == 0)).all():
+        return [Problem(file, "no GPS fix: latitude and longitude are 0 in every row (a ground "
+                              "test such as A1 to A3?): expected GPS positions")]
+    bad_lat = np.flatnonzero(np.abs(lat) > 90)
+    out = _capped(file, lines[bad_lat].tolist(), "position_y",
+                  lambda i, r: f"latitude {lat[bad_lat[i]]:g} is outside [-90, 90]"
+                               + (f"; position_x = {lon[bad_lat[i]]:g} would be a latitude: "
+                                  "latitude and longitude swapped? (position_y is latitude, "
+                                  "position_x longitude)" if abs(lon[bad_lat[i]]) <= 90 else ""))
+    bad_lon = np.flatnonzero(np.abs(lon) > 180)
+    out += _capped(file, lines[bad_lon].tolist(), "position_x",
+                   lambda i, r: f"longitude {lon[bad_lon[i]]:g} is outside [-180, 180]")
+    if site is None or out:
+        return out
+    inside = _in(lat, site["lat"]) & _in(lon, site["lon"])
+    swapped = ~inside & _in(lon, site["lat"]) & _in(lat, site["lon"])
+    box = f"data.site: latitude {list(site['lat'])}, longitude {list(site['lon'])}"
+    if swapped.sum() * 2 > len(lat):
+        i = int(np.flatnonzero(swapped)[0])
+        return [Problem(file, f"latitude and longitude are swapped: position_y = {lat[i]:g} and "
+                              f"position_x = {lon[i]:g} lie in the site only exchanged ({box}); "
+                              "expected position_x = longitude, position_y = latitude",
+                        row=int(lines[i]), column="position_y")]
+    outside = np.flatnonzero(~inside)
+    return out + _capped(file, lines[outside].tolist(), "position_y",
+                         lambda i, r: f"fix (latitude {lat[outside[i]]:g}, longitude "
+                                      f"{lon[outside[i]]:g}) is outside the expected site ({box})")
+
+
+def longest_segment_steps(t: np.ndarray, max_gap_s: float, hz: float) -> int:
+    """Steps of the longest gap-free part after resampling, as prepare lays its grid."""
+    return max((len(uniform_grid(t[a], t[b - 1], hz)) for a, b in segment_bounds(t, max_gap_s)),
+               default=0)
+
+
+def check_flight_rows(file: str | Path, header: list[str], rows: Rows,
+                      rules: FlightRules = FlightRules()) -> Checked:
+    """Every problem of one flight's parsed text; the float table when there is none."""
+    f = str(file)
+    problems, hopeless = check_header(f, header, FLIGHT_COLUMNS)
+    if hopeless:
+        return Checked(Path(file), None, problems)
+    if not rows:
+        return Checked(Path(file), None, [*problems, Problem(
+            f, "header only: expected at least one data row")])
+    good, shape = _row_shape(f, header, rows)
+    problems += shape
+    lines = np.array([line for line, _ in good], dtype=int)
+    text = pd.DataFrame([fields for _, fields in good], columns=range(len(header)), dtype=str)
+    cols: dict[str, np.ndarray] = {}
+    for name in FLIGHT_COLUMNS:
+        if name in header:
+            cols[name], cell_problems = _numeric_column(f, name, text[header.index(name)], lines)
+            problems += cell_problems
+    if "time" in cols:
+        ok = np.isfinite(cols["time"])
+        problems += _check_time(f, cols["time"][ok], lines[ok], rules.max_gap_s)
+    if "position_x" in cols and "position_y" in cols:
+        lon, lat = cols["position_x"], cols["position_y"]
+        ok = np.isfinite(lon) & np.isfinite(lat)
+        problems += _check_position(f, lon[ok], lat[ok], lines[ok], rules.site)
+    if any(p.severity == "error" for p in problems):
+        return Checked(Path(file), None, problems)
+    if rules.min_steps:
+        n = longest_segment_steps(cols["time"], rules.max_gap_s, rules.hz)
+        if n < rules.min_steps:
+            problems.append(Problem(
+                f, f"too short: its longest gap-free part gives {n} steps at {rules.hz:g} Hz, "
+                   f"expected at least one window plus horizon (windows.ws + windows.hs = "
+                   f"{rules.min_steps} steps)", column="time"))
+            return Checked(Path(file), None, problems)
+    return Checked(Path(file), pd.DataFrame({c: cols[c] for c in FLIGHT_COLUMNS}), problems)
+
+
+def check_flight(path: str | Path, rules: FlightRules = FlightRules()) -> Checked:
+    """Read and check one flight CSV."""
+    path = Path(path)
+    header, rows, problems = read_rows(path)
+    if header is None:
+        return Checked(path, None, problems)
+    return check_flight_rows(path, header, rows, rules)
+
+
+# --- parameters.csv ----------------------------------------------------------------------------
+
+def check_parameter_rows(file: str | Path, header: list[str], rows: Rows) -> Checked:
+    """parameters.csv checked row by row. The table holds every row with an integer flight id
+    (indexed by flight, so a duplicated id appears twice); a problem of one row names its flight,
+    so one bad row costs that flight only. Problems without a flight concern the whole file.
+    """
+    f = str(file)
+    problems, hopeless = check_header(f, header, PARAMETER_COLUMNS)
+    if hopeless or problems:
+        return Checked(Path(file), None, problems)
+    good, problems = _row_shape(f, header, rows)
+    table = pd.DataFrame([fields for _, fields in good], columns=header, dtype=str)
+    table = table.apply(lambda s: s.str.strip())
+    table["_row"] = [line for line, _ in good]
+    ids = pd.to_numeric(table["flight"], errors="coerce")
+    whole = ids.notna() & (ids == ids.round())
+    for _, r in table[~whole].iterrows():
+        problems.append(Problem(f, f"flight id '{r['flight']}' is not an integer", row=r["_row"],
+                                column="flight"))
+    table = table[whole].assign(flight=ids[whole].astype(int))
+    first: dict[int, int] = {}
+    for fid, row in zip(table["flight"], table["_row"], strict=True):
+        if fid in first:
+            problems.append(Problem(f, f"flight {fid} is listed twice (first at row {first[fid]}): "
+                                       "expected one row per flight", row=row, column="flight",
+                                    flight=fid))
+        else:
+            first[fid] = row
+    for col in ("speed", "payload", "altitude"):
+        values = pd.to_numeric(table[col], errors="coerce")
+        for fid, row, cell in zip(table["flight"][values.isna()], table["_row"][values.isna()],
+                                  table[col][values.isna()], strict=True):
+            problems.append(Problem(f, f"'{cell}' is not a number", row=row, column=col,
+                                    flight=fid))
+        table[col] = values
+    for fid, row in zip(table["flight"][table["route"] == ""],
+                        table["_row"][table["route"] == ""], strict=True):
+        problems.append(Problem(f, "empty route: expected a route name such as R1", row=row,
+                                column="route", flight=fid))
+    return Checked(Path(file), table.set_index("flight"), problems)
+
+
+def check_parameters(path: str | Path) -> Checked:
+    path = Path(path)
+    header, rows, problems = read_rows(path)
+    if header is None:
+        return Checked(path, None, problems)
+    return check_parameter_rows(path, header, rows)
+
+
+# --- a folder: flights/*.csv (or *.csv) beside parameters.csv -----------------------------------
+
+@dataclass
+class FolderPlan:
+    """Which flights of a folder to read, and what is wrong before any flight is read.
+
+    `problems` are per flight (flight set: that flight is unusable) or per file (flight None).
+    `files` maps flight id to CSV; `selected` are the flights the route filter keeps (with a CSV
+    or not); `chosen` are those to read, problem-free so far; `not_selected` the other CSVs.
+    """
+
+    root: Path
+    flights_dir: Path
+    files: dict[int, Path]
+    params: pd.DataFrame | None
+    params_file: Path
+    selected: list[int]
+    chosen: list[int]
+    not_selected: list[int]
+    problems: list[Problem]
+
+
+def plan_folder(raw_dir: str | Path, routes: Sequence[str] | None = None) -> FolderPlan:
+    """List the flight CSVs, check parameters.csv and both against each other, select routes.
+
+    Raises DataError for what no policy can skip: parameters.csv with a header it does not know,
+    no flight CSV at all, or a route filter that selects no flight.
+    """
+    raw_dir = Path(raw_dir)
+    flights_dir = raw_dir / "flights" if (raw_dir / "flights").is_dir() else raw_dir
+    params_file = raw_dir / "parameters.csv"
+    problems: list[Problem] = []
+    files: dict[int, Path] = {}
+    for p in sorted(flights_dir.glob("*.csv")):
+        if p.name == "parameters.csv":
+            continue
+        try:
+            files[flight_id(p)] = p
+        except DataError as exc:
+            problems.append(Problem(str(p), exc.problem))
+    if not files:
+        raise DataError(flights_dir, "no flight CSV found: expected flights/<flight id>.csv")
+    params = None
+    if params_file.exists():
+        checked = check_parameters(params_file)
+        if checked.table is None:  # a header it does not know: stop, whatever the policy
+            raise checked.errors[0].error()
+        params, problems = checked.table, problems + checked.problems
+    listed = set(params.index) if params is not None else set(files)
+    if params is not None and routes is not None:
+        on_route = set(params.index[params["route"].isin(list(routes))])
+        if not on_route:
+            raise DataError(params_file, f"no flight is on route(s) {', '.join(routes)}; routes "
+                                         f"present: {', '.join(sorted(params['route'].unique()))}",
+                            column="route")
+    else:
+        on_route = listed
+    for fid in sorted(on_route - set(files)):
+        problems.append(Problem(str(flights_dir / f"{fid}.csv"), f"listed in {params_file.name} "
+                                f"(row {int(np.atleast_1d(params.loc[fid, '_row'])[0])}) but the "
+                                "file is missing", flight=fid))
+    for fid in sorted(set(files) - listed):
+        problems.append(Problem(str(files[fid]), f"flight {fid} is not in {params_file.name}: its "
+                                "route and parameters are unknown", flight=fid))
+    bad = {p.flight for p in problems if p.flight is not None and p.severity == "error"}
+    # a CSV missing from parameters.csv has no route: it counts as selected, to be recorded
+    selected = sorted(on_route | (set(files) - listed))
+    return FolderPlan(raw_dir, flights_dir, files, params, params_file, selected,
+                      chosen=sorted((on_route & set(files)) - bad),
+                      not_selected=sorted(set(files) & listed - on_route), problems=problems)
+
+
+# --- mlfst validate ----------------------------------------------------------------------------
+
+def validate_paths(paths: Sequence[str | Path], rules: FlightRules = FlightRules(),
+                   routes: Sequence[str] | None = None) -> dict[str, list[Problem]]:
+    """Every problem per file (an empty list: usable) of flight CSVs, parameters.csv or folders."""
+    out: dict[str, list[Problem]] = {}
+    for path in map(Path, paths):
+        if path.is_dir():
+            try:
+                plan = plan_folder(path, routes)
+            except DataError as exc:
+                out.setdefault(exc.file, []).append(Problem(exc.file, exc.problem, exc.row,
+                                                            exc.column))
+                continue
+            if plan.params is not None:
+                out[str(plan.params_file)] = []
+            for p in plan.problems:
+                out.setdefault(p.file, []).append(p)
+            for fid in plan.chosen:
+                out[str(plan.files[fid])] = check_flight(plan.files[fid], rules).problems
+        elif path.name == "parameters.csv":
+            out[str(path)] = check_parameters(path).problems
+        else:
+            out[str(path)] = check_flight(path, rules).problems
+    return out
+
+
+def format_report(results: Mapping[str, list[Problem]]) -> tuple[str, bool]:
+    """The per-file lines `mlfst validate` prints, and whether every file is usable."""
+    lines, usable = [], 0
+    for file, problems in results.items():
+        errors = [p for p in problems if p.severity == "error"]
+        usable += not errors
+        lines.append(f"{'OK  ' if not errors else 'BAD '} {file}")
+        lines += [f"     {'warning: ' if p.severity == 'warning' else ''}{p.describe()}"
+                  for p in problems]
+    lines.append(f"{usable} of {len(results)} file(s) usable")
+    return "\n".join(lines), usable == len(results)

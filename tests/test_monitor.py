@@ -1,0 +1,396 @@
+"""`mlfst monitor`: streaming preparation equal to the offline pipeline, replay, several drones,
+bad rows, the alert, and the CLI, on synthetic flights and a tiny model trained here."""
+
+from __future__ import annotations
+
+import copy
+import io
+import itertools
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pymap3d
+import pytest
+import pytorch_lightning as pl
+import torch
+
+from mlfst import STATES
+from mlfst.cli import main
+from mlfst.evaluate import load_model, predict
+from mlfst.export import ModelMeta
+from mlfst.labels import label_steps
+from mlfst.model import MLFSTModule
+from mlfst.monitor import (
+    FleetBuffers,
+    Monitor,
+    Pacer,
+    Predictor,
+    Row,
+    RowBatch,
+    grid_range,
+    load_predictor,
+    run_stream,
+    unwrap_step,
+)
+from mlfst.prepare import prepare_flight, prepare_folder, uniform_grid
+from mlfst.schema import read_flight
+from mlfst.windows import (
+    Scaling,
+    build_windows,
+    fit_scaling,
+    gather_inputs,
+    scale_steps,
+    split_arrays,
+)
+from synthetic import make_flight, write_dataset
+
+WS, HS, HZ = 30, 30, 10.0
+TINY = {"lstm1": 16, "lstm2": 8, "head_hidden": 8}
+
+
+def tiny_checkpoint(cfg: dict[str, Any], root: Path) -> Path:
+    """A tiny MLF-ST checkpoint, trained for a few batches on synthetic flights (not accurate)."""
+    raw = write_dataset(root / "raw", n_flights=3)
+    steps, _ = prepare_folder(raw, cfg["data"], routes=["R1"], progress=False)
+    labelled = label_steps(steps, HZ, cfg["labels"])
+    cfg = copy.deepcopy(cfg)
+    cfg["windows"].update(ws=WS, hs=HS, stride_train=8, stride_val=8, stride_test=8)
+    per_split, scaling = build_windows(labelled, {"train": [1, 2], "val": [3], "test": [3]},
+                                       cfg["windows"], HZ)
+    torch.manual_seed(0)
+    module = MLFSTModule(n_features=len(scaling.features), ws=WS, hs=HS, hz=HZ,
+                         target_mean=scaling.target_mean, target_scale=scaling.target_scale,
+                         target=cfg["windows"]["target"], scaling=scaling.to_dict(), config=cfg,
+                         **TINY)
+    from mlfst.data import WindowBatches, batch_loader
+
+    args = {"scaling": scaling, "ws": WS, "hs": HS, "hz": HZ, "target": cfg["windows"]["target"]}
+    trainer = pl.Trainer(max_epochs=1, logger=False, accelerator="cpu", enable_checkpointing=False,
+                         enable_progress_bar=False, enable_model_summary=False,
+                         num_sanity_val_steps=0, limit_train_batches=3, limit_val_batches=1)
+    trainer.fit(module, batch_loader(WindowBatches(per_split["train"], **args), 32, shuffle=True),
+                batch_loader(WindowBatches(per_split["val"], **args), 64, shuffle=False))
+    path = root / "tiny.ckpt"
+    trainer.save_checkpoint(path)
+    return path
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    """load_predictor(threads=1) sets torch's global thread count: give it back."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def ckpt(_composed_cfg, tmp_path_factory) -> Path:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny"))
+    finally:
+        torch.set_num_threads(threads)
+
+
+def flight_csv(path: Path, **kwargs: Any) -> Path:
+    df, _ = make_flight(**kwargs)
+    df.to_csv(path, index=False)
+    return path
+
+
+def replay(monitor: Monitor, csv_text: str, source: str = "test", default_id: str = "1",
+           ) -> tuple[list[dict[str, Any]], str]:
+    out, err = io.StringIO(), io.StringIO()
+    run_stream(io.BytesIO(csv_text.encode()), out, err, monitor, source, default_id)
+    return [json.loads(line) for line in out.getvalue().splitlines()], err.getvalue()
+
+
+def offline(path: Path, cfg: dict[str, Any], features: list[str]) -> dict[str, np.ndarray]:
+    """The pipeline's step arrays for one flight (prepare, label, split_arrays)."""
+    steps = prepare_flight(read_flight(path), 1, cfg["data"])
+    labelled = label_steps(steps, HZ, cfg["labels"])
+    return split_arrays(labelled, [1], features)
+
+
+def first_fix(path: Path) -> tuple[float, float, float]:
+    first = pd.read_csv(path).iloc[0]
+    return first["position_y"], first["position_x"], first["position_z"]
+
+
+def pred_enu(record: dict[str, Any], origin: tuple[float, float, float]) -> np.ndarray:
+    """(H, 3): a record's predicted lat/lon/alt back in ENU metres about the first fix."""
+    return np.array([pymap3d.geodetic2enu(p["lat"], p["lon"], p["alt"], *origin)
+                     for p in record["pred"]])
+
+
+def full_window_ends(segment_key: np.ndarray, ws: int) -> np.ndarray:
+    """Every step with ws - 1 steps before it in its segment: where the monitor predicts."""
+    starts = np.flatnonzero(np.r_[True, segment_key[1:] != segment_key[:-1]])
+    stops = np.r_[starts[1:], len(segment_key)]
+    return np.concatenate([np.arange(a + ws - 1, b) for a, b in zip(starts, stops, strict=True)])
+
+
+class Capture:
+    """A stand-in network that records the windows it is given and predicts zeros."""
+
+    def __init__(self, hs: int) -> None:
+        self.hs, self.inputs = hs, []
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        self.inputs.append(x.copy())
+        return np.zeros((len(x), len(STATES) + 3 * self.hs), np.float32)
+
+
+# The important one: the monitor's model inputs are the offline pipeline's
+
+
+def test_streaming_inputs_equal_the_offline_pipeline(cfg, tmp_path: Path):
+    features = [*cfg["windows"]["features"], "yaw", "wind_angle"]
+    path = flight_csv(tmp_path / "1.csv", seed=3, gap_at_s=40.0, gap_s=2.5)
+    arrays = offline(path, cfg, features)
+    assert len(np.unique(arrays["segment_key"])) == 2  # the gap splits the flight
+    ends = full_window_ends(arrays["segment_key"], WS)
+    scaling = fit_scaling(arrays, ends[ends < len(arrays["t"]) - HS], features, WS, HS, HZ,
+                          "cv_residual")
+    expected = gather_inputs(scale_steps(arrays["steps"], scaling), arrays["pos"], ends, WS,
+                             scaling)
+
+    capture = Capture(HS)
+    meta = ModelMeta(ws=WS, hs=HS, hz=HZ, target="cv_residual", threshold=0.5,
+                     n_features=len(features), scaling=scaling, config=cfg)
+    monitor = Monitor(Predictor(capture, meta, "capture", "test"))
+    records, err = replay(monitor, path.read_text())
+    assert err == ""
+    got = np.concatenate(capture.inputs)
+    np.testing.assert_allclose([r["t"] for r in records], arrays["t"][ends], atol=1e-9)
+    assert got.shape == expected.shape
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+    # with zero residuals the prediction is constant velocity from the offline position
+    origin = first_fix(path)
+    for r, i in zip(records[::40], ends[::40], strict=True):
+        want = arrays["pos"][i] + arrays["vel"][i].astype(float) * 1.0
+        np.testing.assert_allclose(pred_enu(r, origin)[0], want, atol=5e-3)
+
+
+def test_rows_one_at_a_time_give_the_same_inputs_as_one_batch(cfg, tmp_path: Path):
+    path = flight_csv(tmp_path / "1.csv", seed=4)
+    features = cfg["windows"]["features"]
+    arrays = offline(path, cfg, features)
+    ends = full_window_ends(arrays["segment_key"], WS)
+    scaling = fit_scaling(arrays, ends[:-HS], features, WS, HS, HZ, "displacement")
+    meta = ModelMeta(ws=WS, hs=HS, hz=HZ, target="displacement", threshold=0.5,
+                     n_features=len(features), scaling=scaling, config=cfg)
+    df = pd.read_csv(path)
+    batched, single = Capture(HS), Capture(HS)
+    Monitor(Predictor(batched, meta, "capture", "t")).push(
+        [Row("a", r) for r in df.to_numpy()])
+    one = Monitor(Predictor(single, meta, "capture", "t"))
+    for r in df.to_numpy():
+        one.push([Row("a", r)])
+    np.testing.assert_array_equal(np.concatenate(batched.inputs), np.concatenate(single.inputs))
+
+
+def test_grid_range_is_uniform_grid():
+    rng = np.random.default_rng(0)
+    for t0 in np.round(rng.uniform(0, 500, 300), 2):
+        t1 = t0 + float(rng.choice([0.0, 0.1, 0.2, 0.37, 1.0]))
+        k0, k1 = grid_range(t0, t1, HZ)
+        np.testing.assert_array_equal(np.arange(k0, k1 + 1) / HZ, uniform_grid(t0, t1, HZ))
+
+
+def test_fleet_buffers_hold_the_last_window_and_grow():
+    buf = FleetBuffers(ws=4, n_step=2, horizon_steps=[1, 3])
+    slots = np.array([buf.add((40.0, -79.0, 250.0)) for _ in range(40)])  # past the first 16
+    for p in range(7):
+        steps = np.stack([np.full(2, 100 * d + p, np.float32) for d in slots])
+        buf.write(slots, np.full(40, p), steps, np.tile([p, 0.0, 0.0], (40, 1)))
+    got, pos = buf.windows(slots[[0, 39]], np.array([6, 6]))
+    np.testing.assert_array_equal(got[:, :, 0], [[3, 4, 5, 6], [3903, 3904, 3905, 3906]])
+    np.testing.assert_array_equal(pos[0, :, 0], [3, 4, 5, 6])
+    k, at = np.array([10, 10]), np.array([[[1.0, 0, 0], [3.0, 0, 0]]] * 2)
+    buf.expect(slots[:2], k, at)
+    here = np.zeros((2, 3))
+    np.testing.assert_array_equal(buf.score(slots[:2], k + 1, here)[:, 0], [1.0, 1.0])
+    assert np.isnan(buf.score(slots[:2], k + 1, here)[:, 1]).all()  # the 3-step one is later
+    np.testing.assert_array_equal(buf.score(slots[:2], k + 3, here)[:, 1], [3.0, 3.0])
+
+
+def test_unwrap_step_matches_numpy():
+    raw = np.angle(np.exp(1j * np.cumsum(np.full(200, 0.3))))  # wraps many times
+    fix, out = 0.0, [raw[0]]
+    for a, b in itertools.pairwise(raw):
+        fix = unwrap_step(a, b, fix)
+        out.append(b + fix)
+    np.testing.assert_allclose(out, np.unwrap(raw), atol=1e-12)
+
+
+def test_features_the_monitor_cannot_compute_live_are_refused(cfg):
+    features = [*cfg["windows"]["features"], "airborne"]
+    n = len(features) - 3
+    sc = Scaling(features, [0.0] * n, [1.0] * n, [1.0] * 3, [0.0] * 3 * HS, [1.0] * 3 * HS)
+    meta = ModelMeta(WS, HS, HZ, "displacement", 0.5, len(features), sc, cfg)
+    with pytest.raises(ValueError, match="airborne"):
+        Monitor(Predictor(Capture(HS), meta, "capture", "t"))
+
+
+# Replay with a trained (tiny) model
+
+
+def test_replay_lines_fields_and_lat_lon_back_from_enu(ckpt: Path, tmp_path: Path):
+    path = flight_csv(tmp_path / "7.csv", seed=7, gap_at_s=50.0, gap_s=3.0)
+    module = load_model(ckpt)
+    predictor = load_predictor(str(ckpt), threads=1)
+    records, err = replay(Monitor(predictor), path.read_text(), default_id="7")
+    assert err == ""
+    scaling = predictor.meta.scaling
+    arrays = offline(path, module.hparams.config, scaling.features)
+    ends = full_window_ends(arrays["segment_key"], WS)
+    assert len(records) == len(ends)  # one line per step once the window is full, per segment
+    r = records[0]
+    assert set(r) == {"drone", "t", "lat", "lon", "alt", "states", "on", "pred", "error_m"}
+    assert r["drone"] == "7" and list(r["states"]) == list(STATES)
+    assert [p["in_s"] for p in r["pred"]] == [1, 2, 3]
+    assert set(r["error_m"]) == {"1s", "2s", "3s"}
+    assert all(v is None for v in r["error_m"].values())  # nothing predicted before the first
+    assert all(v is not None for v in records[40]["error_m"].values())
+    # the predictions, converted back from lat/lon/alt to ENU about the first fix, are the
+    # offline model's (current position plus predicted displacement) within a metre; in fact
+    # within the records' rounding (1e-8 degree, 1 mm)
+    arrays["steps"] = scale_steps(arrays["steps"], scaling)
+    prob, disp = predict(module, arrays, ends, scaling, progress=False)
+    origin = first_fix(path)
+    got = np.array([pred_enu(rec, origin) for rec in records])
+    want = arrays["pos"][ends][:, None, :] + disp[:, [9, 19, 29]]
+    assert np.linalg.norm(got - want, axis=-1).max() < 1.0
+    np.testing.assert_allclose(got, want, atol=5e-3)
+    np.testing.assert_allclose([list(rec["states"].values()) for rec in records], prob,
+                               atol=1e-4)
+    assert all(set(p) == {"in_s", "t", "lat", "lon", "alt"} for p in r["pred"])
+    assert r["pred"][2]["t"] == pytest.approx(r["t"] + 3)
+    # the errors are the distances to where the drone is when the time comes
+    k = 60
+    np.testing.assert_allclose(records[k]["error_m"]["1s"],
+                               np.linalg.norm(got[k - 10, 0] - arrays["pos"][ends[k]]),
+                               atol=5e-3)
+
+
+def interleaved(paths: dict[str, Path]) -> str:
+    frames = [pd.read_csv(p).assign(drone=d) for d, p in paths.items()]
+    merged = pd.concat(frames).sort_values("time", kind="stable")
+    return merged[["drone", *frames[0].columns[:-1]]].to_csv(index=False)
+
+
+def test_several_drones_interleaved_on_stdin(ckpt: Path, tmp_path: Path):
+    paths = {d: flight_csv(tmp_path / f"{d}.csv", seed=s, speed=sp)
+             for d, s, sp in (("a", 11, 4.0), ("b", 12, 8.0), ("c", 13, 6.0))}
+    predictor = load_predictor(str(ckpt), threads=1)
+    together, err = replay(Monitor(predictor), interleaved(paths), "<stdin>", "stdin")
+    assert err == ""
+    assert {r["drone"] for r in together} == set(paths)
+    for d, path in paths.items():
+        alone, _ = replay(Monitor(predictor), path.read_text(), default_id=d)
+        mine = [r for r in together if r["drone"] == d]
+        assert [r["t"] for r in mine] == [r["t"] for r in alone]
+        for a, b in zip(mine[::25], alone[::25], strict=True):
+            np.testing.assert_allclose(list(a["states"].values()), list(b["states"].values()),
+                                       atol=2e-4)
+            for pa, pb in zip(a["pred"], b["pred"], strict=True):
+                np.testing.assert_allclose([pa["lat"], pa["lon"], pa["alt"]],
+                                           [pb["lat"], pb["lon"], pb["alt"]], atol=1e-6)
+
+
+def test_bad_rows_are_reported_and_skipped(ckpt: Path, tmp_path: Path):
+    paths = {d: flight_csv(tmp_path / f"{d}.csv", seed=s) for d, s in (("a", 21), ("b", 22))}
+    lines = interleaved(paths).splitlines()
+    clean, _ = replay(Monitor(load_predictor(str(ckpt), threads=1)), "\n".join(lines))
+    fields = lines[300].split(",")
+    bad = [",".join([fields[0], fields[1], "abc", *fields[3:]]),    # not a number
+           ",".join(fields[:5]),                                     # too few fields
+           ",".join([fields[0], "0.05", *fields[2:]]),               # time goes back
+           ",".join([fields[0], fields[1], *fields[2:4], "nan", *fields[5:]]),
+           ""]                                                       # blank: ignored
+    stream = [*lines[:301], *bad, *lines[301:]]
+    records, err = replay(Monitor(load_predictor(str(ckpt), threads=1)), "\n".join(stream),
+                          "<stdin>")
+    messages = err.strip().splitlines()
+    assert len(messages) == 4, err
+    assert "line 302" in messages[0] and "'abc' is not a finite number" in messages[0]
+    assert "line 303" in messages[1] and "field(s)" in messages[1]
+    assert "line 304" in messages[2] and "not after" in messages[2]
+    assert "line 305" in messages[3] and "battery_voltage" in messages[3]
+    assert all(m.endswith("skipped") for m in messages)
+    assert [(r["drone"], r["t"]) for r in records] == [(r["drone"], r["t"]) for r in clean]
+
+
+def jumped(path: Path, at_s: float, east_m: float) -> Path:
+    """The flight with every row from `at_s` on moved east: the drone is not where planned."""
+    df = pd.read_csv(path)
+    late = df["time"] >= at_s
+    lat, lon, alt = (df.loc[late, c].to_numpy() for c in ("position_y", "position_x",
+                                                          "position_z"))
+    lat0, lon0, alt0 = df.loc[0, ["position_y", "position_x", "position_z"]]
+    e, n, u = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, alt0)
+    lat, lon, alt = pymap3d.enu2geodetic(e + east_m, n, u, lat0, lon0, alt0)
+    df.loc[late, "position_y"], df.loc[late, "position_x"], df.loc[late, "position_z"] = \
+        lat, lon, alt
+    out = path.with_name(f"jump_{path.name}")
+    df.to_csv(out, index=False)
+    return out
+
+
+def test_alert_when_the_drone_is_far_from_its_prediction(ckpt: Path, tmp_path: Path):
+    path = jumped(flight_csv(tmp_path / "1.csv", seed=5), at_s=45.0, east_m=200.0)
+    records, _ = replay(Monitor(load_predictor(str(ckpt), threads=1), alert_m=50.0),
+                        path.read_text())
+    alerts = [r for r in records if "alert" in r]
+    assert alerts, "no alert after a 200 m jump"
+    assert all(r["t"] >= 45.0 for r in alerts)
+    first = alerts[0]
+    assert first["t"] == pytest.approx(45.0, abs=0.25)
+    assert first["alert"]["threshold_m"] == 50.0 and first["alert"]["error_m"] > 50.0
+    # (a grid step between the last row before the jump and the first after is half way)
+    assert max(r["alert"]["error_m"] for r in alerts[:3]) > 190.0
+    assert first["alert"]["in_s"] == 1
+    no_alerts, _ = replay(Monitor(load_predictor(str(ckpt), threads=1)), path.read_text())
+    assert not any("alert" in r for r in no_alerts)
+
+
+def test_pacer_replays_at_the_given_speed():
+    now = [100.0]
+    slept: list[float] = []
+
+    def sleep(s: float) -> None:
+        slept.append(s)
+        now[0] += s
+
+    pacer = Pacer(2.0, clock=lambda: now[0], sleep=sleep)
+    rows = RowBatch.of([Row("a", np.r_[t, np.zeros(20)]) for t in (10.0, 10.0, 10.4, 11.0)])
+    groups = list(pacer.groups(rows))
+    assert [len(g) for g in groups] == [2, 1, 1]
+    np.testing.assert_allclose(slept, [0.2, 0.3])
+    assert [len(g) for g in Pacer(0.0).groups(rows)] == [4]
+
+
+# The command line
+
+
+def test_cli_monitor_writes_json_lines(ckpt: Path, tmp_path: Path, capsys):
+    path = jumped(flight_csv(tmp_path / "3.csv", seed=3), at_s=45.0, east_m=200.0)
+    assert main(["monitor", str(path), "--model", str(ckpt), "--speed", "0", "--alert-m", "50",
+                 "--threads", "1"]) == 0
+    out, err = capsys.readouterr()
+    records = [json.loads(line) for line in out.splitlines()]
+    assert records and all(r["drone"] == "jump_3" for r in records)  # the file name
+    assert any("alert" in r for r in records)
+    assert "step(s) written" in err and "alert(s)" in err
+
+
+def test_cli_monitor_missing_columns_is_an_error(ckpt: Path, tmp_path: Path, capsys):
+    path = tmp_path / "bad.csv"
+    path.write_text("time,wind_speed\n0.0,1.0\n")
+    assert main(["monitor", str(path), "--model", str(ckpt), "--speed", "0"]) == 2
+    assert "header lacks column(s)" in capsys.readouterr().err
