@@ -10,7 +10,7 @@ EXPERIMENT ?=
 OVERRIDES ?=
 PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
-.PHONY: help install data params repro test lint ui bench data-download clean
+.PHONY: help install data params repro test lint ui bench bench-monitor data-download clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -43,8 +43,12 @@ lint: $(STAMP)  ## ruff
 ui: $(STAMP)  ## the MLflow UI over this project's runs, on http://127.0.0.1:5000
 	$(BIN)/mlflow ui --backend-store-uri sqlite:///$(abspath mlflow.db) --host 127.0.0.1 --port 5000
 
-bench: data  ## stage wall time and peak memory, training throughput: see BENCHMARKS.md
+bench: data  ## stage wall time and peak memory, training throughput, and bench-monitor: see BENCHMARKS.md
 	$(BIN)/python -m mlfst.bench
+	$(BIN)/python -m mlfst.bench_monitor
+
+bench-monitor: $(STAMP)  ## mlfst monitor: one drone's step latency, 10/100/1000-drone throughput
+	$(BIN)/python -m mlfst.bench_monitor
 
 data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (needs internet)
 	$(BIN)/mlfst data-download --dest data/raw

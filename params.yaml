@@ -87,4 +87,5 @@ evaluate:
   ridge_alpha: 1.0
   ridge_max_windows: 20000
   threshold: 0.5
+  registered_model: mlfst
 seed: 42

@@ -38,9 +38,11 @@ from mlfst.monitor import (
 from mlfst.prepare import prepare_flight, prepare_folder, uniform_grid
 from mlfst.schema import read_flight
 from mlfst.windows import (
+    TARGETS,
     Scaling,
     build_windows,
     fit_scaling,
+    future_targets,
     gather_inputs,
     scale_steps,
     split_arrays,
@@ -174,6 +176,69 @@ def test_streaming_inputs_equal_the_offline_pipeline(cfg, tmp_path: Path):
     for r, i in zip(records[::40], ends[::40], strict=True):
         want = arrays["pos"][i] + arrays["vel"][i].astype(float) * 1.0
         np.testing.assert_allclose(pred_enu(r, origin)[0], want, atol=5e-3)
+
+
+RAW = Path(__file__).resolve().parents[1] / "data" / "raw" / "flights"
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not (RAW / "109.csv").exists(), reason="data/raw is absent: `dvc pull`")
+def test_streaming_inputs_equal_the_offline_pipeline_on_a_real_flight(cfg):
+    path = RAW / "109.csv"  # a logging gap over 1 s in the air
+    features = [*cfg["windows"]["features"], "yaw", "wind_angle"]
+    arrays = offline(path, cfg, features)
+    ends = full_window_ends(arrays["segment_key"], WS)
+    scaling = fit_scaling(arrays, ends[ends < len(arrays["t"]) - HS], features, WS, HS, HZ,
+                          "cv_residual")
+    capture = Capture(HS)
+    meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features), scaling, cfg)
+    records, err = replay(Monitor(Predictor(capture, meta, "capture", "t")), path.read_text())
+    assert err == ""
+    np.testing.assert_allclose([r["t"] for r in records], arrays["t"][ends], atol=1e-9)
+    np.testing.assert_allclose(np.concatenate(capture.inputs),
+                               gather_inputs(scale_steps(arrays["steps"], scaling),
+                                             arrays["pos"], ends, WS, scaling),
+                               rtol=1e-5, atol=1e-5)
+
+
+class Oracle:
+    """A stand-in network that knows the flight: it predicts the true future, in `target` space
+    (past a segment's end, the last position: those predictions are not checked)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], ends: np.ndarray, target: str) -> None:
+        padded = {**arrays, "pos": np.vstack([arrays["pos"], np.repeat(arrays["pos"][-1:], HS,
+                                                                        axis=0)])}
+        self.future = future_targets(padded, ends, HS, HZ, target).reshape(len(ends), -1)
+        self.done = 0
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        out = self.future[self.done:self.done + len(x)]
+        self.done += len(x)
+        return np.hstack([np.full((len(x), len(STATES)), 0.25), out]).astype(np.float32)
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_predictions_go_back_to_the_true_future_and_score_zero(cfg, tmp_path: Path, target):
+    path = flight_csv(tmp_path / "1.csv", seed=8, gap_at_s=40.0, gap_s=2.5)
+    features = cfg["windows"]["features"]
+    arrays = offline(path, cfg, features)
+    ends = full_window_ends(arrays["segment_key"], WS)   # every window the monitor makes
+    key = arrays["segment_key"]
+    inside = ends[(ends + HS < len(key)) & (key[np.minimum(ends + HS, len(key) - 1)] == key[ends])]
+    scaling = fit_scaling(arrays, inside, features, WS, HS, HZ, target)
+    meta = ModelMeta(WS, HS, HZ, target, 0.5, len(features), scaling, cfg)
+    records, _ = replay(Monitor(Predictor(Oracle(arrays, ends, target), meta, "oracle", "t")),
+                        path.read_text())
+    assert len(records) == len(ends)
+    origin = first_fix(path)
+    at = {int(i): r for i, r in zip(ends, records, strict=True)}
+    for i in inside[::37]:
+        want = arrays["pos"][i + np.array([10, 20, 30])]
+        np.testing.assert_allclose(pred_enu(at[int(i)], origin), want, atol=5e-3)
+    # 1, 2 and 3 s later the drone is exactly where the oracle said: errors of (almost) zero
+    scored = [at[int(i)] for i in inside + HS if int(i) in at and key[i] == key[i - HS]]
+    assert scored
+    assert all(e is not None and e < 1e-3 for r in scored for e in r["error_m"].values())
 
 
 def test_rows_one_at_a_time_give_the_same_inputs_as_one_batch(cfg, tmp_path: Path):

@@ -200,20 +200,20 @@ def machine() -> str:
 
 
 def markdown(result: dict[str, Any]) -> str:
+    """Windows per second and, in brackets, how many times real time (10 Hz per drone) that is:
+    1x or more keeps up."""
     drones = result["drones"]
     head = ("| backend | threads | 1 drone p50 (ms) | p99 (ms) | "
-            + " | ".join(f"{n} drones (win/s)" for n in drones)
-            + f" | model only, batch {drones[-1]} (win/s) | {drones[-1]} drones at 10 Hz |")
-    lines = [head, "|" + "---|" * (5 + len(drones) + 1)]
+            + " | ".join(f"{n} drones: win/s (x real time)" for n in drones)
+            + f" | model only, batch {drones[-1]} (win/s) |")
+    lines = [head, "|" + "---|" * (4 + len(drones) + 1)]
     for r in result["rows"]:
         tp = r["throughput"]
-        big = tp[str(drones[-1])]
+        rates = [tp[str(n)]["windows_per_s"] for n in drones]
+        cells = [f"{v:.0f} ({v / (10 * n):.2g}x)" for v, n in zip(rates, drones, strict=True)]
         lines.append(f"| {r['backend']} | {r['threads']} | {r['latency']['p50_ms']} | "
-                     f"{r['latency']['p99_ms']} | "
-                     + " | ".join(f"{tp[str(n)]['windows_per_s']:.0f}" for n in drones)
-                     + f" | {big['model_windows_per_s']:.0f} | "
-                     + ("keeps up" if big["keeps_up_10hz"] else
-                        f"no ({big['windows_per_s'] / (10 * drones[-1]):.0%})") + " |")
+                     f"{r['latency']['p99_ms']} | " + " | ".join(cells)
+                     + f" | {tp[str(drones[-1])]['model_windows_per_s']:.0f} |")
     return "\n".join(lines)
 
 

@@ -123,8 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inference threads (default 1: on a shared CPU more threads spin-wait "
                         "against other work; 2 on a dedicated 2-core machine)")
     p.add_argument("--bf16", action="store_true",
-                   help="torch backend in bfloat16: ~3x the fleet throughput on CPUs with AMX / "
-                        "AVX-512 BF16, outputs within ~1e-3 of their scale")
+                   help="torch backend in bfloat16: ~2-3x the fleet throughput on CPUs with AMX "
+                        "/ AVX-512 BF16; probabilities move by up to ~0.01, positions by cm")
     p = sub.add_parser("export", help="the model for other runtimes (ONNX for onnxruntime)")
     p.add_argument("--format", choices=("onnx",), default="onnx")
     p.add_argument("--model", help="checkpoint (default models/model.ckpt)")

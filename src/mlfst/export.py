@@ -171,7 +171,9 @@ def log_model(module: MLFSTModule, sample_x: np.ndarray, registered_model: str |
     exported = module.exportable()
     with torch.no_grad():
         sample_out = exported(torch.from_numpy(sample_x)).numpy()
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        # MLflow's torch.export of nn.LSTM notes its flat weights; harmless
+        warnings.filterwarnings("ignore", message="The tensor attributes .* during export")
         meta_file = Path(tmp) / META_FILE
         meta_file.write_text(json.dumps(ModelMeta.from_module(module).to_dict()))
         return mlflow.pytorch.log_model(

@@ -92,7 +92,7 @@ class Predictor:
 def torch_predictor(net: Any, meta: ModelMeta, source: str, threads: int | None = None,
                     bf16: bool = False) -> Predictor:
     """The network on torch; `bf16` runs it under bfloat16 autocast (AMX / AVX-512 BF16 CPUs
-    run the LSTMs about 3x faster, outputs move by ~1e-3 of their scale)."""
+    run the LSTMs 2-3x faster; probabilities move by up to ~0.01, positions by centimetres)."""
     import torch
 
     if threads:
@@ -497,8 +497,9 @@ class Monitor:
         data = meta.config["data"]
         self.max_gap_s = float(data["max_gap_s"])
         horizons = meta.config.get("evaluate", {}).get("horizons_s", [1, 2, 3])
-        self.horizons = [(float(h), int(round(h * self.hz))) for h in horizons
-                         if 1 <= int(round(h * self.hz)) <= self.hs]
+        # (seconds ahead, as an int when whole; steps ahead), those the model predicts
+        self.horizons = [(int(h) if float(h).is_integer() else float(h), int(round(h * self.hz)))
+                         for h in horizons if 1 <= int(round(h * self.hz)) <= self.hs]
         self.h_idx = np.array([s - 1 for _, s in self.horizons], dtype=int)
         features = list(self.scaling.features)
         self._step_at = [features.index(f) for f in self.step_names]
