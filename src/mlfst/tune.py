@@ -114,8 +114,13 @@ def storage_url(url: str) -> str:
 
 
 def shown_url(url: str) -> str:
+    """The URL without its password, and a sqlite file under the root as a relative path
+    (what a committed tuned.yaml or a shared MLflow store should name)."""
     from sqlalchemy.engine import make_url
 
+    prefix, root = "sqlite:///", f"{repo_root()}/"
+    if url.startswith(prefix + root):
+        return prefix + url[len(prefix + root):]
     return make_url(url).render_as_string(hide_password=True)
 
 
