@@ -60,6 +60,7 @@ stages:
       - src/mlfst/data.py
       - src/mlfst/model.py
       - src/mlfst/train.py
+      - reports/data_quality.json  # logged to the run
     params:
       - seed
       - model
@@ -76,6 +77,7 @@ stages:
       - models
       - data/windows
       - src/mlfst/evaluate.py
+      - src/mlfst/export.py
       - src/mlfst/baselines.py
       - src/mlfst/metrics.py
       - src/mlfst/report.py
