@@ -24,7 +24,13 @@ from tqdm import tqdm
 from mlfst import STATES, atomic, report, tracking
 from mlfst.baselines import constant_velocity, fit_ridge, predict_ridge
 from mlfst.labels import label_steps
-from mlfst.metrics import horizon_steps, label_set_names, state_metrics, trajectory_metrics
+from mlfst.metrics import (
+    horizon_steps,
+    label_set_names,
+    state_metrics,
+    trajectory_errors,
+    trajectory_metrics,
+)
 from mlfst.model import MLFSTModule
 from mlfst.paths import resolve
 from mlfst.prepare import prepare_folder
@@ -96,7 +102,9 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
                        for name, p in predictions.items()},
         "states": state_metrics(labels, prob, float(eval_cfg["threshold"])),
         "_arrays": {"true": true, "airborne": airborne, "prob": prob, "labels": labels,
-                    "predictions": predictions, "steps": steps},
+                    "predictions": predictions, "steps": steps,
+                    "errors_3d": {name: trajectory_errors(p, true)["3d"]
+                                  for name, p in predictions.items()}},
     }
 
 
@@ -145,8 +153,8 @@ def write_outputs(results: Mapping[str, Any], out_dir: Path, title: str) -> list
     q = np.linspace(0, 1, 201)
     quant = {"quantile": q}
     for name, key in (("model", "model"), ("cv", "constant_velocity"), ("ridge", "ridge")):
-        if key in arr["predictions"]:
-            err = np.linalg.norm(arr["predictions"][key] - arr["true"], axis=-1)
+        if key in arr["errors_3d"]:
+            err = arr["errors_3d"][key]
             for h, k in arr["steps"].items():
                 quant[f"{name}_{h}_m"] = np.quantile(err[:, k], q)
     plots = out_dir / "plots"

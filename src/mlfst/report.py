@@ -37,14 +37,13 @@ def figures(results: Mapping[str, Any], out_dir: Path) -> list[Path]:
     steps = arr["steps"]
     fig, axes = plt.subplots(1, len(steps), figsize=(4.2 * len(steps), 3.4), sharey=True)
     for ax, (h, k) in zip(np.atleast_1d(axes), steps.items(), strict=True):
-        for name, pred in arr["predictions"].items():
-            err = np.sort(np.linalg.norm(pred[:, k] - arr["true"][:, k], axis=-1))
+        for name, errors in arr["errors_3d"].items():
+            err = np.sort(errors[:, k])
             ax.plot(err, np.linspace(0, 1, len(err)), label=NAMES.get(name, name))
         ax.axhline(0.9, color="grey", lw=0.6, ls=":")
         ax.set_title(f"t + {h}")
         ax.set_xlabel("3-D error (m)")
-        ax.set_xlim(0, np.percentile(np.linalg.norm(
-            arr["predictions"]["constant_velocity"][:, k] - arr["true"][:, k], axis=-1), 99))
+        ax.set_xlim(0, np.percentile(arr["errors_3d"]["constant_velocity"][:, k], 99))
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].set_ylabel("share of test windows")
     np.atleast_1d(axes)[-1].legend(loc="lower right")

@@ -20,6 +20,7 @@ import pandas as pd
 from sklearn.preprocessing import StandardScaler
 
 from mlfst import STATES, atomic
+from mlfst.baselines import constant_velocity
 from mlfst.labels import LABEL_COLUMNS
 from mlfst.paths import resolve
 from mlfst.split import SPLITS
@@ -108,11 +109,6 @@ def future_index(ends: np.ndarray, hs: int) -> np.ndarray:
 TARGETS = ("displacement", "cv_residual", "absolute")
 
 
-def _cv_displacement(vel_t: np.ndarray, hs: int, hz: float) -> np.ndarray:
-    """Displacement (n, HS, 3) of holding the ENU velocity at t (the constant-velocity model)."""
-    return vel_t[:, None, :] * (np.arange(1, hs + 1) / hz)[None, :, None]
-
-
 def future_targets(arrays: Mapping[str, np.ndarray], ends: np.ndarray, hs: int, hz: float,
                    target: str) -> np.ndarray:
     """(n, HS, 3) metres: what the trajectory head learns for the windows ending at `ends`.
@@ -130,7 +126,7 @@ def future_targets(arrays: Mapping[str, np.ndarray], ends: np.ndarray, hs: int, 
     if target == "displacement":
         return disp
     if target == "cv_residual":
-        return disp - _cv_displacement(np.asarray(arrays["vel"][ends], np.float64), hs, hz)
+        return disp - constant_velocity(np.asarray(arrays["vel"][ends], np.float64), hs, hz)
     raise ValueError(f"windows.target must be one of {', '.join(TARGETS)}, got '{target}'")
 
 
@@ -142,7 +138,7 @@ def to_displacement(pred: np.ndarray, arrays: Mapping[str, np.ndarray], ends: np
     if target == "absolute":
         return pred - np.asarray(arrays["pos"][ends], dtype=np.float64)[:, None, :]
     if target == "cv_residual":
-        return pred + _cv_displacement(np.asarray(arrays["vel"][ends], np.float64),
+        return pred + constant_velocity(np.asarray(arrays["vel"][ends], np.float64),
                                        pred.shape[1], hz)
     raise ValueError(f"windows.target must be one of {', '.join(TARGETS)}, got '{target}'")
 
