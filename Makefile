@@ -10,7 +10,7 @@ EXPERIMENT ?=
 OVERRIDES ?=
 PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
-.PHONY: help install data params repro test lint ui bench bench-monitor data-download clean
+.PHONY: help install data params repro studies test lint ui bench bench-monitor data-download clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -34,6 +34,9 @@ params: $(STAMP)  ## compose conf/ into params.yaml (EXPERIMENT=paper, OVERRIDES
 repro: data params  ## the whole pipeline: raw flights to an evaluated, tracked model
 	$(BIN)/dvc repro
 
+studies: repro  ## single-task models, other split seeds, their report (about an hour): reports/studies/
+	$(BIN)/dvc repro studies/dvc.yaml
+
 test: $(STAMP)  ## the test suite
 	$(BIN)/python -m pytest -q
 
@@ -54,7 +57,8 @@ data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (n
 	$(BIN)/mlfst data-download --dest data/raw
 
 clean:  ## remove derived data, models and reports (keeps data/raw, mlflow.db)
-	rm -rf data/prepared data/labelled data/splits data/windows models reports/*
+	rm -rf data/prepared data/labelled data/splits data/windows models studies/single_task \
+		studies/seeds reports/*
 
 # make tune N_TRIALS=40 STUDY=wide WORKERS=2 TUNE_OVERRIDES="tune.space.lr.high=1e-2 model.lstm1=128"
 # Empty variables leave the value to conf/tune/default.yaml.

@@ -76,12 +76,17 @@ stages:
     deps:
       - models
       - data/windows
+      - data/labelled  # each flight's planned speed, altitude, payload for the breakdowns
       - src/mlfst/evaluate.py
       - src/mlfst/export.py
+      - src/mlfst/baseline_suite.py
       - src/mlfst/baselines.py
+      - src/mlfst/uncertainty.py
       - src/mlfst/metrics.py
       - src/mlfst/report.py
     params:
+      - seed
+      - labels  # the labelling rule is also a state baseline
       - evaluate
     outs:
       - reports/figures
@@ -100,7 +105,7 @@ plots:
   - reports/plots/error_quantiles.csv:
       title: Test error quantiles per horizon (MLF-ST)
       x: quantile
-      y: [model_1s_m, model_2s_m, model_3s_m, cv_3s_m]
+      y: [model_1s_m, model_2s_m, model_3s_m, cv_3s_m, knn_3s_m, kalman_3s_m]
       x_label: quantile of test windows
       y_label: 3-D error (m)
   - reports/plots/states.csv:

@@ -41,6 +41,8 @@ windows:
   - rel_e
   - rel_n
   - rel_u
+  - e
+  - n
   - ve
   - vn
   - vu
@@ -72,8 +74,8 @@ model:
 train:
   lr: 0.001
   batch_size: 256
-  max_epochs: 30
-  max_time_min: 11
+  max_epochs: 16
+  max_time_min: null
   patience: 4
   w_traj: 1.0
   w_cls: 1.0
@@ -84,8 +86,24 @@ evaluate:
   - 1
   - 2
   - 3
-  ridge_alpha: 1.0
-  ridge_max_windows: 20000
   threshold: 0.5
+  bootstrap: 1000
+  baselines:
+    max_windows: 20000
+    ridge_alpha: 1.0
+    knn_max_windows: null
+    knn_k:
+    - 1
+    - 3
+    - 5
+    - 10
+    - 20
+    - 50
+    forest_trees: 100
   registered_model: mlfst
+studies:
+  seeds:
+  - 1
+  - 2
+  - 3
 seed: 42

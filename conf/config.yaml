@@ -8,6 +8,7 @@ defaults:
   - model: mlfst
   - train: default
   - evaluate: default
+  - studies: default
   - _self_
   - experiment: null
 

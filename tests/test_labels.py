@@ -7,7 +7,14 @@ import pandas as pd
 import pytest
 
 from mlfst import STATES
-from mlfst.labels import LABEL_COLUMNS, label_segment, label_steps, prevalence
+from mlfst.labels import (
+    LABEL_COLUMNS,
+    centred_mean,
+    label_segment,
+    label_steps,
+    prevalence,
+    states_from_signals,
+)
 from mlfst.prepare import prepare_flight
 from synthetic import make_flight
 
@@ -137,3 +144,37 @@ def test_prevalence_combination_shares_sum_to_one():
     assert report["top_combinations"] == pytest.approx({"IDLE-HOVER": 0.6, "ASCEND+HMSL": 0.4})
     assert report["share"]["IDLE-HOVER"] == pytest.approx(0.6)
     assert report["multi_label_share"] == pytest.approx(0.4)
+
+
+def test_label_segment_is_states_from_signals_of_the_centred_signals(cfg):
+    rng = np.random.default_rng(5)
+    n = 200
+    vu, ve, vn = rng.normal(0, 1, n), rng.normal(0, 2, n), rng.normal(0, 2, n)
+    yaw = np.cumsum(rng.normal(0, 0.03, n))
+    airborne = rng.random(n) > 0.2
+    size = int(round(cfg["labels"]["smooth_s"] * HZ))
+    expected = states_from_signals(
+        centred_mean(vu, size), centred_mean(np.hypot(ve, vn), size),
+        centred_mean(np.rad2deg(np.gradient(yaw) * HZ), size), airborne, cfg["labels"])
+    np.testing.assert_array_equal(
+        label_segment(vu, ve, vn, yaw, airborne, HZ, cfg["labels"]), expected)
+
+
+@pytest.mark.parametrize("excludes", [True, False])
+def test_states_from_signals_thresholds(cfg, excludes):
+    lab = {**cfg["labels"], "hmsl_excludes_turn": excludes}
+    #            vu     speed  yaw rate  airborne
+    rows = [(0.0, 0.0, 0.0, True),        # hover
+            (0.6, 0.0, 0.0, True),        # climbing
+            (-0.6, 0.0, 0.0, True),       # sinking
+            (0.0, 2.0, 0.0, True),        # straight flight
+            (0.0, 2.0, -9.0, True),       # turning in flight
+            (0.0, 0.0, 9.0, False)]       # yaw on the ground
+    vu, speed, rate, air = (np.array(c) for c in zip(*rows, strict=True))
+    out = pd.DataFrame(states_from_signals(vu, speed, rate, air, lab), columns=list(STATES))
+    assert out.to_numpy().dtype == np.uint8
+    np.testing.assert_array_equal(out["IDLE-HOVER"], [1, 0, 0, 0, 0, 1])
+    np.testing.assert_array_equal(out["ASCEND"], [0, 1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(out["DESCEND"], [0, 0, 1, 0, 0, 0])
+    np.testing.assert_array_equal(out["TURN"], [0, 0, 0, 0, 1, 0])
+    np.testing.assert_array_equal(out["HMSL"], [0, 0, 0, 1, 0 if excludes else 1, 0])

@@ -10,6 +10,7 @@ import pytest
 from mlfst import STATES
 from mlfst.baselines import constant_velocity
 from mlfst.metrics import (
+    breakdown,
     horizon_steps,
     label_set_names,
     state_metrics,
@@ -50,7 +51,9 @@ def test_constant_3_4_0_offset_is_5m_in_3d_and_horizontally(true_m):
     out = trajectory_metrics(true_m + np.array([3.0, 4.0, 0.0]), true_m, np.ones(6, bool), STEPS)
     for kind in ("3d", "horizontal"):
         for h in STEPS:
-            assert out["all"][kind][h] == pytest.approx({"mean": 5.0, "median": 5.0, "p90": 5.0})
+            assert out["all"][kind][h] == pytest.approx({"mean": 5.0, "median": 5.0, "p90": 5.0,
+                                                         "p95": 5.0})
+            assert out["all"]["vertical"][h]["mean"] == 0.0
     assert out["all"]["ade_3d_mean"] == pytest.approx(5.0)
     assert out["all"]["windows"] == 6
 
@@ -91,12 +94,13 @@ def test_no_airborne_window_gives_nan_not_an_error(true_m):
     assert math.isnan(out["airborne"]["3d"]["1s"]["mean"])
 
 
-def test_p90_of_errors():
+def test_p90_and_p95_of_errors():
     true = np.zeros((10, 1, 3))
     pred = true.copy()
     pred[:, 0, 0] = np.arange(10)              # errors 0..9 m
     out = trajectory_metrics(pred, true, np.ones(10, bool), {"0.1s": 0})
-    assert out["all"]["3d"]["0.1s"] == pytest.approx({"mean": 4.5, "median": 4.5, "p90": 8.1})
+    assert out["all"]["3d"]["0.1s"] == pytest.approx({"mean": 4.5, "median": 4.5, "p90": 8.1,
+                                                      "p95": 8.55})
 
 
 # state_metrics against a hand count
@@ -184,3 +188,20 @@ def test_constant_velocity_on_a_constant_turn_is_off_by_the_chord_geometry():
     by_hand_1s = math.hypot(r * (math.cos(math.pi / 6) - 1), r / 2 - math.pi * r / 6)
     assert err[9] == pytest.approx(by_hand_1s, rel=1e-9)
     assert err[9] == pytest.approx(1.3604, abs=1e-4)
+
+
+# breakdown
+
+
+def test_breakdown_scores_each_subset_and_counts_overlapping_members():
+    err = np.array([[1.0], [2.0], [3.0], [10.0]])
+    errors = {"3d": err, "vertical": err / 2}
+    groups = {"state": {"A": np.array([1, 1, 0, 0], bool), "B": np.array([0, 1, 1, 1], bool)},
+              "empty": {"none": np.zeros(4, bool)}}
+    out = breakdown(errors, {"0.1s": 0}, groups)
+    assert out["state"]["A"]["windows"] == 2
+    assert out["state"]["A"]["3d"]["0.1s"]["mean"] == 1.5
+    assert out["state"]["B"]["3d"]["0.1s"]["mean"] == 5.0
+    assert out["state"]["B"]["vertical"]["0.1s"]["median"] == 1.5
+    assert out["empty"]["none"]["windows"] == 0
+    assert math.isnan(out["empty"]["none"]["3d"]["0.1s"]["mean"])

@@ -4,6 +4,8 @@ bad rows, the alert, and the CLI, on synthetic flights and a tiny model trained 
 from __future__ import annotations
 
 import copy
+import csv
+import functools
 import io
 import itertools
 import json
@@ -28,15 +30,24 @@ from mlfst.monitor import (
     Monitor,
     Pacer,
     Predictor,
+    RecordFormat,
     Row,
     RowBatch,
+    RowParser,
+    Steps,
+    as_index,
     grid_range,
+    grid_ranges,
     load_predictor,
+    occurrence,
+    round6,
+    rounds,
     run_stream,
     unwrap_step,
+    unwrap_steps,
 )
 from mlfst.prepare import prepare_flight, prepare_folder, uniform_grid
-from mlfst.schema import read_flight
+from mlfst.schema import FLIGHT_COLUMNS, read_flight
 from mlfst.windows import (
     TARGETS,
     Scaling,
@@ -291,6 +302,175 @@ def test_unwrap_step_matches_numpy():
         fix = unwrap_step(a, b, fix)
         out.append(b + fix)
     np.testing.assert_allclose(out, np.unwrap(raw), atol=1e-12)
+
+
+def test_round6_is_round_also_next_to_half_way():
+    rng = np.random.default_rng(1)
+    near = (rng.integers(-10**6, 10**9, 2000) + 0.5) / 1e6  # where np.round(x, 6) can differ
+    x = np.concatenate([near, np.nextafter(near, np.inf), np.nextafter(near, -np.inf),
+                        rng.uniform(0, 5000, 2000), [0.0, -0.0, 1e17, -3.25e15]])
+    assert round6(x).tolist() == [round(v, 6) for v in x.tolist()]
+
+
+def test_grid_ranges_are_uniform_grid_for_arrays():
+    rng = np.random.default_rng(2)
+    t0 = np.concatenate([np.round(rng.uniform(0, 500, 300), 2), rng.uniform(0, 500, 300)])
+    t1 = t0 + rng.choice([0.0, 0.1, 0.2, 0.37, 1.0], len(t0))
+    k0, k1 = grid_ranges(t0, t1, HZ)
+    for a, b, lo, hi in zip(t0, t1, k0, k1, strict=True):
+        np.testing.assert_array_equal(np.arange(lo, hi + 1) / HZ, uniform_grid(a, b, HZ))
+
+
+def test_unwrap_steps_unwraps_many_chains_at_once():
+    rng = np.random.default_rng(3)
+    # three chains: steady wrapping, random jumps, and steps of exactly +-pi (np.unwrap's edge)
+    raw = np.stack([np.angle(np.exp(1j * np.cumsum(np.full(300, 0.3)))),
+                    rng.uniform(-np.pi, np.pi, 300),
+                    np.resize([0.0, np.pi, 0.0, -np.pi], 300)], axis=1)
+    fix, out = np.zeros(3), [raw[0]]
+    for a, b in itertools.pairwise(raw):
+        fix = unwrap_steps(a, b, fix)
+        out.append(b + fix)
+    np.testing.assert_allclose(np.array(out), np.unwrap(raw, axis=0), atol=1e-12)
+
+
+def test_occurrence_and_rounds():
+    keys = np.array([5, 3, 5, 5, 3, 9])
+    occ = occurrence(keys)
+    np.testing.assert_array_equal(occ, [0, 0, 1, 2, 1, 0])
+    assert [r.tolist() for r in rounds(occ)] == [[0, 1, 5], [2, 4], [3]]
+    assert [r.tolist() for r in rounds(occurrence(np.array([7, 1, 4])))] == [[0, 1, 2]]
+    assert occurrence(np.zeros(0, int)).tolist() == [] and rounds(np.zeros(0, int)) == []
+
+
+def test_as_index():
+    assert as_index([3, 4, 5]) == slice(3, 6)
+    assert as_index([0, 2]) == [0, 2] and as_index([1, 0]) == [1, 0] and as_index([]) == []
+
+
+def test_json_lines_are_the_records():
+    fmt = RecordFormat([1, 2, 3], threshold=0.5, alert_m=2.0)
+    nan = np.nan
+    steps = Steps(slots=np.array([0, 1]), t=np.array([12.3, 0.1 + 0.2]),
+                  geo=np.array([[40.123456789, -79.987654321, 250.12345], [1e-5, -2e-9, 0.0]]),
+                  probs=np.array([[0.5, 0.49999, 0.123456, 1.0, 0.0], [0.9, 0.1, 0.2, 0.3, 0.4]],
+                                 np.float32),
+                  pred=np.arange(18, dtype=float).reshape(2, 3, 3) + 0.123456789,
+                  errors=np.array([[2.00049, nan, 1.23456], [nan, nan, nan]]))
+    drones = ['d "1" \u00e9', "2"]
+    records = fmt.dicts(steps, drones)
+    text = fmt.lines(steps, [json.dumps(d).encode() for d in drones])
+    assert text.endswith(b"\n") and text.isascii()
+    assert [json.loads(line) for line in text.decode().splitlines()] == records
+    first, second = records
+    assert first["on"] == ["IDLE-HOVER", "HMSL"] and first["states"]["TURN"] == 0.1235
+    assert first["error_m"] == {"1s": 2.0, "2s": None, "3s": 1.235}
+    assert first["alert"]["error_m"] == 2.0 and first["alert"]["message"].startswith("2.0 m")
+    assert "alert" not in second and second["lat"] == 1e-05 and second["lon"] == -0.0
+    assert first["pred"][1] == {"in_s": 2, "t": 14.3, "lat": 3.12345679, "lon": 4.12345679,
+                                "alt": 5.123}
+    assert second["t"] == 0.3 and fmt.lines(steps.empty(3), []) == b""
+
+
+def csv_line(header: list[str], values: list[str], drone: str = "d1") -> str:
+    """A CSV line of `header`'s columns: the FLIGHT_COLUMNS `values` and the drone id."""
+    fields = dict(zip(FLIGHT_COLUMNS, values, strict=True), drone=drone)
+    return ",".join(fields[c] for c in header)
+
+
+def test_plain_lines_parse_as_the_csv_path_does_or_not_at_all():
+    df, _ = make_flight(seed=9)
+    numbers = [[repr(float(v)) for v in row] for row in df.to_numpy()[:40]]
+    for header in (["drone", *FLIGHT_COLUMNS], [*FLIGHT_COLUMNS, "drone"], list(FLIGHT_COLUMNS)):
+        parser = RowParser(header, "t")
+        line = functools.partial(csv_line, header)
+        good = [line(v, f"d{i % 3}") for i, v in enumerate(numbers)]
+        odd = numbers[5][:]
+        odd[1:5] = [" 2.5", "+.5 ", "1E-3", "-0"]   # spellings float() takes
+        lat = FLIGHT_COLUMNS.index("position_y")
+        bad = {"quoted": line([*numbers[3][:3], '"1.0"', *numbers[3][4:]]),
+               "extra field": good[3] + ",1",
+               "missing field": good[3].rsplit(",", 1)[0], "blank": "", "text": line(
+                   [*numbers[3][:2], "abc", *numbers[3][3:]]),
+               "nan": line([*numbers[3][:2], "nan", *numbers[3][3:]]),
+               "no fix": line([*numbers[3][:lat - 1], "0.0", "0.0", *numbers[3][lat + 1:]])}
+        if "drone" in header:
+            bad["empty id"] = line(numbers[3], " ")
+        for name, lines in {"good": good, "odd": [*good[:3], line(odd)],
+                            **{k: [*good[:3], v, *good[3:6]] for k, v in bad.items()}}.items():
+            plain = parser.parse_plain(lines, 2)
+            slow, skipped = parser.parse_many(list(csv.reader(lines)), range(2, 2 + len(lines)))
+            if name in ("good", "odd"):
+                assert plain is not None and not skipped, name
+                assert plain.drones == slow.drones and plain.lines == list(slow.lines), name
+                np.testing.assert_array_equal(plain.values, slow.values)
+                assert plain.values.tobytes() == slow.values.tobytes(), name
+            else:
+                assert plain is None, name
+
+
+class Echo:
+    """A stand-in network whose outputs depend on each window alone (none on the batch)."""
+
+    def __init__(self, hs: int) -> None:
+        self.hs = hs
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        probs = 1 / (1 + np.exp(-x[:, -1, :len(STATES)]))
+        traj = np.tile(x[:, :, :3].mean(axis=1), (1, self.hs))
+        return np.hstack([probs, traj]).astype(np.float32)
+
+
+def fleet_rows(n_drones: int) -> list[Row]:
+    """Rows of several drones interleaved in time, one with a gap and flipped quaternions, and
+    one late row (time going back)."""
+    rows = []
+    for d in range(n_drones):
+        df, _ = make_flight(seed=40 + d, **({"gap_at_s": 30.0, "gap_s": 2.5} if d == 0 else {}))
+        values = df.to_numpy(dtype=float, copy=True)
+        if d == 1:
+            flip = np.random.default_rng(d).random(len(values)) < 0.3
+            values[np.ix_(flip, [df.columns.get_loc(c) for c in df.columns
+                                 if c.startswith("orientation")])] *= -1
+        rows += [Row(f"drone{d}", v) for v in values]
+    rows.sort(key=lambda r: r.values[0])
+    late = rows[500]
+    rows.insert(600, Row(late.drone, late.values.copy()))
+    return [Row(r.drone, r.values, line) for line, r in enumerate(rows, start=2)]
+
+
+def test_a_fleet_in_one_push_gives_what_row_by_row_gives(cfg):
+    features = cfg["windows"]["features"]
+    n = len(features) - 3
+    scaling = Scaling(features, [0.0] * n, [1.0] * n, [5.0] * 3, [0.0] * 3 * HS, [1.0] * 3 * HS)
+    meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features), scaling, cfg)
+    rows = fleet_rows(4)
+    together, bad = Monitor(Predictor(Echo(HS), meta, "echo", "t"), alert_m=1.0).push(rows)
+    one = Monitor(Predictor(Echo(HS), meta, "echo", "t"), alert_m=1.0)
+    single, single_bad = [], []
+    for r in rows:
+        records, skipped = one.push([r])
+        single += records
+        single_bad += skipped
+    assert bad == single_bad and len(bad) == 1 and "not after" in bad[0][1]
+    assert {r["drone"] for r in together} == {f"drone{d}" for d in range(4)}
+    assert any(r["error_m"]["1s"] is None for r in together[500:])  # the gap restarts one
+    assert any("alert" in r for r in together)
+    key = lambda r: (r["drone"], r["t"])  # noqa: E731
+    assert sorted(together, key=key) == sorted(single, key=key)
+
+
+def test_bench_step_runs_the_stream_path(cfg):
+    from mlfst.bench_monitor import step, stream, telemetry
+
+    features = cfg["windows"]["features"]
+    n = len(features) - 3
+    scaling = Scaling(features, [0.0] * n, [1.0] * n, [5.0] * 3, [0.0] * 3 * HS, [1.0] * 3 * HS)
+    meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features), scaling, cfg)
+    run = stream(Predictor(Echo(HS), meta, "echo", "t"))
+    made = [step(run, lines) for lines in telemetry(3, WS + 2)]
+    assert made == [0] * (WS - 1) + [3, 3, 3]
+    assert run.summary.steps == 9 and run.summary.rows == 3 * (WS + 2)
 
 
 def test_features_the_monitor_cannot_compute_live_are_refused(cfg):

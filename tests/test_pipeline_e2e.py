@@ -20,7 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "model.lstm1=16", "model.lstm2=8", "model.head_hidden=8",
     "train.max_epochs=2", "train.batch_size=64", "train.patience=1",
-    "windows.stride_train=4", "windows.stride_val=4", "evaluate.ridge_max_windows=500",
+    "windows.stride_train=4", "windows.stride_val=4", "evaluate.baselines.max_windows=500",
+    "evaluate.bootstrap=200", "studies.seeds=[1]",
 ]
 
 
@@ -39,6 +40,8 @@ def tiny_project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("project")
     shutil.copytree(ROOT / "conf", root / "conf")
     shutil.copy(ROOT / "dvc.yaml", root / "dvc.yaml")
+    (root / "studies").mkdir()
+    shutil.copy(ROOT / "studies" / "dvc.yaml", root / "studies" / "dvc.yaml")
     # stage deps; the code that runs is the installed package
     shutil.copytree(ROOT / "src", root / "src", ignore=shutil.ignore_patterns("__pycache__"))
     write_dataset(root / "data" / "raw", n_flights=7, gap_flight=2, ground_tests=1)
@@ -56,14 +59,26 @@ def test_repro_runs_every_stage_and_writes_the_declared_outputs(tiny_project: Pa
                 "reports/metrics.json", "reports/report.md", "reports/labels.json",
                 "reports/figures/error_cdf.png", "reports/plots/error_quantiles.csv"):
         assert (tiny_project / out).exists(), out
-    status = _run(["dvc", "status"], tiny_project).stdout
+    status = _run(["dvc", "status", "dvc.yaml"], tiny_project).stdout
     assert "changed" not in status, status
 
 
 @pytest.mark.slow
 def test_metrics_cover_model_and_baselines_in_metres(tiny_project: Path) -> None:
     metrics = json.loads((tiny_project / "reports/metrics.json").read_text())
-    assert set(metrics["trajectory"]) == {"model", "constant_velocity", "ridge"}
+    assert set(metrics["trajectory"]) == {"model", "hold", "constant_velocity",
+                                          "finite_difference", "constant_acceleration",
+                                          "kalman", "ridge", "knn"}
+    assert set(metrics["state_baselines"]) == {"causal_rule", "forest"}
+    # every headline figure has its flight-bootstrap interval, around the estimate
+    model = metrics["intervals"]["trajectory"]["predictors"]["model"]["3s"]["mean"]
+    assert model["low"] - 1e-9 <= model["estimate"] <= model["high"] + 1e-9
+    assert model["estimate"] == pytest.approx(metrics["trajectory"]["model"]["all"]["3d"]["3s"]
+                                              ["mean"])
+    assert set(metrics["intervals"]["trajectory"]["model_minus"]) == set(
+        metrics["trajectory"]) - {"model"}
+    assert {"state at t", "airborne at t", "planned speed"} <= set(
+        metrics["breakdowns"]["model"])
     for subset in ("all", "airborne"):
         for kind in ("3d", "horizontal"):
             assert set(metrics["trajectory"]["model"][subset][kind]) == {"1s", "2s", "3s"}
@@ -107,3 +122,44 @@ def test_mlfst_evaluate_on_a_folder_of_new_flights_prints_the_table(
     client = MlflowClient(f"sqlite:///{tiny_project / 'mlflow.db'}")
     exp = client.get_experiment_by_name("mlfst-evaluate")
     assert exp is not None and len(client.search_runs([exp.experiment_id])) == 1
+
+
+@pytest.mark.slow
+def test_report_reads_without_code(tiny_project: Path) -> None:
+    text = (tiny_project / "reports/report.md").read_text()
+    for section in ("## In short", "paper Table II", "## The model against each baseline",
+                    "## Horizontal and vertical", "## Where the model errs",
+                    "Tables III and IV", "k nearest neighbours", "labelling rule on the window",
+                    "95 %"):
+        assert section in text, section
+    for fig in ("error_cdf", "intervals", "confusion", "flight"):
+        assert (tiny_project / f"reports/figures/{fig}.png").stat().st_size > 10_000
+        assert f"figures/{fig}.png" in text
+
+
+@pytest.mark.slow
+def test_studies_train_single_task_and_seed_models_and_write_their_report(
+        tiny_project: Path) -> None:
+    _run(["dvc", "repro", "studies/dvc.yaml"], tiny_project)
+    for out in ("studies/single_task/trajectory/model.ckpt", "studies/single_task/state/model.ckpt",
+                "studies/seeds/1/model.ckpt", "studies/seeds/1/splits.json",
+                "reports/studies/report.md", "reports/studies/figures/seeds.png"):
+        assert (tiny_project / out).exists(), out
+    metrics = json.loads((tiny_project / "reports/studies/metrics.json").read_text())
+    assert set(metrics["seeds"]) == {"42", "1"}
+    assert set(metrics["multitask"]["trajectory"]["joint_minus_single"]) == {"1s", "2s", "3s"}
+    # seed 1 is another split of the same flights
+    default = json.loads((tiny_project / "data/splits/splits.json").read_text())
+    other = json.loads((tiny_project / "studies/seeds/1/splits.json").read_text())
+    assert sorted(f for part in default.values() for f in part) == sorted(
+        f for part in other.values() for f in part)
+    assert default != other
+    text = (tiny_project / "reports/studies/report.md").read_text()
+    assert "Does one shared model do both tasks" in text and "Spread over split seeds" in text
+    client = MlflowClient(f"sqlite:///{tiny_project / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("mlfst-studies")
+    assert exp is not None
+    studies = sorted(r.data.tags.get("study") for r in client.search_runs([exp.experiment_id]))
+    assert studies == ["report", "seeds", "single-task", "single-task"]
+    # the studies are not part of the default pipeline
+    assert "single_task" not in _run(["dvc", "repro", "--dry"], tiny_project).stdout

@@ -4,11 +4,16 @@ stride_train: 4   # every 4th training window: neighbours are nearly identical
 stride_val: 2     # every other validation window (early stopping only)
 stride_test: 1    # every test window
 # Per-step input channels, columns of the labelled table; rel_e, rel_n, rel_u are positions
-# relative to the window's last step, computed per window.
+# relative to the window's last step, computed per window. e and n are the position east and
+# north of the take-off point (height is the third axis): every R1 flight flies one route from
+# one site, so where the drone is tells the model what comes next (as it tells kNN). Leave them
+# out for a model that must not depend on the route.
 features:
   - rel_e
   - rel_n
   - rel_u
+  - e
+  - n
   - ve
   - vn
   - vu

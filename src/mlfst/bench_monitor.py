@@ -3,8 +3,9 @@
 Per-step latency (p50, p99) for one drone, and throughput for 10, 100 and 1000 drones at once
 (all drones' windows in one forward pass per step), for the torch and onnxruntime backends in
 fp32, torch in bfloat16 and onnxruntime with int8 weights, at 1 and 2 inference threads. A
-step is the whole path of one 10 Hz telemetry row per drone: CSV parsing, resampling, ENU,
-scaling, the forward pass, conversion back to lat/lon and the JSON line. A fleet "keeps up"
+step is the whole path of one 10 Hz telemetry row per drone, the code `mlfst monitor -` runs
+(`monitor.StreamRun.feed`): CSV parsing, resampling, ENU, scaling, the forward pass, conversion
+back to lat/lon and the JSON lines, written to a stream that drops them. A fleet "keeps up"
 when it is processed faster than 10 windows per drone per second.
 
 The model is models/model.ckpt when present, else an untrained one of the default size (speed
@@ -16,9 +17,8 @@ from __future__ import annotations
 
 import argparse
 import copy
-import csv
 import gc
-import json
+import io
 import os
 import platform
 import sys
@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation
 from mlfst import atomic
 from mlfst.export import ModelMeta, export_net_onnx
 from mlfst.model import MLFSTModule
-from mlfst.monitor import Monitor, Predictor, RowParser, onnx_predictor, torch_predictor
+from mlfst.monitor import Monitor, Predictor, StreamRun, onnx_predictor, torch_predictor
 from mlfst.paths import resolve
 from mlfst.schema import FLIGHT_COLUMNS
 from mlfst.windows import Scaling, step_features
@@ -104,25 +104,38 @@ def telemetry(n_drones: int, n_steps: int, seed: int = 0) -> list[list[str]]:
     return out
 
 
-def step(monitor: Monitor, parser: RowParser, lines: Sequence[str]) -> int:
-    """One step of the monitor's whole path; returns the number of JSON lines made."""
-    rows = [parser.parse(f) for f in csv.reader(lines)]
-    records, _ = monitor.push(rows)
-    "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records)  # what is written
-    return len(records)
+class Discard(io.TextIOBase):
+    """Where the JSON lines go: written (made, decoded, handed over) and dropped."""
+
+    def write(self, s: str) -> int:
+        return len(s)
+
+
+def stream(predictor: Predictor) -> StreamRun:
+    """A monitor on a CSV stream whose header has been read."""
+    run = StreamRun(Monitor(predictor), Discard(), sys.stderr, "bench")
+    run.feed([",".join(HEADER)])
+    return run
+
+
+def step(run: StreamRun, lines: Sequence[str]) -> int:
+    """One step of the monitor's whole path; returns the number of JSON lines written."""
+    before = run.summary.steps
+    run.feed(lines)
+    return run.summary.steps - before
 
 
 def latency(predictor: Predictor, n_steps: int) -> dict[str, float]:
     """p50 / p99 of one drone's step, in ms, once its window is full."""
     ws = predictor.meta.ws
     ticks = telemetry(1, ws + 20 + n_steps, seed=1)
-    monitor, parser = Monitor(predictor), RowParser(HEADER, "bench")
+    run = stream(predictor)
     for lines in ticks[:ws + 20]:
-        step(monitor, parser, lines)
+        step(run, lines)
     times = []
     for lines in ticks[ws + 20:]:
         start = time.perf_counter()
-        step(monitor, parser, lines)
+        step(run, lines)
         times.append(time.perf_counter() - start)
     ms = np.array(times) * 1e3
     return {"p50_ms": round(float(np.percentile(ms, 50)), 3),
@@ -133,21 +146,25 @@ def throughput(predictor: Predictor, n_drones: int, seconds: float) -> dict[str,
     """Windows per second with every drone stepping together; the model's share alone too."""
     ws = predictor.meta.ws
     warm = ws + 2
-    monitor, parser = Monitor(predictor), RowParser(HEADER, "bench")
+    run = stream(predictor)
     ticks = telemetry(n_drones, warm + 1, seed=2)
     for lines in ticks[:warm]:
-        step(monitor, parser, lines)
+        step(run, lines)
     # estimate the steps that fill `seconds`, then generate (untimed) and run that many
     start = time.perf_counter()
-    step(monitor, parser, ticks[warm])
+    step(run, ticks[warm])
     per_step = time.perf_counter() - start
     n = int(min(400, max(3, seconds / max(per_step, 1e-6))))
     more = telemetry(n_drones, warm + 1 + n, seed=2)[warm + 1:]
-    windows, start = 0, time.perf_counter()
+    windows, times = 0, []
     for lines in more:
-        windows += step(monitor, parser, lines)
-    wall = time.perf_counter() - start
-    rate = windows / wall
+        start = time.perf_counter()
+        windows += step(run, lines)
+        times.append(time.perf_counter() - start)
+    rate = windows / sum(times)
+    # on a shared machine a few steps stall behind other processes: the median step says what
+    # the monitor itself does
+    median_rate = n_drones / float(np.median(times))
     x = np.random.default_rng(0).standard_normal(
         (n_drones, ws, predictor.meta.n_features)).astype(np.float32)
     predictor.run(x)
@@ -155,7 +172,8 @@ def throughput(predictor: Predictor, n_drones: int, seconds: float) -> dict[str,
     for _ in range(reps):
         predictor.run(x)
     model_rate = n_drones * reps / (time.perf_counter() - start)
-    return {"windows_per_s": round(rate, 1), "model_windows_per_s": round(model_rate, 1),
+    return {"windows_per_s": round(rate, 1), "windows_per_s_median_step": round(median_rate, 1),
+            "model_windows_per_s": round(model_rate, 1),
             "steps_timed": n, "keeps_up_10hz": bool(rate >= 10 * n_drones)}
 
 

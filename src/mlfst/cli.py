@@ -63,6 +63,23 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study(args: argparse.Namespace) -> int:
+    from mlfst import studies
+    from mlfst.config import as_dict, load_params
+
+    cfg = as_dict(load_params())
+    print(f"== study {args.study} ==", flush=True)
+    if args.study == "single-task":
+        studies.train_single_task(cfg, args.task)
+    elif args.study == "seed":
+        studies.train_seed(cfg, args.seed)
+    else:
+        from mlfst.study_report import report
+
+        report(cfg)
+    return 0
+
+
 def _validate(args: argparse.Namespace) -> int:
     from mlfst.validate import FlightRules, format_report, validate_paths
 
@@ -131,6 +148,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="exports/model.onnx",
                    help="the .onnx to write; its metadata goes beside it as .json")
     p.add_argument("--quantize", action="store_true", help="int8 weights (faster, less exact)")
+    p = sub.add_parser("study", help="the studies beside the pipeline (make studies): "
+                                     "single-task models, other split seeds, their report")
+    study = p.add_subparsers(dest="study", required=True)
+    q = study.add_parser("single-task", help="the default model trained on one task only")
+    q.add_argument("--task", choices=("trajectory", "state"), required=True)
+    q = study.add_parser("seed", help="split, windows and training with another seed")
+    q.add_argument("--seed", type=int, required=True)
+    study.add_parser("report", help="evaluate the studies: reports/studies/")
     p = sub.add_parser("data-download", help="fetch flights.zip and parameters.csv from figshare")
     p.add_argument("--dest", default="data/raw")
     return parser
@@ -161,6 +186,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             onnx, side = run_export(args.model, args.format, args.out, args.quantize)
             print(f"wrote {onnx} and {side}")
             return 0
+        if args.command == "study":
+            return _study(args)
         if args.command == "data-download":
             from mlfst.download import download
 

@@ -7,6 +7,7 @@ applies it to the test split; `evaluate_folder` to any folder of CMU-format flig
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import tempfile
@@ -17,14 +18,16 @@ from typing import Any
 import mlflow
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import torch
-from sklearn.linear_model import Ridge
 from tqdm import tqdm
 
 from mlfst import STATES, atomic, report, tracking
-from mlfst.baselines import constant_velocity, fit_ridge, predict_ridge
+from mlfst.baseline_suite import BaselineSuite
+from mlfst.baselines import constant_velocity
 from mlfst.labels import label_steps
 from mlfst.metrics import (
+    breakdown,
     horizon_steps,
     label_set_names,
     state_metrics,
@@ -34,6 +37,7 @@ from mlfst.metrics import (
 from mlfst.model import MLFSTModule
 from mlfst.paths import resolve
 from mlfst.prepare import prepare_folder
+from mlfst.uncertainty import FlightBootstrap, f1_difference, f1_intervals
 from mlfst.windows import (
     Scaling,
     future_targets,
@@ -46,6 +50,9 @@ from mlfst.windows import (
 )
 
 log = logging.getLogger(__name__)
+
+# parameters.csv columns per flight, with their units, for the error breakdowns
+FLIGHT_PARAMETERS = {"speed": "m/s", "altitude": "m", "payload": "g"}
 
 
 def load_model(path: str | Path) -> MLFSTModule:
@@ -78,66 +85,158 @@ def predict(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndar
     return np.concatenate(probs), np.concatenate(trajs)
 
 
+def flight_parameters(steps: pd.DataFrame) -> pd.DataFrame | None:
+    """Each flight's planned cruise speed, altitude and payload (parameters.csv), when known."""
+    cols = [c for c in FLIGHT_PARAMETERS if c in steps.columns]
+    if not cols:
+        return None
+    return steps[["flight", *cols]].drop_duplicates("flight").set_index("flight")
+
+
+def window_groups(arrays: Mapping[str, np.ndarray], ends: np.ndarray,
+                  params: pd.DataFrame | None) -> dict[str, dict[str, np.ndarray]]:
+    """Named subsets of the windows for the error breakdowns (states overlap)."""
+    labels = np.asarray(arrays["labels"][ends]).astype(bool)
+    airborne = np.asarray(arrays["airborne"][ends], dtype=bool)
+    groups = {"state at t": {s: labels[:, i] for i, s in enumerate(STATES)},
+              "airborne at t": {"airborne": airborne, "on the ground": ~airborne}}
+    if params is not None:
+        flights = np.asarray(arrays["flight"][ends])
+        for col, unit in FLIGHT_PARAMETERS.items():
+            if col not in params.columns:
+                continue
+            per_window = params[col].reindex(flights).to_numpy(dtype=float)
+            groups[f"planned {col}"] = {f"{v:g} {unit}": per_window == v
+                                        for v in np.unique(per_window[np.isfinite(per_window)])}
+    return groups
+
+
+def trajectory_intervals(boot: FlightBootstrap, errors_3d: Mapping[str, np.ndarray],
+                         steps: Mapping[str, int]) -> dict[str, Any]:
+    """Mean, p90 and p95 of every predictor with intervals, and the model minus each baseline."""
+    out: dict[str, Any] = {"predictors": {}, "model_minus": {}}
+    for name, e in errors_3d.items():
+        out["predictors"][name] = {
+            h: {"mean": boot.mean(e[:, k]).to_dict(),
+                "p90": boot.quantile(e[:, k], 0.90).to_dict(),
+                "p95": boot.quantile(e[:, k], 0.95).to_dict()}
+            for h, k in steps.items()}
+    model = errors_3d["model"]
+    for name, e in errors_3d.items():
+        if name != "model":
+            out["model_minus"][name] = {h: boot.mean(model[:, k] - e[:, k]).to_dict()
+                                        for h, k in steps.items()}
+    return out
+
+
+def state_intervals(boot: FlightBootstrap, labels: np.ndarray,
+                    predicted: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """Per-class and macro F1 of every state predictor, and the model minus each baseline."""
+    turn = STATES.index("TURN")
+    out: dict[str, Any] = {
+        "predictors": {name: {k: iv.to_dict() for k, iv in
+                              f1_intervals(boot, labels, pred, list(STATES)).items()}
+                       for name, pred in predicted.items()},
+        "model_minus": {},
+    }
+    for name, pred in predicted.items():
+        if name != "model":
+            out["model_minus"][name] = {
+                "macro": f1_difference(boot, labels, predicted["model"], pred).to_dict(),
+                "TURN": f1_difference(boot, labels, predicted["model"], pred, turn).to_dict()}
+    return out
+
+
+def best_baselines(trajectory: Mapping[str, Any]) -> dict[str, str]:
+    """Per horizon, the baseline with the lowest mean 3-D error on all windows."""
+    horizons = list(trajectory["model"]["all"]["3d"])
+    return {h: min((n for n in trajectory if n != "model"),
+                   key=lambda n: trajectory[n]["all"]["3d"][h]["mean"]) for h in horizons}
+
+
 def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndarray,
-                     scaling: Scaling, eval_cfg: Mapping[str, Any], ridge: Ridge | None = None,
+                     scaling: Scaling, eval_cfg: Mapping[str, Any],
+                     suite: BaselineSuite | None = None,
+                     params: pd.DataFrame | None = None, seed: int = 0,
                      progress: bool = True) -> dict[str, Any]:
-    """Every figure for the model and the baselines on the windows ending at `ends`."""
+    """Every figure for the model and the baselines on the windows ending at `ends`.
+
+    Without a fitted suite only constant velocity (which needs no fitting) is compared.
+    """
     hp = module.hparams
     steps = horizon_steps(eval_cfg["horizons_s"], hp.hz, hp.hs)
+    threshold = float(eval_cfg["threshold"])
     true = future_targets(arrays, ends, hp.hs, hp.hz, "displacement")
     airborne = np.asarray(arrays["airborne"][ends], dtype=bool)
-    prob, traj = predict(module, arrays, ends, scaling, progress=progress)
-    predictions = {"model": traj,
-                   "constant_velocity": constant_velocity(np.asarray(arrays["vel"][ends],
-                                                                     dtype=np.float64),
-                                                          hp.hs, hp.hz)}
-    if ridge is not None:
-        x = gather_inputs(arrays["steps"], arrays["pos"], ends, hp.ws, scaling)
-        predictions["ridge"] = predict_ridge(ridge, x, hp.hs)
     labels = np.asarray(arrays["labels"][ends])
+    flights = np.asarray(arrays["flight"][ends])
+    prob, traj = predict(module, arrays, ends, scaling, progress=progress)
+    predictions = {"model": traj}
+    state_probs = {"model": prob}
+    if suite is not None:
+        w = suite.inputs(arrays, ends)
+        predictions.update(suite.trajectories(w))
+        state_probs.update(suite.states(w))
+        del w
+    else:
+        predictions["constant_velocity"] = constant_velocity(
+            np.asarray(arrays["vel"][ends], dtype=np.float64), hp.hs, hp.hz)
+    errors = {name: trajectory_errors(p, true) for name, p in predictions.items()}
+    errors_3d = {name: e["3d"] for name, e in errors.items()}
+    trajectory = {name: trajectory_metrics(p, true, airborne, steps)
+                  for name, p in predictions.items()}
+    best = best_baselines(trajectory)
+    boot = FlightBootstrap(flights, int(eval_cfg["bootstrap"]), seed)
+    predicted = {name: (p >= threshold).astype(int) for name, p in state_probs.items()}
+    groups = window_groups(arrays, ends, params)
     return {
         "windows": len(ends),
-        "flights": len(np.unique(np.asarray(arrays["flight"][ends]))),
-        "trajectory": {name: trajectory_metrics(p, true, airborne, steps)
-                       for name, p in predictions.items()},
-        "states": state_metrics(labels, prob, float(eval_cfg["threshold"])),
+        "flights": len(np.unique(flights)),
+        "trajectory": trajectory,
+        "best_baseline": best,
+        "states": state_metrics(labels, prob, threshold),
+        "state_baselines": {name: state_metrics(labels, p, threshold)
+                            for name, p in state_probs.items() if name != "model"},
+        "intervals": {"level": boot.level, "resamples": len(boot.weights),
+                      "unit": "test flight",
+                      "trajectory": trajectory_intervals(boot, errors_3d, steps),
+                      "states": state_intervals(boot, labels, predicted)},
+        "breakdowns": {name: breakdown(errors[name], steps, groups)
+                       for name in dict.fromkeys(["model", best[list(steps)[-1]]])},
+        "baselines_fitted": suite.fitted() if suite is not None else {},
         "_arrays": {"true": true, "airborne": airborne, "prob": prob, "labels": labels,
-                    "predictions": predictions, "steps": steps,
-                    "errors_3d": {name: trajectory_errors(p, true)["3d"]
-                                  for name, p in predictions.items()}},
+                    "flights": flights, "ends": np.asarray(ends), "pos": arrays["pos"],
+                    "predictions": predictions, "steps": steps, "errors_3d": errors_3d},
     }
-
-
-def ridge_from_train(train: Mapping[str, np.ndarray], scaling: Scaling, ws: int, hs: int,
-                     hz: float, eval_cfg: Mapping[str, Any], seed: int) -> Ridge:
-    """The ridge baseline fitted on (a seeded sample of) the training windows."""
-    ends = np.asarray(train["ends"])
-    cap = int(eval_cfg["ridge_max_windows"])
-    if len(ends) > cap:
-        ends = np.sort(np.random.default_rng(seed).choice(ends, cap, replace=False))
-    x = gather_inputs(train["steps"], train["pos"], ends, ws, scaling)
-    y = future_targets(train, ends, hs, hz, "displacement")
-    return fit_ridge(x, y, float(eval_cfg["ridge_alpha"]))
 
 
 def headline(results: Mapping[str, Any]) -> dict[str, float]:
     """The flat test/... metrics logged to MLflow and DVC."""
     out: dict[str, float] = {}
+    intervals = results["intervals"]["trajectory"]["predictors"]
     for name, tm in results["trajectory"].items():
         prefix = "test" if name == "model" else f"test_{name}"
         for h, s in tm["all"]["3d"].items():
             out[f"{prefix}/fde_{h}_m"] = s["mean"]
+            out[f"{prefix}/fde_{h}_low_m"] = intervals[name][h]["mean"]["low"]
+            out[f"{prefix}/fde_{h}_high_m"] = intervals[name][h]["mean"]["high"]
             out[f"{prefix}/fde_{h}_median_m"] = s["median"]
             out[f"{prefix}/fde_{h}_p90_m"] = s["p90"]
+            out[f"{prefix}/fde_{h}_p95_m"] = s["p95"]
         for h, s in tm["airborne"]["3d"].items():
             out[f"{prefix}/fde_{h}_airborne_m"] = s["mean"]
         out[f"{prefix}/ade_m"] = tm["all"]["ade_3d_mean"]
     st = results["states"]
     out["test/f1_macro"] = st["macro"]["f1"]
+    macro = results["intervals"]["states"]["predictors"]["model"]["macro"]
+    out["test/f1_macro_low"], out["test/f1_macro_high"] = macro["low"], macro["high"]
     out["test/f1_micro"] = st["micro"]["f1"]
     out["test/exact_match"] = st["exact_match"]
     for s, v in st["per_class"].items():
         out[f"test/f1_{s}"] = v["f1"]
+    for name, sb in results["state_baselines"].items():
+        out[f"test_{name}/f1_macro"] = sb["macro"]["f1"]
+        out[f"test_{name}/f1_TURN"] = sb["per_class"]["TURN"]["f1"]
     return out
 
 
@@ -152,11 +251,10 @@ def write_outputs(results: Mapping[str, Any], out_dir: Path, title: str) -> list
     arr = results["_arrays"]
     q = np.linspace(0, 1, 201)
     quant = {"quantile": q}
-    for name, key in (("model", "model"), ("cv", "constant_velocity"), ("ridge", "ridge")):
-        if key in arr["errors_3d"]:
-            err = arr["errors_3d"][key]
-            for h, k in arr["steps"].items():
-                quant[f"{name}_{h}_m"] = np.quantile(err[:, k], q)
+    for key, err in arr["errors_3d"].items():
+        short = {"constant_velocity": "cv"}.get(key, key)
+        for h, k in arr["steps"].items():
+            quant[f"{short}_{h}_m"] = np.quantile(err[:, k], q)
     plots = out_dir / "plots"
     atomic.write_with(plots / "error_quantiles.csv",
                       lambda p: pd.DataFrame(quant).round(4).to_csv(p, index=False))
@@ -180,23 +278,71 @@ def log_to_mlflow(results: Mapping[str, Any], files: list[Path], module: MLFSTMo
     export.log_model(module, sample_x, export.registered_model_name(module))
 
 
+def evaluate_test(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndarray]],
+                  cfg: Mapping[str, Any], params: pd.DataFrame | None = None,
+                  progress: bool = True) -> dict[str, Any]:
+    """The model and every baseline (fitted on train, k on val) on a split's test windows."""
+    hp = module.hparams
+    scaling = Scaling.from_dict(hp.scaling)
+    seed = int(cfg["seed"])
+    suite = BaselineSuite.fit(splits["train"], splits["val"], scaling, hp.ws, hp.hs, hp.hz, cfg,
+                              seed)
+    test = splits["test"]
+    return evaluate_windows(module, test, np.asarray(test["ends"]), scaling, cfg["evaluate"],
+                            suite, params, seed=seed, progress=progress)
+
+
+def labelled_parameters() -> pd.DataFrame | None:
+    path = resolve("data/labelled/steps.parquet")
+    cols = ["flight", *FLIGHT_PARAMETERS]
+    if not path.exists():
+        return None
+    available = set(pq.read_schema(path).names)
+    return flight_parameters(pd.read_parquet(path, columns=[c for c in cols if c in available]))
+
+
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     module = load_model(resolve("models/model.ckpt"))
-    scaling = Scaling.from_dict(module.hparams.scaling)
     windows = resolve("data/windows")
-    test, train = load_split(windows / "test"), load_split(windows / "train")
-    ridge = ridge_from_train(train, scaling, module.hparams.ws, module.hparams.hs,
-                             module.hparams.hz, cfg["evaluate"], int(cfg["seed"]))
-    results = evaluate_windows(module, test, np.asarray(test["ends"]), scaling, cfg["evaluate"],
-                               ridge)
+    splits = {name: load_split(windows / name) for name in ("train", "val", "test")}
+    results = evaluate_test(module, splits, cfg, labelled_parameters())
     files = write_outputs(results, resolve("reports"), "test flights of the default split")
     train_info = json.loads(resolve("models/train.json").read_text())
+    test = splits["test"]
     sample = gather_inputs(test["steps"], test["pos"], np.asarray(test["ends"][:8]),
-                           module.hparams.ws, scaling)
+                           module.hparams.ws, Scaling.from_dict(module.hparams.scaling))
     with tracking.mlflow_run("evaluate", run_id=train_info["mlflow_run_id"]):
         log_to_mlflow(results, files, module, sample)
     print(report.console_table(results))
     return public(results)
+
+
+def _project_config(module: MLFSTModule) -> dict[str, Any]:
+    """The model's own configuration, with this project's evaluation settings when it has any
+    (a model trained by an older version may lack newer evaluation keys)."""
+    from mlfst.config import as_dict, load_params
+
+    cfg = dict(module.hparams.config)
+    with contextlib.suppress(FileNotFoundError, RuntimeError, KeyError):
+        cfg["evaluate"] = as_dict(load_params())["evaluate"]
+    return cfg
+
+
+def pipeline_suite(module: MLFSTModule, cfg: Mapping[str, Any]) -> BaselineSuite | None:
+    """Baselines fitted on the pipeline's training windows, when they exist and were scaled
+    like the model's inputs (the model is the pipeline's, or trained on the same windows)."""
+    windows = resolve("data/windows")
+    if not (windows / "train" / "ends.npy").exists():
+        log.warning("no pipeline windows (data/windows): only constant velocity is compared")
+        return None
+    scaling = Scaling.from_dict(module.hparams.scaling)
+    if json.loads((windows / "scaling.json").read_text()) != scaling.to_dict():
+        log.warning("the model was not trained on data/windows: only constant velocity is "
+                    "compared")
+        return None
+    hp = module.hparams
+    return BaselineSuite.fit(load_split(windows / "train"), load_split(windows / "val"),
+                             scaling, hp.ws, hp.hs, hp.hz, cfg, int(cfg["seed"]))
 
 
 def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
@@ -204,11 +350,11 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
     """A trained model and the baselines on any folder of CMU-format flights; prints the table.
 
     Preparation and labelling use the configuration the model was trained with (stored in its
-    checkpoint); every flight of the folder is a test flight. The ridge baseline needs the
-    pipeline's training windows and is left out when they are absent.
+    checkpoint); every flight of the folder is a test flight. The fitted baselines need the
+    pipeline's training windows; without them only constant velocity is compared.
     """
     module = load_model(model_path or resolve("models/model.ckpt"))
-    cfg = module.hparams.config
+    cfg = _project_config(module)
     scaling = Scaling.from_dict(module.hparams.scaling)
     ws, hs = module.hparams.ws, module.hparams.hs
     steps, dropped = prepare_folder(Path(folder), cfg["data"], routes=None)
@@ -222,11 +368,9 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
         raise ValueError(f"no flight in {folder} is long enough for a window of {ws} + {hs} "
                          f"steps at {cfg['data']['resample_hz']} Hz")
     arrays["steps"] = scale_steps(arrays["steps"], scaling)
-    train_dir = resolve("data/windows/train")
-    ridge = (ridge_from_train(load_split(train_dir), scaling, ws, hs,
-                              float(cfg["data"]["resample_hz"]), cfg["evaluate"], int(cfg["seed"]))
-             if (train_dir / "ends.npy").exists() else None)
-    results = evaluate_windows(module, arrays, ends, scaling, cfg["evaluate"], ridge)
+    results = evaluate_windows(module, arrays, ends, scaling, cfg["evaluate"],
+                               pipeline_suite(module, cfg), flight_parameters(labelled),
+                               seed=int(cfg["seed"]))
     print(report.console_table(results))
     if log_mlflow:
         with tempfile.TemporaryDirectory() as tmp, tracking.mlflow_run(

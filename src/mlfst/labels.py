@@ -30,17 +30,18 @@ def centred_mean(x: np.ndarray, size: int) -> np.ndarray:
     return pd.Series(x).rolling(size, center=True, min_periods=1).mean().to_numpy()
 
 
-def label_segment(vu: np.ndarray, ve: np.ndarray, vn: np.ndarray, yaw: np.ndarray,
-                  airborne: np.ndarray, hz: float, cfg: Mapping[str, Any]) -> np.ndarray:
-    """Multi-hot states (n, 5) in the order of STATES for one gap-free segment."""
-    size = max(1, int(round(cfg["smooth_s"] * hz)))
-    vu_s = centred_mean(vu, size)
-    speed = centred_mean(np.hypot(ve, vn), size)
-    yaw_rate = centred_mean(np.rad2deg(np.gradient(yaw) * hz), size) if len(yaw) > 1 else (
-        np.zeros_like(yaw))
+def states_from_signals(vu_s: np.ndarray, speed: np.ndarray, yaw_rate_dps: np.ndarray,
+                        airborne: np.ndarray, cfg: Mapping[str, Any]) -> np.ndarray:
+    """Multi-hot states (n, 5) in the order of STATES from already smoothed signals.
+
+    `vu_s` is the smoothed vertical speed (m/s), `speed` the smoothed horizontal speed (m/s),
+    `yaw_rate_dps` the smoothed yaw rate (deg/s), `airborne` a bool per row: all shape (n,).
+    The one place the thresholds are applied, by the offline labels (centred smoothing) and by
+    the causal rule baseline (trailing smoothing, mlfst.baselines.causal_rule_states).
+    """
     ascend = vu_s > cfg["ascend_min_vu_mps"]
     descend = vu_s < cfg["descend_max_vu_mps"]
-    turn = (np.abs(yaw_rate) > cfg["turn_min_yaw_rate_dps"]) & airborne
+    turn = (np.abs(yaw_rate_dps) > cfg["turn_min_yaw_rate_dps"]) & airborne
     hmsl = speed > cfg["hmsl_min_speed_mps"]
     if cfg["hmsl_excludes_turn"]:
         hmsl &= ~turn
@@ -48,6 +49,21 @@ def label_segment(vu: np.ndarray, ve: np.ndarray, vn: np.ndarray, yaw: np.ndarra
     by_name = {"IDLE-HOVER": idle, "ASCEND": ascend, "TURN": turn, "HMSL": hmsl,
                "DESCEND": descend}
     return np.column_stack([by_name[s] for s in STATES]).astype(np.uint8)
+
+
+def label_segment(vu: np.ndarray, ve: np.ndarray, vn: np.ndarray, yaw: np.ndarray,
+                  airborne: np.ndarray, hz: float, cfg: Mapping[str, Any]) -> np.ndarray:
+    """Multi-hot states (n, 5) in the order of STATES for one gap-free segment.
+
+    `yaw` must be continuous (unwrapped, as mlfst.prepare writes it): the yaw rate is its plain
+    gradient, so a jump at +-pi would read as a spurious turn.
+    """
+    size = max(1, int(round(cfg["smooth_s"] * hz)))
+    vu_s = centred_mean(vu, size)
+    speed = centred_mean(np.hypot(ve, vn), size)
+    yaw_rate = centred_mean(np.rad2deg(np.gradient(yaw) * hz), size) if len(yaw) > 1 else (
+        np.zeros_like(yaw))
+    return states_from_signals(vu_s, speed, yaw_rate, airborne, cfg)
 
 
 def label_steps(steps: pd.DataFrame, hz: float, cfg: Mapping[str, Any]) -> pd.DataFrame:

@@ -29,18 +29,23 @@ def horizon_steps(horizons_s: Sequence[float], hz: float, hs: int) -> dict[str, 
     return out
 
 
+ERROR_KINDS = ("3d", "horizontal", "vertical")
+
+
 def error_stats(err: np.ndarray) -> dict[str, float]:
     if len(err) == 0:
-        return {"mean": float("nan"), "median": float("nan"), "p90": float("nan")}
-    return {"mean": float(np.mean(err)), "median": float(np.median(err)),
-            "p90": float(np.percentile(err, 90))}
+        return {k: float("nan") for k in ("mean", "median", "p90", "p95")}
+    p50, p90, p95 = np.percentile(err, [50, 90, 95])
+    return {"mean": float(np.mean(err)), "median": float(p50), "p90": float(p90),
+            "p95": float(p95)}
 
 
 def trajectory_errors(pred_m: np.ndarray, true_m: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-window, per-step 3-D and horizontal Euclidean errors (n, HS)."""
+    """Per-window, per-step errors (n, HS) in metres: 3-D, horizontal and |vertical|."""
     diff = pred_m - true_m
-    return {"3d": np.linalg.norm(diff, axis=-1), "horizontal": np.linalg.norm(diff[..., :2],
-                                                                              axis=-1)}
+    return {"3d": np.linalg.norm(diff, axis=-1),
+            "horizontal": np.linalg.norm(diff[..., :2], axis=-1),
+            "vertical": np.abs(diff[..., 2])}
 
 
 def trajectory_metrics(pred_m: np.ndarray, true_m: np.ndarray, airborne: np.ndarray,
@@ -54,6 +59,24 @@ def trajectory_metrics(pred_m: np.ndarray, true_m: np.ndarray, airborne: np.ndar
         out[subset]["ade_3d_mean"] = float(errs["3d"][mask].mean()) if mask.any() else float(
             "nan")
         out[subset]["windows"] = int(mask.sum())
+    return out
+
+
+def breakdown(errors: dict[str, np.ndarray], steps: dict[str, int],
+              groups: dict[str, dict[str, np.ndarray]]) -> dict[str, Any]:
+    """Error statistics per horizon inside each subset of windows.
+
+    `groups` maps a grouping ("state", "cruise speed", ...) to named boolean masks over the
+    windows; masks may overlap (a window is in every state that is on).
+    """
+    out: dict[str, Any] = {}
+    for group, masks in groups.items():
+        out[group] = {}
+        for name, mask in masks.items():
+            mask = np.asarray(mask, dtype=bool)
+            out[group][name] = {"windows": int(mask.sum()),
+                                **{kind: {h: error_stats(e[mask, k]) for h, k in steps.items()}
+                                   for kind, e in errors.items()}}
     return out
 
 

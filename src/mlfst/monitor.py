@@ -1,9 +1,12 @@
 """`mlfst monitor`: live flight state and 3-s trajectory from streaming telemetry.
 
 Pure core: `Monitor.push(rows)` takes raw CMU-format telemetry rows of any drones, in arrival
-order, and returns one record per 10 Hz grid step whose input window is full. Per drone it
-does the offline preparation incrementally, with the same arithmetic as `prepare.prepare_flight`
-and `windows.gather_inputs`:
+order, and returns one record per 10 Hz grid step whose input window is full (`push_lines`: the
+same records as JSON lines). Per drone it does the offline preparation incrementally, with the
+same arithmetic as `prepare.prepare_flight` and `windows.gather_inputs`. Every drone's state is
+a row of arrays (`FleetBuffers`), so a fleet's batch is handled in rounds of array operations:
+every drone's first row of the batch, then every second, ... (the order-dependent steps are
+per drone, never across drones):
 
 - a rolling resampler: each raw row emits the grid steps since the previous one, interpolated
   between the two rows as np.interp does; a gap over data.max_gap_s starts a new segment and
@@ -14,8 +17,8 @@ and `windows.gather_inputs`:
   one forward pass; predictions go back to latitude, longitude and altitude, and each is scored
   against where the drone is when its time comes (1, 2, 3 s later).
 
-Thin I/O: `run_stream` reads CSV (a flight file or stdin with a drone id column), paces a
-replay, reports bad rows on stderr and writes JSON lines.
+Thin I/O: `run_stream` (`StreamRun`) reads CSV (a flight file or stdin with a drone id column),
+paces a replay, reports bad rows on stderr and writes JSON lines.
 """
 
 from __future__ import annotations
@@ -25,17 +28,19 @@ import gc
 import itertools
 import json
 import math
+import operator
 import re
 import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 import numpy as np
+import orjson
 import pymap3d
 from scipy.spatial.transform import Rotation
 
@@ -252,6 +257,7 @@ class RowParser:
                                     f" and optionally '{id_column}'", row=1, column=missing[0])
         self.names = names
         self._idx = [names.index(c) for c in FLIGHT_COLUMNS]
+        self._take = operator.itemgetter(*self._idx)  # a row's numbers, picked in C
         self._id = names.index(id_column) if id_column in names else None
         self.default_id = default_id
 
@@ -285,7 +291,7 @@ class RowParser:
         drones = [(f[self._id].strip() if self._id is not None else self.default_id)
                   if len(f) == width else "" for f in rows]
         try:
-            values = np.array([[f[i] for i in self._idx] if len(f) == width else _NAN_FIELDS
+            values = np.array([self._take(f) if len(f) == width else _NAN_FIELDS
                                for f in rows], dtype=np.float64)
             good = valid_rows(values.reshape(len(rows), len(FLIGHT_COLUMNS)))
         except ValueError:  # a field that is not a number: row by row below
@@ -301,6 +307,30 @@ class RowParser:
                 bad.append((lines[i], str(exc)))
         keep = np.flatnonzero(good).tolist()
         return RowBatch([drones[i] for i in keep], values[keep], [lines[i] for i in keep]), bad
+
+
+    def parse_plain(self, lines: Sequence[str], first_line: int) -> RowBatch | None:
+        """Lines that are all good rows of plain fields (no quotes), read by numpy's C parser
+        in one call; None when any line needs the care of `parse_many` (a quote, a blank
+        line, a field count, a field that is not a number, a value that fails the checks),
+        which then reads the whole batch. Numbers are parsed as float() parses them."""
+        text = "\n".join(lines)
+        if not lines or '"' in text or "\r" in text or "\x00" in text:
+            return None
+        if {line.count(",") for line in lines} != {len(self.names) - 1}:
+            return None
+        try:
+            values = np.loadtxt(lines, delimiter=",", usecols=self._idx, dtype=np.float64,
+                                comments=None, ndmin=2)
+        except ValueError:
+            return None
+        if self._id is None:
+            drones = [self.default_id] * len(lines)
+        else:
+            drones = [line.split(",", self._id + 1)[self._id].strip() for line in lines]
+        if not all(drones) or not valid_rows(values).all():
+            return None
+        return RowBatch(drones, values, list(range(first_line, first_line + len(lines))))
 
 
 _NAN_FIELDS = ["nan"] * len(FLIGHT_COLUMNS)
@@ -342,9 +372,28 @@ def interp_channels(values: np.ndarray) -> np.ndarray:
 # The streaming core
 
 
+def round6(x: np.ndarray) -> np.ndarray:
+    """`round(x, 6)` elementwise: np.round where the two agree, round() where x * 1e6 lies
+    within rounding error of a half-way point (the only place where they can differ)."""
+    y = x * 1e6
+    out = np.rint(y) / 1e6
+    near = np.abs(y - np.floor(y) - 0.5) <= 4 * np.spacing(np.abs(y))
+    for i in np.flatnonzero(near).tolist():
+        out[i] = round(float(x[i]), 6)
+    return out
+
+
+def grid_ranges(t0: np.ndarray, t1: np.ndarray, hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """First and last k of `uniform_grid(t0, t1, hz)` (the times k / hz), same rounding, for
+    arrays of intervals."""
+    return (np.ceil(round6(t0 * hz)).astype(np.int64),
+            np.floor(round6(t1 * hz)).astype(np.int64))
+
+
 def grid_range(t0: float, t1: float, hz: float) -> tuple[int, int]:
-    """First and last k of `uniform_grid(t0, t1, hz)` (the times k / hz), same rounding."""
-    return math.ceil(round(t0 * hz, 6)), math.floor(round(t1 * hz, 6))
+    """`grid_ranges` for one interval."""
+    k0, k1 = grid_ranges(np.array([t0]), np.array([t1]), hz)
+    return int(k0[0]), int(k1[0])
 
 
 def interpolate(g: np.ndarray, t0: np.ndarray, v0: np.ndarray, t1: np.ndarray,
@@ -357,45 +406,65 @@ def interpolate(g: np.ndarray, t0: np.ndarray, v0: np.ndarray, t1: np.ndarray,
     return np.where((g <= t0)[:, None], v0, out)
 
 
-def unwrap_step(prev_raw: float, raw: float, correction: float) -> float:
-    """np.unwrap one sample on: the running correction added to `raw`."""
+def unwrap_steps(prev_raw: np.ndarray, raw: np.ndarray, correction: np.ndarray) -> np.ndarray:
+    """np.unwrap one sample on, for many chains at once: the running corrections to add."""
     dd = raw - prev_raw
-    ddmod = (dd + math.pi) % (2 * math.pi) - math.pi
-    if ddmod == -math.pi and dd > 0:
-        ddmod = math.pi
-    return correction if abs(dd) < math.pi else correction + ddmod - dd
+    ddmod = np.mod(dd + math.pi, 2 * math.pi) - math.pi
+    ddmod = np.where((ddmod == -math.pi) & (dd > 0), math.pi, ddmod)
+    return np.where(np.abs(dd) < math.pi, correction, correction + ddmod - dd)
 
 
-@dataclass
-class DroneState:
-    """One drone: its last accepted row, its segment and its slot in the fleet's buffers."""
+def unwrap_step(prev_raw: float, raw: float, correction: float) -> float:
+    """`unwrap_steps` for one chain."""
+    return float(unwrap_steps(np.array([prev_raw]), np.array([raw]), np.array([correction]))[0])
 
-    drone: str
-    slot: int
-    t: float                           # time of the last accepted row
-    v: np.ndarray | None = None        # its INTERP channels, quaternion sign-continuous
-    q_raw: np.ndarray | None = None    # its quaternion as logged: the sign chain compares these
-    sign: float = 1.0                  # the sign the chain gave it
-    last_k: int = -(1 << 62)           # the last grid step emitted
-    segment: int = 0
-    buf_segment: int = -1
-    seg_steps: int = 0                 # steps into the window ring since the segment began
-    yaw_segment: int = -1
-    yaw_raw: float = 0.0
-    yaw_fix: float = 0.0
+
+def occurrence(keys: np.ndarray) -> np.ndarray:
+    """(N,): for each entry, how many earlier entries have the same key (0 for the first)."""
+    n = len(keys)
+    if n < 2:
+        return np.zeros(n, np.int64)
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    starts = np.r_[True, sorted_keys[1:] != sorted_keys[:-1]]
+    first = np.maximum.accumulate(np.where(starts, np.arange(n), 0))
+    out = np.empty(n, np.int64)
+    out[order] = np.arange(n) - first
+    return out
+
+
+def rounds(occ: np.ndarray) -> list[np.ndarray]:
+    """Indices by `occurrence`: the first entry of every key, then the second, ...; each round
+    ascending and without a repeated key, so a round can be handled as one array operation."""
+    if not occ.any():  # the usual case: every key once
+        return [np.arange(len(occ))] if len(occ) else []
+    order = np.argsort(occ, kind="stable")
+    return np.split(order, np.cumsum(np.bincount(occ))[:-1])
+
+
+def as_index(positions: Sequence[int]) -> slice | list[int]:
+    """A slice where the positions are a contiguous run (indexing with it is a view, not a
+    gather), else the positions."""
+    p = list(positions)
+    if p and p == list(range(p[0], p[-1] + 1)):
+        return slice(p[0], p[-1] + 1)
+    return p
 
 
 class FleetBuffers:
-    """Every drone's last WS steps and its predictions awaiting their time, as arrays.
+    """Every drone's last WS steps, its predictions awaiting their time and its resampler
+    state, as arrays (a slot per drone).
 
     Steps go into a mirrored ring of 2*WS per drone (written at j and j + WS), so the last WS
     steps are always one contiguous slice and a batch of windows is one fancy index. Pending
     predictions: per drone and horizon, a ring indexed by target step. Arrays rather than Python
-    objects, so a fleet's buffers cost the garbage collector nothing.
+    objects, so a whole fleet advances in a few array operations and costs the garbage
+    collector nothing.
     """
 
-    def __init__(self, ws: int, n_step: int, horizon_steps: Sequence[int]) -> None:
-        self.ws, self.n_step = ws, n_step
+    def __init__(self, ws: int, n_step: int, horizon_steps: Sequence[int],
+                 n_chan: int = len(INTERP)) -> None:
+        self.ws, self.n_step, self.n_chan = ws, n_step, n_chan
         self.h = np.asarray(horizon_steps, dtype=np.int64)
         self.ring = int(self.h.max(initial=0)) + 1
         self.n = 0
@@ -404,14 +473,36 @@ class FleetBuffers:
         self.origin: np.ndarray    # (drones, 3) first fix: lat, lon, alt
         self.pend_k: np.ndarray    # (drones, H, ring) target step of a pending prediction
         self.pend_pos: np.ndarray  # (drones, H, ring, 3) its ENU position
+        # the resampler, per drone: its last accepted row (time, channels with the quaternion
+        # sign-continuous, the quaternion as logged and the sign the chain gave it), the last
+        # grid step emitted, its segment; where its window run and yaw unwrapping stand
+        self.t: np.ndarray
+        self.v: np.ndarray
+        self.q_raw: np.ndarray
+        self.sign: np.ndarray
+        self.last_k: np.ndarray
+        self.segment: np.ndarray
+        self.buf_segment: np.ndarray
+        self.seg_steps: np.ndarray
+        self.yaw_segment: np.ndarray
+        self.yaw_raw: np.ndarray
+        self.yaw_fix: np.ndarray
         self._grow(16)
 
     def _grow(self, cap: int) -> None:
         """Room for `cap` drones, keeping what is there."""
+        f64, i64 = np.float64, np.int64
+        # a new drone: no row yet (time -inf, so its first row starts segment 0)
         layout = {"steps": ((2 * self.ws, self.n_step), np.float32, 0.0),
-                  "pos": ((2 * self.ws, 3), np.float64, 0.0), "origin": ((3,), np.float64, 0.0),
-                  "pend_k": ((len(self.h), self.ring), np.int64, -1),
-                  "pend_pos": ((len(self.h), self.ring, 3), np.float64, 0.0)}
+                  "pos": ((2 * self.ws, 3), f64, 0.0), "origin": ((3,), f64, 0.0),
+                  "pend_k": ((len(self.h), self.ring), i64, -1),
+                  "pend_pos": ((len(self.h), self.ring, 3), f64, 0.0),
+                  "t": ((), f64, -np.inf), "v": ((self.n_chan,), f64, 0.0),
+                  "q_raw": ((4,), f64, 0.0), "sign": ((), f64, 1.0),
+                  "last_k": ((), i64, -(1 << 62)), "segment": ((), i64, -1),
+                  "buf_segment": ((), i64, -1), "seg_steps": ((), i64, 0),
+                  "yaw_segment": ((), i64, -1), "yaw_raw": ((), f64, 0.0),
+                  "yaw_fix": ((), f64, 0.0)}
         for name, (shape, dtype, fill) in layout.items():
             new = np.full((cap, *shape), fill, dtype=dtype)
             old = getattr(self, name, None)
@@ -419,11 +510,15 @@ class FleetBuffers:
                 new[:len(old)] = old
             setattr(self, name, new)
 
-    def add(self, origin: Sequence[float]) -> int:
+    def add(self, origin: Sequence[float], q_raw: Sequence[float] | None = None) -> int:
+        """A new drone's slot; its first fix is its ENU origin, its first quaternion (as
+        logged) where its sign chain starts."""
         if self.n == len(self.steps):
             self._grow(2 * self.n)
         slot, self.n = self.n, self.n + 1
         self.origin[slot] = origin
+        if q_raw is not None:
+            self.q_raw[slot] = q_raw
         return slot
 
     def write(self, slots: np.ndarray, p: np.ndarray, steps: np.ndarray, pos: np.ndarray) -> None:
@@ -434,8 +529,11 @@ class FleetBuffers:
 
     def windows(self, slots: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, WS, F) scaled steps and (B, WS, 3) ENU of the windows ending at step p."""
-        idx = ((p + 1) % self.ws)[:, None] + np.arange(self.ws)[None, :]
-        return self.steps[slots[:, None], idx], self.pos[slots[:, None], idx]
+        # rows of the buffers flattened to (drones * 2 WS, ...): np.take gathers them faster
+        # than a two-array fancy index
+        idx = (slots * 2 * self.ws + (p + 1) % self.ws)[:, None] + np.arange(self.ws)[None, :]
+        return (np.take(self.steps.reshape(-1, self.n_step), idx, axis=0),
+                np.take(self.pos.reshape(-1, 3), idx, axis=0))
 
     def score(self, slots: np.ndarray, k: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """(B, H): distance from `pos` to what was predicted for step k (NaN: nothing was)."""
@@ -451,10 +549,35 @@ class FleetBuffers:
 
 
 @dataclass
+class Accepted:
+    """The rows one push accepts, in arrival order, with the interval each interpolates over."""
+
+    rows: np.ndarray         # (A,) index in the batch
+    slots: np.ndarray
+    segment: np.ndarray      # the drone's segment after the row
+    k0: np.ndarray           # the grid steps the row emits: k0..k1 (none when k1 < k0)
+    k1: np.ndarray
+    t0: np.ndarray           # the previous row (time, channels); for a first fix or the row
+    v0: np.ndarray           # after a gap, the row itself one second earlier (slope zero)
+    t1: np.ndarray
+    v1: np.ndarray
+
+    @classmethod
+    def joined(cls, parts: Sequence[Accepted]) -> Accepted:
+        """The rounds' rows back in arrival order."""
+        if len(parts) == 1:
+            return parts[0]
+        names = [f.name for f in fields(cls)]
+        cat = {f: np.concatenate([getattr(p, f) for p in parts]) for f in names}
+        order = np.argsort(cat["rows"], kind="stable")
+        return cls(**{f: v[order] for f, v in cat.items()})
+
+
+@dataclass
 class Samples:
     """The grid steps that one push's rows emit, in arrival order."""
 
-    states: list[DroneState]
+    slots: np.ndarray        # (S,) the drone's slot
     segment: np.ndarray      # (S,) the drone's segment when the step was emitted
     k: np.ndarray            # (S,) grid index: the step's time is k / hz
     values: np.ndarray       # (S, len(INTERP)) interpolated channels
@@ -467,18 +590,144 @@ class Samples:
 class Windows:
     """The full windows of one push, in step order, with what their records need."""
 
-    drones: list[str]
     slots: np.ndarray
     occurrence: np.ndarray   # 0 for a drone's first step in the push, 1 for its second, ...
     k: np.ndarray            # grid step index (t * hz)
     t: np.ndarray
-    steps: np.ndarray        # (B, WS, F) scaled
+    x: np.ndarray            # (B, WS, F) model inputs (the relative positions still to fill)
     pos: np.ndarray          # (B, WS, 3) ENU
     vel: np.ndarray          # (B, 3) ENU velocity at t, float32 as in the step arrays
     geo: np.ndarray          # (B, 3) lat, lon, alt at t
 
     def __len__(self) -> int:
         return len(self.k)
+
+
+@dataclass
+class Steps:
+    """One push's records as arrays, before they become dicts or JSON lines."""
+
+    slots: np.ndarray        # (B,) the drone of each
+    t: np.ndarray            # (B,)
+    geo: np.ndarray          # (B, 3) latitude, longitude, altitude at t
+    probs: np.ndarray        # (B, 5) state probabilities
+    pred: np.ndarray         # (B, H, 3) latitude, longitude, altitude predicted ahead
+    errors: np.ndarray       # (B, H) metres from what was predicted for t (NaN: nothing was)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @classmethod
+    def empty(cls, n_horizons: int) -> Steps:
+        return cls(np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)),
+                   np.zeros((0, len(STATES))), np.zeros((0, n_horizons, 3)),
+                   np.zeros((0, n_horizons)))
+
+
+_JSON = json.JSONEncoder(separators=(",", ":"), check_circular=False)
+_HOLE = re.compile(r'"@(\w+)@"')
+
+
+class RecordFormat:
+    """What a step's record holds, as a dict (`Monitor.push`) and as a JSON line (the stream).
+
+    The line is the dict's JSON without building the dict: a template made once by encoding a
+    record of placeholders, filled with the numbers that orjson formats for the whole batch in
+    one call: the shortest decimal that reads back as the same float, as json's (though spelled
+    0.00001 where json writes 1e-05), and NaN as null.
+    """
+
+    def __init__(self, horizons_s: Sequence[float], threshold: float,
+                 alert_m: float | None) -> None:
+        self.in_s, self.threshold, self.alert_m = list(horizons_s), threshold, alert_m
+        self.names = [f"{h:g}s" for h in self.in_s]
+        h = range(len(self.in_s))
+        # the numbers of a line, in the order of `_numbers`
+        self.numeric = ["t", "lat", "lon", "alt", *(f"p{i}" for i in range(len(STATES))),
+                        *(f"{c}{j}" for c in ("pt", "plat", "plon", "palt") for j in h),
+                        *(f"err{j}" for j in h)]
+        holes = self.record(
+            "@drone@", "@t@", "@lat@", "@lon@", "@alt@", [f"@p{i}@" for i in range(len(STATES))],
+            "@on@", [[f"@{c}{j}@" for c in ("pt", "plat", "plon", "palt")] for j in h],
+            [f"@err{j}@" for j in h])
+        text = _JSON.encode(holes).replace("%", "%%")
+        self._order = _HOLE.findall(text)
+        self._template = _HOLE.sub("%s", text).encode()
+        self._on = [_JSON.encode([s for b, s in enumerate(STATES) if mask >> b & 1]).encode()
+                    for mask in range(1 << len(STATES))]
+        self._bits = 1 << np.arange(len(STATES))
+
+    def record(self, drone: str, t: float, lat: float, lon: float, alt: float,
+               probs: Sequence[Any], on: Any, pred: Sequence[Sequence[Any]],
+               errors: Sequence[Any]) -> dict[str, Any]:
+        """The layout of a record (pred: time, latitude, longitude, altitude per horizon)."""
+        return {
+            "drone": drone, "t": t, "lat": lat, "lon": lon, "alt": alt,
+            "states": dict(zip(STATES, probs, strict=True)), "on": on,
+            "pred": [{"in_s": h, "t": p[0], "lat": p[1], "lon": p[2], "alt": p[3]}
+                     for h, p in zip(self.in_s, pred, strict=True)],
+            "error_m": dict(zip(self.names, errors, strict=True)),
+        }
+
+    def alert(self, error_m: float, first: float) -> dict[str, Any]:
+        """The `alert` of a record whose 1-s error (rounded; unrounded) is over the threshold."""
+        return {"error_m": error_m, "threshold_m": self.alert_m, "in_s": self.in_s[0],
+                "message": f"{first:.1f} m from where it was predicted {self.in_s[0]:g} s "
+                           "earlier"}
+
+    def alerting(self, s: Steps) -> np.ndarray:
+        """(B,) bool: the steps that carry an alert."""
+        if self.alert_m is None or not self.in_s:
+            return np.zeros(len(s), bool)
+        with np.errstate(invalid="ignore"):
+            return s.errors[:, 0] > self.alert_m  # False for NaN
+
+    def _numbers(self, s: Steps) -> np.ndarray:
+        """(B, len(numeric)) float64: the rounded numbers (k / 10^d prints as the decimal)."""
+        pt = s.t[:, None] + np.array(self.in_s, dtype=np.float64)[None, :]
+        return np.column_stack([
+            np.round(s.t, 6), np.round(s.geo[:, :2], 8), np.round(s.geo[:, 2], 3),
+            np.round(s.probs.astype(np.float64), 4), np.round(pt, 6),
+            np.round(s.pred[..., 0], 8), np.round(s.pred[..., 1], 8),
+            np.round(s.pred[..., 2], 3), np.round(s.errors, 3)])
+
+    def dicts(self, s: Steps, drones: Sequence[str]) -> list[dict[str, Any]]:
+        """The records as dicts, NaN errors as None."""
+        nums = self._numbers(s).tolist()
+        on = (s.probs >= self.threshold).tolist()
+        n_p, h = len(STATES), len(self.in_s)
+        alerts = self.alerting(s)
+        out = []
+        for i, (drone, row, bits) in enumerate(zip(drones, nums, on, strict=True)):
+            err = [None if e != e else e for e in row[4 + n_p + 4 * h:]]
+            rec = self.record(drone, *row[:4], row[4:4 + n_p],
+                              [name for name, b in zip(STATES, bits, strict=True) if b],
+                              [row[4 + n_p + j::h][:4] for j in range(h)], err)
+            if alerts[i]:
+                rec["alert"] = self.alert(err[0], float(s.errors[i, 0]))
+            out.append(rec)
+        return out
+
+    def lines(self, s: Steps, drones_json: Sequence[bytes]) -> bytes:
+        """The records as JSON lines (each the dict's JSON), one per step."""
+        if not len(s):
+            return b""
+        b = len(s)
+        nums = self._numbers(s)
+        # one orjson call formats every number; no number holds a comma
+        tokens = orjson.dumps(np.ascontiguousarray(nums.T.ravel()),
+                              option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
+        cols = {name: tokens[c * b:(c + 1) * b] for c, name in enumerate(self.numeric)}
+        cols["drone"] = list(drones_json)
+        mask = ((s.probs >= self.threshold) * self._bits).sum(axis=1).tolist()
+        cols["on"] = [self._on[m] for m in mask]
+        rows = zip(*(cols[n] for n in self._order), strict=True)
+        lines = list(map(self._template.__mod__, rows))
+        for i in np.flatnonzero(self.alerting(s)).tolist():
+            alert = self.alert(float(nums[i, -len(self.in_s)]), float(s.errors[i, 0]))
+            lines[i] = lines[i][:-1] + b',"alert":' + orjson.dumps(alert) + b"}"
+        lines.append(b"")
+        return b"\n".join(lines)
 
 
 class Monitor:
@@ -501,114 +750,128 @@ class Monitor:
         self.horizons = [(int(h) if float(h).is_integer() else float(h), int(round(h * self.hz)))
                          for h in horizons if 1 <= int(round(h * self.hz)) <= self.hs]
         self.h_idx = np.array([s - 1 for _, s in self.horizons], dtype=int)
+        self.format = RecordFormat([h for h, _ in self.horizons], meta.threshold, alert_m)
         features = list(self.scaling.features)
-        self._step_at = [features.index(f) for f in self.step_names]
-        self._rel_at = [i for i, f in enumerate(features) if f in RELATIVE_FEATURES]
-        self._rel_axes = [RELATIVE_FEATURES.index(features[i]) for i in self._rel_at]
-        self.drones: dict[str, DroneState] = {}
-        self.buffers = FleetBuffers(self.ws, len(self.step_names), [s for _, s in self.horizons])
+        self.n_features = len(features)
+        self._step_at = as_index([features.index(f) for f in self.step_names])
+        rel_at = [i for i, f in enumerate(features) if f in RELATIVE_FEATURES]
+        self._rel_at = as_index(rel_at)
+        self._rel_axes = as_index([RELATIVE_FEATURES.index(features[i]) for i in rel_at])
+        self.drones: dict[str, int] = {}    # drone id -> slot
+        self.names: list[str] = []          # slot -> drone id
+        self._ids: list[bytes] = []         # slot -> drone id as JSON (ASCII)
+        # the buffers hold each step as the model's input row (the relative positions, which
+        # depend on the window, are filled per window)
+        self.buffers = FleetBuffers(self.ws, self.n_features, [s for _, s in self.horizons])
+
+    # the public steps
+
+    def push(self, rows: RowBatch | Sequence[Row]) -> tuple[list[dict[str, Any]],
+                                                            list[tuple[int, str]]]:
+        """Records for every step whose window filled, and (line, reason) of rows skipped."""
+        steps, bad = self.advance(rows)
+        return self.format.dicts(steps, [self.names[i] for i in steps.slots.tolist()]), bad
+
+    def push_lines(self, rows: RowBatch | Sequence[Row]) -> tuple[bytes, Steps,
+                                                                  list[tuple[int, str]]]:
+        """As `push`, the records as JSON lines (and as arrays, for counting)."""
+        steps, bad = self.advance(rows)
+        ids = self._ids
+        return self.format.lines(steps, [ids[i] for i in steps.slots.tolist()]), steps, bad
+
+    def advance(self, rows: RowBatch | Sequence[Row]) -> tuple[Steps, list[tuple[int, str]]]:
+        """The rows through resampling, the buffers and the model: the steps as arrays."""
+        batch = rows if isinstance(rows, RowBatch) else RowBatch.of(rows)
+        samples, bad = self._resample(batch)
+        windows = self._windows(samples) if len(samples) else None
+        if windows is None or not len(windows):
+            return Steps.empty(len(self.horizons)), bad
+        return self._predict(windows), bad
 
     # resampling
+
+    def _slots(self, drones: Sequence[str], chans: np.ndarray) -> np.ndarray:
+        """Each row's drone slot; a drone seen for the first time gets one at its first row."""
+        get = self.drones.get
+        slots = [get(d, -1) for d in drones]
+        if -1 in slots:
+            for i, d in enumerate(drones):
+                if slots[i] < 0:
+                    slots[i] = self.drones[d] if d in self.drones else self._add(d, chans[i])
+        return np.array(slots, dtype=np.int64)
+
+    def _add(self, drone: str, chans: np.ndarray) -> int:
+        # the ENU origin is the drone's first fix; its sign chain starts at its first row
+        slot = self.buffers.add(chans[:3], chans[_QI])
+        self.drones[drone] = slot
+        self.names.append(drone)
+        self._ids.append(_JSON.encode(drone).encode())
+        return slot
 
     def _resample(self, batch: RowBatch) -> tuple[Samples, list[tuple[int, str]]]:
         """The grid steps the rows emit, per drone, as prepare_flight lays them.
 
         The order-dependent part (times, gaps, grid indices, the quaternion's sign chain) runs
-        row by row on scalars; the interpolation of every step at once.
+        in rounds: every drone's first row in the batch at once, then every second, ...; the
+        interpolation of every step at once.
         """
-        hz = self.hz
-        times = batch.values[:, COL["time"]].tolist()
         chans = interp_channels(batch.values)
-        q = chans[:, _QI].copy()
-        acc: list[int] = []                    # accepted rows
-        prev: list[int] = []                   # the drone's previous accepted row here, or -1
-        before: list[DroneState | None] = []   # ... or its state from an earlier push
-        prev_t: list[float] = []
-        interp: list[bool] = []                # between two rows (not a first fix or a gap)
-        lo: list[int] = []
-        hi: list[int] = []
-        sts: list[DroneState] = []
-        segs: list[int] = []
-        here: dict[str, int] = {}
-        bad: list[tuple[int, str]] = []
-        for i, (drone, t) in enumerate(zip(batch.drones, times, strict=True)):
-            st = self.drones.get(drone)
-            j = here.get(drone, -1)
-            if st is None:
-                # the ENU origin is the drone's first fix
-                st = self.drones[drone] = DroneState(drone, self.buffers.add(chans[i, :3]), t)
-                k0, k1 = grid_range(t, t, hz)
-                between, earlier, t0 = False, None, t
-            elif t <= st.t:
-                bad.append((batch.lines[i], f"time {t} is not after drone {drone}'s previous "
-                                            f"row ({st.t})"))
-                continue
-            else:
-                earlier, t0 = (st if j < 0 else None), st.t
-                between = t - st.t <= self.max_gap_s
-                if between:
-                    k0, k1 = grid_range(st.t, t, hz)
-                    k0 = max(k0, st.last_k + 1)
-                else:  # a gap: a new segment starts here, nothing is interpolated across it
-                    st.segment += 1
-                    k0, k1 = grid_range(t, t, hz)
-            acc.append(i)
-            prev.append(j)
-            before.append(earlier)
-            prev_t.append(t0)
-            interp.append(between)
-            lo.append(k0)
-            hi.append(k1)
-            sts.append(st)
-            segs.append(st.segment)
-            st.t = t
-            if k1 >= k0:
-                st.last_k = k1
-            here[drone] = i
-        if not acc:
-            return Samples([], np.zeros(0, int), np.zeros(0, np.int64),
+        slots = self._slots(batch.drones, chans)
+        times = batch.values[:, COL["time"]]
+        parts, late = [], []
+        for rows in rounds(occurrence(slots)):
+            part, skipped = self._accept(rows, slots[rows], times[rows], chans[rows])
+            parts.append(part)
+            late += skipped
+        bad = [(batch.lines[i], f"time {t} is not after drone {batch.drones[i]}'s previous row "
+                                f"({prev})") for i, t, prev in sorted(late)]
+        if not parts:
+            return Samples(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
                            np.zeros((0, len(INTERP)))), bad
-        fixed, sign = self._sign_continuous(chans, q, acc, prev, before)
-        # each accepted row's previous row: values and time
-        v0 = np.array([fixed[j] if j >= 0 else (e.v if e is not None else fixed[i])
-                       for i, j, e in zip(acc, prev, before, strict=True)])
-        rows = np.array(acc)
-        t1 = batch.values[rows, COL["time"]]
-        v1 = fixed[rows]
-        is_between = np.array(interp, dtype=bool)
-        # a first fix or the row after a gap: its own values (slope zero, ends exact)
-        t0 = np.where(is_between, np.array(prev_t), t1 - 1.0)
-        v0 = np.where(is_between[:, None], v0, v1)
-        counts = np.maximum(np.array(hi) - np.array(lo) + 1, 0)
-        which = np.repeat(np.arange(len(acc)), counts)
-        k = np.repeat(np.array(lo, dtype=np.int64), counts) + (
-            np.arange(len(which)) - np.repeat(np.cumsum(counts) - counts, counts))
-        values = interpolate(k / hz, t0[which], v0[which], t1[which], v1[which])
-        for drone, i in here.items():
-            st = self.drones[drone]
-            st.v, st.q_raw, st.sign = fixed[i].copy(), q[i].copy(), sign[i]
-        return Samples([sts[j] for j in which.tolist()], np.array(segs)[which], k, values), bad
+        a = Accepted.joined(parts)
+        counts = np.maximum(a.k1 - a.k0 + 1, 0)
+        which = np.repeat(np.arange(len(a.rows)), counts)
+        k = np.repeat(a.k0, counts) + (np.arange(len(which))
+                                       - np.repeat(np.cumsum(counts) - counts, counts))
+        values = interpolate(k / self.hz, a.t0[which], a.v0[which], a.t1[which], a.v1[which])
+        return Samples(a.slots[which], a.segment[which], k, values), bad
 
-    def _sign_continuous(self, chans: np.ndarray, q: np.ndarray, acc: list[int],
-                         prev: list[int], before: list[DroneState | None],
-                         ) -> tuple[np.ndarray, list[float]]:
-        """The channels with each drone's quaternions flipped into one hemisphere, row after
-        row, as `prepare.sign_continuous` does over a flight: a logged quaternion whose dot
-        product with the previous logged one is negative flips the sign from there on."""
-        prev_q = np.array([q[j] if j >= 0 else (e.q_raw if e is not None else q[i])
-                           for i, j, e in zip(acc, prev, before, strict=True)])
-        flips = (np.einsum("ij,ij->i", q[acc], prev_q) < 0).tolist()
-        sign = [1.0] * len(q)
-        for i, j, e, flip in zip(acc, prev, before, flips, strict=True):
-            base = sign[j] if j >= 0 else (e.sign if e is not None else 1.0)
-            sign[i] = -base if flip else base
+    def _accept(self, rows: np.ndarray, slots: np.ndarray, t: np.ndarray, chans: np.ndarray,
+                ) -> tuple[Accepted, list[tuple[int, float, float]]]:
+        """One round (no drone twice): the rows whose time is after their drone's last, the
+        interval each interpolates over, and the drones' state moved on to them; (row, time,
+        previous time) of those that are not."""
+        b = self.buffers
+        prev_t = b.t[slots]
+        late = t <= prev_t
+        skipped = list(zip(rows[late].tolist(), t[late].tolist(), prev_t[late].tolist(),
+                           strict=True))
+        if late.any():
+            ok = ~late
+            rows, slots, t, chans, prev_t = rows[ok], slots[ok], t[ok], chans[ok], prev_t[ok]
+        # a first row (previous time -inf) or a gap: a new segment starts, nothing is
+        # interpolated across it
+        between = t - prev_t <= self.max_gap_s
+        k0, k1 = grid_ranges(np.where(between, prev_t, t), t, self.hz)
+        k0 = np.where(between, np.maximum(k0, b.last_k[slots] + 1), k0)
+        b.segment[slots] += ~between
+        # a logged quaternion whose dot product with the drone's previous logged one is
+        # negative flips the sign from there on (`prepare.sign_continuous`)
+        q = chans[:, _QI]
+        flip = np.einsum("ij,ij->i", q, b.q_raw[slots]) < 0
+        sign = np.where(flip, -b.sign[slots], b.sign[slots])
         fixed = chans.copy()
-        fixed[:, _QI] *= np.array(sign)[:, None]
-        return fixed, sign
+        fixed[:, _QI] *= sign[:, None]
+        out = Accepted(rows, slots, b.segment[slots], k0, k1,
+                       np.where(between, prev_t, t - 1.0),
+                       np.where(between[:, None], b.v[slots], fixed), t, fixed)
+        b.t[slots], b.v[slots], b.q_raw[slots], b.sign[slots] = t, fixed, q, sign
+        b.last_k[slots] = np.where(k1 >= k0, k1, b.last_k[slots])
+        return out, skipped
 
     # features, as prepare_flight computes them
 
-    def _columns(self, samples: Samples, slots: np.ndarray) -> dict[str, np.ndarray]:
+    def _columns(self, samples: Samples, by_round: list[np.ndarray]) -> dict[str, np.ndarray]:
         s = samples.values
         cols = {name: s[:, i] for i, name in enumerate(INTERP)}
         q = s[:, _QI].copy()
@@ -617,92 +880,79 @@ class Monitor:
         wind = np.arctan2(cols["wind_sin"], cols["wind_cos"])
         cols["wind_angle"] = np.rad2deg(wind) % 360.0
         cols["wind_angle_sin"], cols["wind_angle_cos"] = np.sin(wind), np.cos(wind)
-        origin = self.buffers.origin[slots]
+        origin = self.buffers.origin[samples.slots]
         e, n, u = pymap3d.geodetic2enu(cols["lat"], cols["lon"], cols["alt"], origin[:, 0],
                                        origin[:, 1], origin[:, 2])
         cols["e"], cols["n"], cols["u"], cols["height"] = e, n, u, u
         vel = rotate_body_to_enu(q, np.column_stack([cols[c] for c in BODY_VEL]))
         cols["ve"], cols["vn"], cols["vu"] = vel.T
-        cols["yaw"] = self._unwrapped_yaw(samples, Rotation.from_quat(q).as_euler("ZYX")[:, 0])
+        raw = Rotation.from_quat(q).as_euler("ZYX")[:, 0]
+        cols["yaw"] = self._unwrapped_yaw(samples, by_round, raw)
         cols["yaw_sin"], cols["yaw_cos"] = np.sin(cols["yaw"]), np.cos(cols["yaw"])
         return cols
 
-    @staticmethod
-    def _unwrapped_yaw(samples: Samples, raw: np.ndarray) -> np.ndarray:
+    def _unwrapped_yaw(self, samples: Samples, by_round: list[np.ndarray],
+                       raw: np.ndarray) -> np.ndarray:
         """Yaw unwrapped within each drone's segment, as yaw_enu does over a whole segment."""
-        out = raw.copy()
-        for i, (st, seg, r) in enumerate(zip(samples.states, samples.segment.tolist(),
-                                             raw.tolist(), strict=True)):
-            if seg != st.yaw_segment:
-                st.yaw_segment, fix = seg, 0.0
-            else:
-                fix = unwrap_step(st.yaw_raw, r, st.yaw_fix)
-            st.yaw_raw, st.yaw_fix = r, fix
-            if fix:
-                out[i] = r + fix
+        b, out = self.buffers, raw.copy()
+        for m in by_round:
+            slots, seg, r = samples.slots[m], samples.segment[m], raw[m]
+            fix = np.where(seg == b.yaw_segment[slots],
+                           unwrap_steps(b.yaw_raw[slots], r, b.yaw_fix[slots]), 0.0)
+            b.yaw_segment[slots], b.yaw_raw[slots], b.yaw_fix[slots] = seg, r, fix
+            out[m] = np.where(fix != 0, r + fix, r)
         return out
-
-    def push(self, rows: RowBatch | Sequence[Row]) -> tuple[list[dict[str, Any]],
-                                                            list[tuple[int, str]]]:
-        """Records for every step whose window filled, and (line, reason) of rows skipped."""
-        batch = rows if isinstance(rows, RowBatch) else RowBatch.of(rows)
-        samples, bad = self._resample(batch)
-        if not len(samples):
-            return [], bad
-        windows = self._windows(samples)
-        return (self._predict(windows) if len(windows) else []), bad
 
     def _windows(self, samples: Samples) -> Windows:
         """Write the samples into the buffers and gather the windows that are full."""
-        n = len(samples)
-        slots = np.fromiter((st.slot for st in samples.states), np.int64, n)
-        cols = self._columns(samples, slots)
-        scaled = scale_steps(
+        occ = occurrence(samples.slots)
+        by_round = rounds(occ)
+        cols = self._columns(samples, by_round)
+        steps = np.zeros((len(samples), self.n_features), np.float32)
+        steps[:, self._step_at] = scale_steps(
             np.column_stack([cols[f] for f in self.step_names]).astype(np.float32), self.scaling)
         pos = np.column_stack([cols["e"], cols["n"], cols["u"]])
-        # per sample: its step in the drone's window run, and the how-manieth of the drone here
-        p, occ, seen = np.empty(n, np.int64), np.empty(n, np.int64), {}
-        for i, (st, seg) in enumerate(zip(samples.states, samples.segment.tolist(),
-                                          strict=True)):
-            if seg != st.buf_segment:  # a gap: the window starts again
-                st.buf_segment, st.seg_steps = seg, 0
-            p[i], occ[i] = st.seg_steps, seen.get(st.slot, 0)
-            st.seg_steps += 1
-            seen[st.slot] = occ[i] + 1
-        full = p >= self.ws - 1
-        which = np.flatnonzero(full)
-        w_steps = np.empty((len(which), self.ws, len(self.step_names)), np.float32)
-        w_pos = np.empty((len(which), self.ws, 3))
-        w_index = np.cumsum(full) - 1
+        b = self.buffers
+        got, xs, ps = [], [], []
         # a drone's second step in this push must not overwrite its first window before it
         # is gathered: write and gather one step per drone at a time
-        for r in range(int(occ.max()) + 1):
-            m = occ == r
-            self.buffers.write(slots[m], p[m], scaled[m], pos[m])
-            got = np.flatnonzero(m & full)
-            w_steps[w_index[got]], w_pos[w_index[got]] = self.buffers.windows(slots[got], p[got])
+        for m in by_round:
+            slots, seg = samples.slots[m], samples.segment[m]
+            fresh = seg != b.buf_segment[slots]   # a gap: the window starts again
+            b.seg_steps[slots] = np.where(fresh, 0, b.seg_steps[slots])
+            b.buf_segment[slots] = seg
+            p = b.seg_steps[slots]
+            b.seg_steps[slots] = p + 1
+            b.write(slots, p, steps[m], pos[m])
+            full = p >= self.ws - 1
+            x, w_pos = b.windows(slots[full], p[full])
+            got.append(m[full])
+            xs.append(x)
+            ps.append(w_pos)
+        which = np.concatenate(got)
+        x, w_pos = (xs[0], ps[0]) if len(xs) == 1 else (np.concatenate(xs), np.concatenate(ps))
+        if len(xs) > 1:   # back in step order
+            order = np.argsort(which, kind="stable")
+            which, x, w_pos = which[order], x[order], w_pos[order]
         k = samples.k[which]
         return Windows(
-            drones=[samples.states[i].drone for i in which.tolist()], slots=slots[which],
-            occurrence=occ[which], k=k, t=k / self.hz, steps=w_steps, pos=w_pos,
+            slots=samples.slots[which], occurrence=occ[which], k=k, t=k / self.hz, x=x,
+            pos=w_pos,
             vel=np.column_stack([cols["ve"], cols["vn"], cols["vu"]])[which].astype(np.float32),
             geo=np.column_stack([cols["lat"], cols["lon"], cols["alt"]])[which])
 
     # prediction
 
     def _inputs(self, w: Windows) -> np.ndarray:
-        """(B, WS, F) model inputs: `windows.gather_inputs`'s arithmetic, written into place
-        rather than stacked column by column (a third of the time for a fleet)."""
-        x = np.empty((len(w), self.ws, len(self.scaling.features)), np.float32)
-        x[..., self._step_at] = w.steps
+        """(B, WS, F) model inputs: `windows.gather_inputs`'s arithmetic; the steps are already
+        in place in the buffers' layout, the relative positions are written in."""
         rel = (w.pos - w.pos[:, -1:, :]) / np.asarray(self.scaling.rel_scale)
-        x[..., self._rel_at] = rel[..., self._rel_axes]
-        return x
+        w.x[..., self._rel_at] = rel[..., self._rel_axes]
+        return w.x
 
-    def _predict(self, w: Windows) -> list[dict[str, Any]]:
+    def _predict(self, w: Windows) -> Steps:
         b = len(w)
-        x = self._inputs(w)
-        out = np.asarray(self.model.run(x))
+        out = np.asarray(self.model.run(self._inputs(w)))
         probs = out[:, :len(STATES)]
         traj = out[:, len(STATES):].reshape(b, self.hs, 3).astype(np.float64)
         last = {"pos": w.pos[:, -1], "vel": w.vel}
@@ -714,45 +964,10 @@ class Monitor:
         # a drone's later steps in this push are scored against predictions made in it: one
         # step per drone at a time, in order
         errors = np.empty((b, len(self.horizons)))
-        for r in range(int(w.occurrence.max()) + 1):
-            m = w.occurrence == r
+        for m in rounds(w.occurrence):
             errors[m] = self.buffers.score(w.slots[m], w.k[m], last["pos"][m])
             self.buffers.expect(w.slots[m], w.k[m], at[m])
-        return self._records(w, probs, lat, lon, alt, errors)
-
-    def _records(self, w: Windows, probs: np.ndarray, lat: np.ndarray, lon: np.ndarray,
-                 alt: np.ndarray, errors: np.ndarray) -> list[dict[str, Any]]:
-        """The JSON-ready records; rounded as arrays (k / 10^d prints as the short decimal)."""
-        t, geo = w.t, w.geo
-        in_s = [h for h, _ in self.horizons]
-        names = [f"{h:g}s" for h in in_s]
-        cols = {"t": np.round(t, 6), "lat": np.round(geo[:, 0], 8),
-                "lon": np.round(geo[:, 1], 8), "alt": np.round(geo[:, 2], 3),
-                "p": np.round(probs.astype(np.float64), 4), "on": probs >= self.meta.threshold,
-                "pt": np.round(t[:, None] + np.array(in_s)[None, :], 6),
-                "plat": np.round(lat, 8), "plon": np.round(lon, 8), "palt": np.round(alt, 3),
-                "err": np.round(errors, 3)}
-        c = {k: v.tolist() for k, v in cols.items()}
-        out = []
-        for i, drone in enumerate(w.drones):
-            rec: dict[str, Any] = {
-                "drone": drone, "t": c["t"][i], "lat": c["lat"][i], "lon": c["lon"][i],
-                "alt": c["alt"][i], "states": dict(zip(STATES, c["p"][i], strict=True)),
-                "on": [s for s, on in zip(STATES, c["on"][i], strict=True) if on],
-                "pred": [{"in_s": h, "t": c["pt"][i][j], "lat": c["plat"][i][j],
-                          "lon": c["plon"][i][j], "alt": c["palt"][i][j]}
-                         for j, h in enumerate(in_s)],
-                "error_m": {n: None if e != e else e  # NaN: nothing was predicted for now
-                            for n, e in zip(names, c["err"][i], strict=True)},
-            }
-            first = float(errors[i, 0]) if errors.shape[1] else math.nan
-            if self.alert_m is not None and first > self.alert_m:  # False for NaN
-                rec["alert"] = {"error_m": c["err"][i][0], "threshold_m": self.alert_m,
-                                "in_s": in_s[0],
-                                "message": f"{first:.1f} m from where it was predicted "
-                                           f"{in_s[0]:g} s earlier"}
-            out.append(rec)
-        return out
+        return Steps(w.slots, w.t, w.geo, probs, np.stack([lat, lon, alt], axis=-1), errors)
 
 
 # I/O
@@ -807,52 +1022,81 @@ class StreamSummary:
                 f"step(s) written, {self.bad} bad row(s) skipped, {self.alerts} alert(s)")
 
 
+class StreamRun:
+    """One CSV stream through the monitor, fed the lines as they arrive (`feed`): the first
+    non-blank line is the header; JSON lines go to `out`, bad rows to `err`."""
+
+    def __init__(self, monitor: Monitor, out: IO[str], err: IO[str], source: str,
+                 default_id: str = "0", id_column: str = "drone",
+                 pacer: Pacer | None = None) -> None:
+        self.monitor, self.out, self.err, self.source = monitor, out, err, source
+        self.default_id, self.id_column = default_id, id_column
+        self.pacer = pacer or Pacer(0.0)
+        self.parser: RowParser | None = None
+        self.line_no = 0
+        self.summary = StreamSummary()
+
+    def feed(self, lines: Sequence[str]) -> None:
+        parsed = self._parse(lines)
+        if parsed is None:
+            return
+        batch, bad = parsed
+        self.summary.rows += len(batch)
+        for group in self.pacer.groups(batch):
+            text, steps, skipped = self.monitor.push_lines(group)
+            bad += skipped
+            self._write(text, steps)
+        # in line order, whichever check found them
+        for line, why in sorted(bad):
+            print(f"{self.source}: line {line}: {why}; skipped", file=self.err, flush=True)
+        self.summary.bad += len(bad)
+
+    def _parse(self, lines: Sequence[str]) -> tuple[RowBatch, list[tuple[int, str]]] | None:
+        """The rows among the lines and (line, reason) of those skipped; None before the
+        header or when there are none."""
+        if self.parser is not None:
+            plain = self.parser.parse_plain(lines, self.line_no + 1)
+            if plain is not None:   # the usual batch: every line a good row
+                self.line_no += len(lines)
+                return plain, []
+        fields, numbers = [], []
+        for f in csv.reader(lines):
+            self.line_no += 1
+            if not f or not "".join(f).strip():
+                continue
+            if self.parser is None:
+                self.parser = RowParser(f, self.source, self.id_column, self.default_id)
+                continue
+            fields.append(f)
+            numbers.append(self.line_no)
+        if self.parser is None or not fields:
+            return None
+        return self.parser.parse_many(fields, numbers)
+
+    def _write(self, text: bytes, steps: Steps) -> None:
+        if not len(steps):
+            return
+        self.out.write(text.decode("ascii"))  # drone ids are JSON-escaped to ASCII
+        self.out.flush()
+        self.summary.steps += len(steps)
+        self.summary.alerts += int(self.monitor.format.alerting(steps).sum())
+
+    def finish(self) -> StreamSummary:
+        if self.parser is None:
+            raise DataError(self.source, "no header: expected a CSV header with the CMU "
+                                         "per-flight columns")
+        self.summary.drones = set(self.monitor.drones)
+        return self.summary
+
+
 def run_stream(stream: IO[bytes], out: IO[str], err: IO[str], monitor: Monitor, source: str,
                default_id: str = "0", id_column: str = "drone", speed: float = 0.0,
                pacer: Pacer | None = None) -> StreamSummary:
     """Rows of a CSV stream through the monitor, one JSON line per record on `out`."""
-    summary, parser, line_no = StreamSummary(), None, 0
-    pacer = pacer or Pacer(speed)
+    run = StreamRun(monitor, out, err, source, default_id, id_column, pacer or Pacer(speed))
     for lines in line_batches(stream):
-        fields, numbers = [], []
-        for f in csv.reader(lines):
-            line_no += 1
-            if not f or not "".join(f).strip():
-                continue
-            if parser is None:
-                parser = RowParser(f, source, id_column, default_id)
-                continue
-            fields.append(f)
-            numbers.append(line_no)
-        if parser is None or not fields:
-            continue
-        batch, bad = parser.parse_many(fields, numbers)
-        summary.rows += len(batch)
-        for group in pacer.groups(batch):
-            records, skipped = monitor.push(group)
-            bad += skipped
-            _write(records, out, summary)
-        # in line order, whichever check found them
-        for line, why in sorted(bad):
-            print(f"{source}: line {line}: {why}; skipped", file=err, flush=True)
-        summary.bad += len(bad)
-    if parser is None:
-        raise DataError(source, "no header: expected a CSV header with the CMU per-flight "
-                                "columns")
-    summary.drones = set(monitor.drones)
-    return summary
-
-
-_JSON = json.JSONEncoder(separators=(",", ":"), check_circular=False)
-
-
-def _write(records: Sequence[dict[str, Any]], out: IO[str], summary: StreamSummary) -> None:
-    if not records:
-        return
-    out.write("".join(_JSON.encode(r) + "\n" for r in records))
-    out.flush()
-    summary.steps += len(records)
-    summary.alerts += sum("alert" in r for r in records)
+        run.feed(lines)
+    return run.finish()
 
 
 def monitor_main(source: str, model: str | None = None, backend: str = "auto",

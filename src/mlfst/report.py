@@ -1,4 +1,8 @@
-"""The human-readable side of an evaluation: figures, report.md and the console table."""
+"""The human-readable side of an evaluation: figures, report.md and the console table.
+
+Everything here reads the results of `mlfst.evaluate.evaluate_windows`; nothing is recomputed
+except what a figure draws.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mlfst import STATES, atomic
+from mlfst.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
 
 # Palamas et al., Dataset-1: Table II (mean Euclidean error, m), Table III, Table IV.
 PAPER_TABLE2 = {"1s": 2.5521, "2s": 2.6637, "3s": 3.4412}
@@ -23,33 +28,112 @@ PAPER_TABLE3 = {
     "DESCEND": (0.8079, 0.975, 0.8836),
 }
 PAPER_TABLE4 = {"micro": (0.9877, 0.9825, 0.9851), "macro": (0.9021, 0.8556, 0.8687)}
-NAMES = {"model": "MLF-ST (ours)", "constant_velocity": "constant velocity", "ridge": "ridge"}
+NAMES = {"model": "MLF-ST (ours)", **TRAJECTORY_BASELINES, **STATE_BASELINES}
+# The issue's state-identification target on our labels.
+TARGET_F1 = {"macro": 0.93, "TURN": 0.80}
+
+
+def name(key: str) -> str:
+    return NAMES.get(key, key)
+
+
+def verdict(diff: Mapping[str, float], lower_is_better: bool = True) -> str:
+    """'better', 'worse' or 'within noise' from the interval of (model - baseline)."""
+    low, high = diff["low"], diff["high"]
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "no interval"
+    if high < 0:
+        return "better" if lower_is_better else "worse"
+    if low > 0:
+        return "worse" if lower_is_better else "better"
+    return "within noise"
+
+
+def _h(h: str) -> str:
+    """"3s" as "3 s"."""
+    return f"{h[:-1]} s" if h.endswith("s") else h
+
+
+def _ci(iv: Mapping[str, float], fmt: str = ".2f") -> str:
+    return f"{iv['estimate']:{fmt}} [{iv['low']:{fmt}}, {iv['high']:{fmt}}]"
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
-    atomic.write_with(path, lambda p: fig.savefig(p, format="png", dpi=120, bbox_inches="tight"))
+    atomic.write_with(path, lambda p: fig.savefig(p, format="png", dpi=110, bbox_inches="tight"))
     plt.close(fig)
     return path
 
 
-def figures(results: Mapping[str, Any], out_dir: Path) -> list[Path]:
-    arr = results["_arrays"]
-    steps = arr["steps"]
-    fig, axes = plt.subplots(1, len(steps), figsize=(4.2 * len(steps), 3.4), sharey=True)
-    for ax, (h, k) in zip(np.atleast_1d(axes), steps.items(), strict=True):
-        for name, errors in arr["errors_3d"].items():
-            err = np.sort(errors[:, k])
-            ax.plot(err, np.linspace(0, 1, len(err)), label=NAMES.get(name, name))
-        ax.axhline(0.9, color="grey", lw=0.6, ls=":")
-        ax.set_title(f"t + {h}")
-        ax.set_xlabel("3-D error (m)")
-        ax.set_xlim(0, np.percentile(arr["errors_3d"]["constant_velocity"][:, k], 99))
-        ax.grid(alpha=0.3)
-    np.atleast_1d(axes)[0].set_ylabel("share of test windows")
-    np.atleast_1d(axes)[-1].legend(loc="lower right")
-    fig.suptitle("Error CDF per horizon (dotted: 90th percentile)", y=1.04)
-    paths = [_save(fig, out_dir / "error_cdf.png")]
+# ------------------------------------------------------------------------------------------
+# figures
+# ------------------------------------------------------------------------------------------
 
+def _styles(keys: list[str]) -> dict[str, dict[str, Any]]:
+    colours = plt.get_cmap("tab10")
+    out, i = {}, 0
+    for k in keys:
+        if k == "model":
+            out[k] = {"color": "black", "lw": 2.2, "zorder": 5}
+        else:
+            out[k] = {"color": colours(i % 10), "lw": 1.1}
+            i += 1
+    return out
+
+
+def error_cdf_figure(results: Mapping[str, Any], path: Path) -> Path:
+    arr = results["_arrays"]
+    steps, errors = arr["steps"], arr["errors_3d"]
+    styles = _styles(list(errors))
+    fig, axes = plt.subplots(1, len(steps), figsize=(4.6 * len(steps), 4.0), sharey=True)
+    axes = np.atleast_1d(axes)
+    for ax, (h, k) in zip(axes, steps.items(), strict=True):
+        for key, err in errors.items():
+            e = np.sort(err[:, k])
+            ax.plot(e, np.linspace(0, 1, len(e)), label=name(key), **styles[key])
+            p90 = np.percentile(e, 90)
+            ax.plot([p90], [0.9], marker="o", ms=4, color=styles[key]["color"], zorder=6)
+        ax.axhline(0.9, color="grey", lw=0.6, ls=":")
+        ax.set_title(f"t + {_h(h)}")
+        ax.set_xlabel("3-D error (m)")
+        ref = errors.get("constant_velocity", errors["model"])
+        ax.set_xlim(0, float(np.percentile(ref[:, k], 98)))
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("share of test windows")
+    axes[-1].legend(loc="lower right", fontsize=7)
+    fig.suptitle("Error CDF per horizon; dots: each predictor's 90th percentile", y=1.02)
+    return _save(fig, path)
+
+
+def intervals_figure(results: Mapping[str, Any], path: Path) -> Path:
+    """Mean 3-D error with its 95 % flight-bootstrap interval, per predictor and horizon."""
+    ivs = results["intervals"]["trajectory"]["predictors"]
+    keys = list(ivs)
+    horizons = list(ivs["model"])
+    styles = _styles(keys)
+    fig, axes = plt.subplots(1, len(horizons), figsize=(4.2 * len(horizons), 0.45 * len(keys)
+                                                        + 1.2), sharey=True)
+    axes = np.atleast_1d(axes)
+    y = np.arange(len(keys))[::-1]
+    for ax, h in zip(axes, horizons, strict=True):
+        for yi, key in zip(y, keys, strict=True):
+            m = ivs[key][h]["mean"]
+            # clipped: with very few flights rounding can put the estimate a hair outside
+            ax.errorbar(m["estimate"], yi, xerr=[[max(0.0, m["estimate"] - m["low"])],
+                                                 [max(0.0, m["high"] - m["estimate"])]],
+                        fmt="o", color=styles[key]["color"], capsize=3)
+        ax.axvspan(ivs["model"][h]["mean"]["low"], ivs["model"][h]["mean"]["high"],
+                   color="black", alpha=0.08)
+        ax.set_title(f"t + {_h(h)}")
+        ax.set_xlabel("mean 3-D error (m, log scale)")
+        ax.set_xscale("log")   # hold-last-position is an order of magnitude off the rest
+        ax.grid(alpha=0.3, axis="x", which="both")
+    axes[0].set_yticks(y, [name(k) for k in keys])
+    fig.suptitle("Mean error and 95 % interval (test flights resampled); shaded: MLF-ST",
+                 y=1.03)
+    return _save(fig, path)
+
+
+def confusion_figure(results: Mapping[str, Any], path: Path) -> Path:
     fig, axes = plt.subplots(1, len(STATES), figsize=(3.0 * len(STATES), 3.0))
     for ax, s in zip(axes, STATES, strict=True):
         cm = np.asarray(results["states"]["per_class"][s]["confusion"])
@@ -62,81 +146,309 @@ def figures(results: Mapping[str, Any], out_dir: Path) -> list[Path]:
         ax.set_xlabel("predicted")
         ax.set_title(f"{s}\nF1 {results['states']['per_class'][s]['f1']:.3f}")
     axes[0].set_ylabel("actual")
-    fig.suptitle("Multilabel confusion matrices (test windows)", y=1.06)
-    paths.append(_save(fig, out_dir / "confusion.png"))
+    fig.suptitle("Multilabel confusion matrices of MLF-ST (test windows)", y=1.06)
+    return _save(fig, path)
+
+
+def typical_flight(results: Mapping[str, Any]) -> int:
+    """The test flight whose mean 3-s model error is the median over flights (a typical one)."""
+    arr = results["_arrays"]
+    k = list(arr["steps"].values())[-1]
+    flights = arr["flights"]
+    ids = np.unique(flights)
+    per_flight = np.array([arr["errors_3d"]["model"][flights == f, k].mean() for f in ids])
+    return int(ids[np.argsort(per_flight)[len(ids) // 2]])
+
+
+def flight_figure(results: Mapping[str, Any], path: Path, every: int = 10) -> Path:
+    """3-D and top-down views of one test flight with the model's predicted 3-s positions."""
+    arr = results["_arrays"]
+    h, k = list(arr["steps"].items())[-1]
+    flight = typical_flight(results)
+    sel = np.flatnonzero(arr["flights"] == flight)
+    ends = arr["ends"][sel]
+    pos = np.asarray(arr["pos"])
+    flown = pos[ends[0]:ends[-1] + k + 2]
+    shown = sel[::every]
+    origin = pos[arr["ends"][shown]]
+    predicted = origin + arr["predictions"]["model"][shown, k]
+    actual = origin + arr["true"][shown, k]
+    err = np.linalg.norm(predicted - actual, axis=1)
+
+    fig = plt.figure(figsize=(14, 5.6))
+    fig.subplots_adjust(wspace=0.35)   # room between the 3-D z label and the map
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    ax3.plot(*flown.T, color="grey", lw=1.0, label="flown path")
+    sc = ax3.scatter(*predicted.T, c=err, cmap="viridis", s=9, label=f"predicted t + {_h(h)}")
+    ax3.set_xlabel("east (m)")
+    ax3.set_ylabel("north (m)")
+    ax3.set_zlabel("up (m)")
+    ax3.legend(loc="upper left", fontsize=8)
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.plot(flown[:, 0], flown[:, 1], color="grey", lw=1.0, label="flown path")
+    for o, p in zip(origin, predicted, strict=True):
+        ax2.plot([o[0], p[0]], [o[1], p[1]], color="tab:orange", lw=0.4, alpha=0.6)
+    ax2.scatter(predicted[:, 0], predicted[:, 1], c=err, cmap="viridis", s=9,
+                label=f"predicted t + {_h(h)} (line from t)")
+    ax2.set_aspect("equal", adjustable="datalim")
+    ax2.set_xlabel("east (m)")
+    ax2.set_ylabel("north (m)")
+    ax2.legend(loc="best", fontsize=8)
+    ax2.grid(alpha=0.3)
+    fig.colorbar(sc, ax=ax2, label=f"error at t + {_h(h)} (m)")
+    fig.suptitle(f"Test flight {flight} (median 3-s error of the test flights): every "
+                 f"{every}th window's prediction", y=0.98)
+    return _save(fig, path)
+
+
+def figures(results: Mapping[str, Any], out_dir: Path) -> list[Path]:
+    paths = [error_cdf_figure(results, out_dir / "error_cdf.png"),
+             intervals_figure(results, out_dir / "intervals.png"),
+             confusion_figure(results, out_dir / "confusion.png")]
+    if len(results["_arrays"]["ends"]):
+        paths.append(flight_figure(results, out_dir / "flight.png"))
     return paths
 
 
-def _traj_rows(results: Mapping[str, Any], subset: str) -> list[str]:
-    rows = []
-    for name, tm in results["trajectory"].items():
-        cells = [f"{s['mean']:.2f} / {s['median']:.2f} / {s['p90']:.2f}"
-                 for s in tm[subset]["3d"].values()]
-        rows.append(f"| {NAMES.get(name, name)} | " + " | ".join(cells) + " |")
-    return rows
+# ------------------------------------------------------------------------------------------
+# report.md
+# ------------------------------------------------------------------------------------------
+
+def _overlap(a: Mapping[str, float], b: Mapping[str, float]) -> bool:
+    return not (a["high"] < b["low"] or b["high"] < a["low"])
 
 
-def markdown(results: Mapping[str, Any], title: str) -> str:
-    hs = list(results["trajectory"]["model"]["all"]["3d"])
-    head = "| predictor | " + " | ".join(f"t+{h} mean / median / p90 (m)" for h in hs) + " |"
-    sep = "|---|" + "---|" * len(hs)
-    paper = ("| paper, MLF-ST (Table II; p90 from its text) | "
-             + " | ".join(f"{PAPER_TABLE2.get(h, float('nan')):.2f} / – / "
-                          f"{PAPER_P90.get(h, float('nan')):.2f}" for h in hs) + " |")
-    lines = [
-        f"# MLF-ST evaluation: {title}",
-        "",
-        f"{results['windows']} windows from {results['flights']} flights. Errors are 3-D "
-        "Euclidean distances between predicted and flown positions; every predictor is scored "
-        "on the same windows. The paper's figures are on its own split and labels.",
-        "",
-        "## Trajectory, all windows (paper Table II)",
-        "",
-        head, sep, *_traj_rows(results, "all"), paper,
-        "",
-        "## Trajectory, airborne windows only",
-        "",
-        head, sep, *_traj_rows(results, "airborne"),
-        "",
-        "## Horizontal error only, all windows (mean, m)",
-        "",
-        "| predictor | " + " | ".join(f"t+{h}" for h in hs) + " |", sep,
+def summary(results: Mapping[str, Any]) -> str:
+    """The plain-language paragraph: what beats what, with the intervals' verdicts."""
+    traj, ivs = results["trajectory"], results["intervals"]["trajectory"]
+    horizons = list(traj["model"]["all"]["3d"])
+    best = results["best_baseline"]
+    flights = results["flights"]
+    parts = [
+        f"On {flights} test flight{'s' if flights != 1 else ''} ({results['windows']:,} "
+        "windows), the model's mean 3-D position error is "
+        + " / ".join(f"{traj['model']['all']['3d'][h]['mean']:.2f}" for h in horizons)
+        + " m at " + " / ".join(_h(h) for h in horizons) + "."
     ]
-    for name, tm in results["trajectory"].items():
-        lines.append(f"| {NAMES.get(name, name)} | "
-                     + " | ".join(f"{s['mean']:.2f}" for s in tm["all"]["horizontal"].values())
-                     + " |")
+    for h in horizons:
+        b = best[h]
+        d = ivs["model_minus"][b][h]
+        interval = f"difference {d['estimate']:+.3f} m, 95 % interval {d['low']:+.3f} to " \
+                   f"{d['high']:+.3f} m"
+        how = {"better": f"the model beats it ({interval})",
+               "worse": f"the model loses to it ({interval})"}.get(
+            verdict(d), f"the model is within noise of it ({interval})")
+        parts.append(f"At {_h(h)} the best baseline is {name(b)} "
+                     f"({traj[b]['all']['3d'][h]['mean']:.2f} m): {how}.")
+    # the issue's target: every baseline beaten from 2 s on, the intervals apart
+    for h in horizons[1:]:
+        pred = ivs["predictors"]
+        unbeaten = [b for b in pred if b != "model"
+                    and (_overlap(pred["model"][h]["mean"], pred[b][h]["mean"])
+                         or pred[b][h]["mean"]["estimate"] < pred["model"][h]["mean"]["estimate"])]
+        if unbeaten:
+            parts.append(f"So at {_h(h)} the model does not beat " + ", ".join(
+                f"{name(b)} ({pred[b][h]['mean']['estimate']:.2f} m; the model "
+                f"{pred['model'][h]['mean']['estimate']:.2f} m)" for b in unbeaten)
+                + " with intervals apart.")
+        else:
+            parts.append(f"At {_h(h)} the model beats every baseline with intervals apart.")
+    sivs = results["intervals"]["states"]
+    macro, turn = sivs["predictors"]["model"]["macro"], sivs["predictors"]["model"]["TURN"]
+    met = macro["estimate"] >= TARGET_F1["macro"] and turn["estimate"] >= TARGET_F1["TURN"]
+    parts.append(
+        f"State identification: macro F1 {_ci(macro, '.3f')} and TURN F1 {_ci(turn, '.3f')}, "
+        f"{'meeting' if met else 'short of'} the targets of {TARGET_F1['macro']} and "
+        f"{TARGET_F1['TURN']}.")
+    for key, sb in results["state_baselines"].items():
+        d = sivs["model_minus"][key]["macro"]
+        v = verdict(d, lower_is_better=False)
+        how = {"better": "better than it", "worse": "worse than it"}.get(v, "within noise of it")
+        parts.append(
+            f"The {name(key)} reaches macro F1 {sb['macro']['f1']:.3f} (TURN "
+            f"{sb['per_class']['TURN']['f1']:.3f}); the model is {how} (macro F1 difference "
+            f"{d['estimate']:+.3f}, 95 % interval {d['low']:+.3f} to {d['high']:+.3f}).")
+    return " ".join(parts)
+
+
+def _trajectory_table(results: Mapping[str, Any]) -> list[str]:
+    ivs = results["intervals"]["trajectory"]["predictors"]
+    horizons = list(ivs["model"])
+    best = set(results["best_baseline"].values())
+    head = ("| predictor | " + " | ".join(f"t+{_h(h)} mean [95 % CI] | t+{_h(h)} p90 / p95"
+                                          for h in horizons) + " |")
+    lines = [head, "|---|" + "---|---|" * len(horizons)]
+    for key, per_h in ivs.items():
+        label = f"**{name(key)}**" if key == "model" else name(key) + (
+            " (best at some horizon)" if key in best else "")
+        cells = [f"{_ci(v['mean'])} | {v['p90']['estimate']:.2f} / {v['p95']['estimate']:.2f}"
+                 for v in per_h.values()]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines.append("| paper, MLF-ST (Table II; p90 from its text) | " + " | ".join(
+        f"{PAPER_TABLE2.get(h, float('nan')):.2f} | {PAPER_P90.get(h, float('nan')):.2f} / –"
+        for h in horizons) + " |")
+    return lines
+
+
+def _difference_table(results: Mapping[str, Any]) -> list[str]:
+    diffs = results["intervals"]["trajectory"]["model_minus"]
+    horizons = list(results["intervals"]["trajectory"]["predictors"]["model"])
+    lines = ["| baseline | " + " | ".join(f"t+{_h(h)}: model − baseline (m)" for h in horizons)
+             + " |", "|---|" + "---|" * len(horizons)]
+    for key, per_h in diffs.items():
+        lines.append(f"| {name(key)} | " + " | ".join(
+            f"{d['estimate']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}] {verdict(d)}"
+            for d in per_h.values()) + " |")
+    return lines
+
+
+def _kind_table(results: Mapping[str, Any], subset: str, kind: str) -> list[str]:
+    horizons = list(results["trajectory"]["model"]["all"]["3d"])
+    lines = ["| predictor | " + " | ".join(f"t+{_h(h)} mean / p90 / p95" for h in horizons) + " |",
+             "|---|" + "---|" * len(horizons)]
+    for key, tm in results["trajectory"].items():
+        lines.append(f"| {name(key)} | " + " | ".join(
+            f"{s['mean']:.2f} / {s['p90']:.2f} / {s['p95']:.2f}"
+            for s in tm[subset][kind].values()) + " |")
+    return lines
+
+
+def _breakdown_table(results: Mapping[str, Any]) -> list[str]:
+    bd = results["breakdowns"]
+    horizons = list(results["trajectory"]["model"]["all"]["3d"])
+    last = horizons[-1]
+    best = results["best_baseline"][last]
+    lines = ["| group | windows | " + " | ".join(f"t+{_h(h)} mean" for h in horizons)
+             + f" | t+{_h(last)} p90 / p95 | t+{_h(last)} horizontal / vertical mean | "
+             f"{name(best)} t+{_h(last)} mean |",
+             "|---|---|" + "---|" * len(horizons) + "---|---|---|"]
+    for group, members in bd["model"].items():
+        for member, m in members.items():
+            if m["windows"] == 0:
+                continue
+            b = bd.get(best, bd["model"])[group][member]["3d"][last]["mean"]
+            lines.append(
+                f"| {group}: {member} | {m['windows']:,} | "
+                + " | ".join(f"{m['3d'][h]['mean']:.2f}" for h in horizons)
+                + f" | {m['3d'][last]['p90']:.2f} / {m['3d'][last]['p95']:.2f} | "
+                f"{m['horizontal'][last]['mean']:.2f} / {m['vertical'][last]['mean']:.2f} | "
+                f"{b:.2f} |")
+    return lines
+
+
+def _state_tables(results: Mapping[str, Any]) -> list[str]:
     st = results["states"]
-    lines += [
-        "",
-        "## Current state, per class (paper Table III)",
-        "",
-        "| class | precision | recall | F1 | support | paper P / R / F1 |",
-        "|---|---|---|---|---|---|",
-    ]
+    sivs = results["intervals"]["states"]["predictors"]
+    lines = ["| class | precision | recall | F1 [95 % CI] | support | paper P / R / F1 | "
+             + " | ".join(f"{name(k)} F1" for k in results["state_baselines"]) + " |",
+             "|---|---|---|---|---|---|" + "---|" * len(results["state_baselines"])]
     for s in STATES:
         c = st["per_class"][s]
         pp = PAPER_TABLE3[s]
-        lines.append(f"| {s} | {c['precision']:.3f} | {c['recall']:.3f} | {c['f1']:.3f} | "
-                     f"{c['support']} | {pp[0]:.3f} / {pp[1]:.3f} / {pp[2]:.3f} |")
-    lines += [
+        lines.append(
+            f"| {s} | {c['precision']:.3f} | {c['recall']:.3f} | {_ci(sivs['model'][s], '.3f')} | "
+            f"{c['support']} | {pp[0]:.3f} / {pp[1]:.3f} / {pp[2]:.3f} | "
+            + " | ".join(f"{sb['per_class'][s]['f1']:.3f}"
+                         for sb in results["state_baselines"].values()) + " |")
+    lines += ["", "Averages (paper Table IV):", "",
+              "| predictor | micro P / R / F1 | macro P / R / F1 | macro F1 [95 % CI] | "
+              "model − it, macro F1 | model − it, TURN F1 |",
+              "|---|---|---|---|---|---|"]
+    diffs = results["intervals"]["states"]["model_minus"]
+    rows = [("model", st), *results["state_baselines"].items()]
+    for key, m in rows:
+        d = diffs.get(key)
+        dcells = ("– | –" if d is None else
+                  " | ".join(f"{d[c]['estimate']:+.3f} [{d[c]['low']:+.3f}, {d[c]['high']:+.3f}] "
+                             f"{verdict(d[c], lower_is_better=False)}" for c in ("macro", "TURN")))
+        lines.append(
+            f"| {name(key)} | {m['micro']['precision']:.3f} / {m['micro']['recall']:.3f} / "
+            f"{m['micro']['f1']:.3f} | {m['macro']['precision']:.3f} / {m['macro']['recall']:.3f}"
+            f" / {m['macro']['f1']:.3f} | {_ci(sivs[key]['macro'], '.3f')} | {dcells} |")
+    pp, pm = PAPER_TABLE4["micro"], PAPER_TABLE4["macro"]
+    lines.append(f"| paper, MLF-ST | {pp[0]:.3f} / {pp[1]:.3f} / {pp[2]:.3f} | {pm[0]:.3f} / "
+                 f"{pm[1]:.3f} / {pm[2]:.3f} | – | – | – |")
+    return lines
+
+
+def markdown(results: Mapping[str, Any], title: str) -> str:
+    iv = results["intervals"]
+    fitted = results.get("baselines_fitted") or {}
+    lines = [
+        f"# MLF-ST evaluation: {title}",
         "",
-        "## Averages (paper Table IV)",
+        "## In short",
         "",
-        "| average | precision | recall | F1 | paper P / R / F1 |",
-        "|---|---|---|---|---|",
-    ]
-    for a in ("micro", "macro"):
-        pp = PAPER_TABLE4[a]
-        lines.append(f"| {a} | {st[a]['precision']:.3f} | {st[a]['recall']:.3f} | "
-                     f"{st[a]['f1']:.3f} | {pp[0]:.3f} / {pp[1]:.3f} / {pp[2]:.3f} |")
-    lines += [
+        summary(results),
         "",
-        f"Exact-match accuracy (every state right): {st['exact_match']:.3f}.",
+        f"Every predictor is scored on exactly the same {results['windows']:,} windows. Errors "
+        "are Euclidean distances in metres between the predicted and the flown position. "
+        f"Intervals are {iv['level']:.0%} percentile intervals from {iv['resamples']} bootstrap "
+        "resamples of the test flights (not of windows: windows of one flight are strongly "
+        "correlated). \"Better\"/\"worse\" below means the interval of the paired difference "
+        "excludes zero; otherwise the two are within noise. The paper's figures are on its own "
+        "split, targets and unpublished labels, so they are context, not a like-for-like match.",
+        "",
+        "## Trajectory: every predictor, all windows (paper Table II)",
+        "",
+        *_trajectory_table(results),
+        "",
+        "![mean error with intervals](figures/intervals.png)",
+        "",
+        "## The model against each baseline (paired, same windows)",
+        "",
+        *_difference_table(results),
+        "",
+        "## Horizontal and vertical error, all windows (m)",
+        "",
+        "Horizontal:",
+        "",
+        *_kind_table(results, "all", "horizontal"),
+        "",
+        "Vertical (absolute):",
+        "",
+        *_kind_table(results, "all", "vertical"),
+        "",
+        "## Airborne windows only, 3-D (m)",
+        "",
+        *_kind_table(results, "airborne", "3d"),
+        "",
+        "## Where the model errs: 3-D error by state, airborne, planned speed and altitude",
+        "",
+        "States overlap (a window is in every state that is on at its last step t); the "
+        "planned speed, altitude and payload are the flight's parameters.csv values.",
+        "",
+        *_breakdown_table(results),
         "",
         "![error CDF](figures/error_cdf.png)",
         "",
+        "![a test flight](figures/flight.png)",
+        "",
+        "## Current state (paper Tables III and IV)",
+        "",
+        *_state_tables(results),
+        "",
+        f"Exact-match accuracy of the model (every state right): "
+        f"{results['states']['exact_match']:.3f}.",
+        "",
         "![confusion matrices](figures/confusion.png)",
+        "",
+        "## How the baselines were fitted",
+        "",
+        "Hold, constant velocity (the measured ENU velocity at t), the finite-difference "
+        "velocity over the last second and the constant-acceleration quadratic fit over the "
+        "last 2 s need no fitting. The Kalman filter's process-to-measurement noise ratio, "
+        "ridge and the random forest are fitted on a seeded sample of training windows; kNN "
+        "remembers training windows and its k is chosen on validation windows. The labelling "
+        "rule on the window is the rule that made the labels, with trailing instead of centred "
+        "smoothing, so that it sees only the input window."
+        + (f" Fitted here: Kalman noise ratio {fitted['kalman_noise_ratio']:.3g}, kNN k = "
+           f"{fitted['knn_k']} over {fitted.get('knn_windows', 0):,} training windows, ridge "
+           f"alpha {fitted['ridge_alpha']:g}, "
+           f"{fitted['forest_trees']} trees." if fitted else ""),
+        "",
+        "The single-task models (same trunk, one loss) and the spread over split seeds are in "
+        "[studies/report.md](studies/report.md) (`make studies`).",
         "",
         "Data: Rodrigues et al. (2021), \"Data Collected with Package Delivery Quadcopter "
         "Drone\", Carnegie Mellon University, DOI 10.1184/R1/12683453, CC BY 4.0.",
@@ -147,17 +459,21 @@ def markdown(results: Mapping[str, Any], title: str) -> str:
 
 def console_table(results: Mapping[str, Any]) -> str:
     hs = list(results["trajectory"]["model"]["all"]["3d"])
-    width = 20
+    width = 34
+    ivs = results["intervals"]["trajectory"]["predictors"]
     out = [f"\nTest: {results['windows']} windows, {results['flights']} flights; mean 3-D error "
-           "(m), all windows [airborne only]",
-           f"{'predictor':<{width}}" + "".join(f"{'t+' + h:>18}" for h in hs)]
-    for name, tm in results["trajectory"].items():
-        out.append(f"{NAMES.get(name, name):<{width}}" + "".join(
-            f"{tm['all']['3d'][h]['mean']:>9.3f} [{tm['airborne']['3d'][h]['mean']:6.3f}]"
-            for h in hs))
+           "(m) [95 % interval, flights resampled]",
+           f"{'predictor':<{width}}" + "".join(f"{'t+' + h:>22}" for h in hs)]
+    for key in results["trajectory"]:
+        out.append(f"{name(key):<{width}}" + "".join(
+            f"{ivs[key][h]['mean']['estimate']:>8.3f} [{ivs[key][h]['mean']['low']:5.2f},"
+            f"{ivs[key][h]['mean']['high']:5.2f}]" for h in hs))
     st = results["states"]
     out.append("\nState identification: " + ", ".join(
         f"{s} F1 {st['per_class'][s]['f1']:.3f}" for s in STATES))
     out.append(f"macro F1 {st['macro']['f1']:.3f}, micro F1 {st['micro']['f1']:.3f}, "
                f"exact match {st['exact_match']:.3f}")
+    for key, sb in results["state_baselines"].items():
+        out.append(f"  {name(key)}: macro F1 {sb['macro']['f1']:.3f}, TURN F1 "
+                   f"{sb['per_class']['TURN']['f1']:.3f}")
     return "\n".join(out)

@@ -119,33 +119,37 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
     return trainer, ckpt, throughput
 
 
-def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    models_dir = resolve("models")
-    models_dir.mkdir(parents=True, exist_ok=True)
-    # A persistent DVC output: `dvc repro` keeps it, so `train.resume` can pick up last.ckpt
-    # after a killed run (models/ itself is removed by DVC before the stage reruns).
-    ckpt_dir = resolve("checkpoints")
+def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models_dir: Path,
+               run_id: str) -> dict[str, Any]:
+    """Train, copy the best checkpoint to models_dir/model.ckpt and write models_dir/train.json."""
     started = time.perf_counter()
-    with tracking.mlflow_run("train", config=cfg) as active:
-        run_id = active.info.run_id
-        tracking.log_data_quality()  # what prepare skipped, and why
-        trainer, ckpt, throughput = fit(cfg, resolve("data/windows"), ckpt_dir, run_id)
-        if not ckpt.best_model_path:
-            raise RuntimeError("training ended without a validated checkpoint")
-        atomic.write_with(models_dir / "model.ckpt",
-                          lambda p: shutil.copyfile(ckpt.best_model_path, p))
-        summary = {
-            "mlflow_run_id": run_id,
-            "epochs": int(trainer.current_epoch),
-            "best_val_loss": float(ckpt.best_model_score),
-            "train_windows_per_s": round(throughput.per_second, 1),
-            "wall_s": round(time.perf_counter() - started, 1),
-            "val": {k: float(v) for k, v in trainer.callback_metrics.items()
-                    if k.startswith("val/")},
-        }
-        mlflow.log_metrics({"val/loss_best": summary["best_val_loss"],
-                            "train/windows_per_s": summary["train_windows_per_s"]})
+    models_dir.mkdir(parents=True, exist_ok=True)
+    trainer, ckpt, throughput = fit(cfg, windows_dir, ckpt_dir, run_id)
+    if not ckpt.best_model_path:
+        raise RuntimeError("training ended without a validated checkpoint")
+    atomic.write_with(models_dir / "model.ckpt",
+                      lambda p: shutil.copyfile(ckpt.best_model_path, p))
+    summary = {
+        "mlflow_run_id": run_id,
+        "epochs": int(trainer.current_epoch),
+        "best_val_loss": float(ckpt.best_model_score),
+        "train_windows_per_s": round(throughput.per_second, 1),
+        "wall_s": round(time.perf_counter() - started, 1),
+        "val": {k: float(v) for k, v in trainer.callback_metrics.items()
+                if k.startswith("val/")},
+    }
+    mlflow.log_metrics({"val/loss_best": summary["best_val_loss"],
+                        "train/windows_per_s": summary["train_windows_per_s"]})
     atomic.write_json(models_dir / "train.json", summary)
     log.info("trained %d epochs, best val/loss %.4f, %.0f windows/s", summary["epochs"],
              summary["best_val_loss"], summary["train_windows_per_s"])
     return summary
+
+
+def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    with tracking.mlflow_run("train", config=cfg) as active:
+        tracking.log_data_quality()  # what prepare skipped, and why
+        # checkpoints/ is a persistent DVC output: `dvc repro` keeps it, so `train.resume` can
+        # pick up last.ckpt after a killed run (models/ itself is removed before a rerun).
+        return train_best(cfg, resolve("data/windows"), resolve("checkpoints"),
+                          resolve("models"), active.info.run_id)

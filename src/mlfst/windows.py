@@ -203,12 +203,10 @@ def load_scaling(windows_dir: Path) -> Scaling:
     return Scaling.from_dict(json.loads((windows_dir / "scaling.json").read_text()))
 
 
-def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    labelled = pd.read_parquet(resolve("data/labelled/steps.parquet"))
-    splits = json.loads(resolve("data/splits/splits.json").read_text())
-    per_split, scaling = build_windows(labelled, splits, cfg["windows"],
-                                       float(cfg["data"]["resample_hz"]))
-    root = resolve("data/windows")
+def save_windows(root: Path, per_split: Mapping[str, Mapping[str, np.ndarray]],
+                 scaling: Scaling, splits: Mapping[str, Sequence[int]],
+                 cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """Write the arrays, scaling.json and meta.json of `build_windows` under root."""
     for name, arrays in per_split.items():
         for key, arr in arrays.items():
             atomic.save_npy(root / name / f"{key}.npy", arr)
@@ -221,5 +219,14 @@ def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     }
     atomic.write_json(root / "scaling.json", scaling.to_dict())
     atomic.write_json(root / "meta.json", meta)
+    return meta
+
+
+def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    labelled = pd.read_parquet(resolve("data/labelled/steps.parquet"))
+    splits = json.loads(resolve("data/splits/splits.json").read_text())
+    per_split, scaling = build_windows(labelled, splits, cfg["windows"],
+                                       float(cfg["data"]["resample_hz"]))
+    meta = save_windows(resolve("data/windows"), per_split, scaling, splits, cfg)
     log.info("windows: %s", meta["windows"])
     return meta

@@ -1,0 +1,176 @@
+"""Every baseline of the evaluation, fitted on the training flights and applied to any windows.
+
+The cores are the pure functions of `mlfst.baselines`; this module gathers what they need from
+a split's step arrays (positions, velocities, the scaled model inputs, yaw, airborne) so that
+each baseline sees exactly the model's input window, and holds what was fitted.
+
+Trajectory: hold last position; constant velocity (the measured ENU velocity at t); constant
+velocity from a finite difference over the last second; constant acceleration (a quadratic fit
+over 2 s); a constant-velocity Kalman filter with its noise ratio tuned on training windows;
+ridge regression on the window; k-nearest neighbours on the window (k chosen on validation).
+States: the labelling rule applied causally to the window; a random forest on window summaries.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from sklearn.ensemble import RandomForestClassifier
+from sklearn.linear_model import Ridge
+from sklearn.pipeline import Pipeline
+
+from mlfst import baselines as bl
+from mlfst.windows import Scaling, future_targets, gather_inputs, input_index, step_features
+
+log = logging.getLogger(__name__)
+
+# Display names, in the order of the report's tables.
+TRAJECTORY_BASELINES = {
+    "hold": "hold last position",
+    "constant_velocity": "constant velocity",
+    "finite_difference": "finite-difference velocity (1 s)",
+    "constant_acceleration": "constant acceleration (2 s fit)",
+    "kalman": "Kalman filter (constant velocity)",
+    "ridge": "ridge on the window",
+    "knn": "k nearest neighbours",
+}
+STATE_BASELINES = {
+    "causal_rule": "labelling rule on the window",
+    "forest": "random forest on window features",
+}
+
+
+@dataclass(frozen=True)
+class WindowInputs:
+    """What the baselines read of the windows ending at `ends` (inputs only, never the future)."""
+
+    past_pos: np.ndarray     # (n, WS, 3) ENU metres
+    past_vel: np.ndarray     # (n, WS, 3) ENU m/s
+    x: np.ndarray            # (n, WS, F) the model's scaled inputs
+    past_yaw: np.ndarray | None   # (n, WS) radians; None when yaw is not an input feature
+    past_airborne: np.ndarray     # (n, WS) bool
+
+    @classmethod
+    def of(cls, arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int,
+           scaling: Scaling) -> WindowInputs:
+        idx = input_index(np.asarray(ends), ws)
+        columns = step_features(scaling.features)
+        yaw = None
+        if {"yaw_sin", "yaw_cos"} <= set(columns):
+            i, j = columns.index("yaw_sin"), columns.index("yaw_cos")
+            steps = arrays["steps"]
+            # the steps are scaled: undo it for the two yaw channels only
+            sin = steps[:, i] * scaling.step_scale[i] + scaling.step_mean[i]
+            cos = steps[:, j] * scaling.step_scale[j] + scaling.step_mean[j]
+            yaw = np.arctan2(sin, cos)[idx]
+        return cls(
+            past_pos=np.asarray(arrays["pos"][idx], dtype=np.float64),
+            past_vel=np.asarray(arrays["vel"][idx], dtype=np.float64),
+            x=gather_inputs(arrays["steps"], arrays["pos"], np.asarray(ends), ws, scaling),
+            past_yaw=yaw,
+            past_airborne=np.asarray(arrays["airborne"][idx], dtype=bool),
+        )
+
+
+def _sample(ends: np.ndarray, cap: int, seed: int) -> np.ndarray:
+    ends = np.asarray(ends)
+    if len(ends) <= cap:
+        return ends
+    return np.sort(np.random.default_rng(seed).choice(ends, cap, replace=False))
+
+
+def _motion(arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int, hs: int,
+            hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """kNN's features and the true future displacements of the windows ending at `ends`."""
+    idx = input_index(np.asarray(ends), ws)
+    feats = bl.knn_features(np.asarray(arrays["pos"][idx], dtype=np.float64),
+                            np.asarray(arrays["vel"][idx], dtype=np.float64), hz)
+    return feats, future_targets(arrays, ends, hs, hz, "displacement")
+
+
+@dataclass
+class BaselineSuite:
+    """The fitted baselines for windows of WS inputs and HS future steps at `hz`."""
+
+    ws: int
+    hs: int
+    hz: float
+    scaling: Scaling
+    label_cfg: Mapping[str, Any]
+    ridge: Ridge
+    knn: Pipeline
+    knn_k: int
+    kalman_ratio: float
+    forest: RandomForestClassifier
+
+    @classmethod
+    def fit(cls, train: Mapping[str, np.ndarray], val: Mapping[str, np.ndarray],
+            scaling: Scaling, ws: int, hs: int, hz: float, cfg: Mapping[str, Any],
+            seed: int) -> BaselineSuite:
+        """Fit on (a seeded sample of) the training windows; kNN's k on validation windows.
+
+        `cfg` is the whole configuration: `evaluate.baselines` and `labels` are read.
+        """
+        b = cfg["evaluate"]["baselines"]
+        cap = int(b["max_windows"])
+        tr_ends = _sample(train["ends"], cap, seed)
+        tr = WindowInputs.of(train, tr_ends, ws, scaling)
+        tr_y = future_targets(train, tr_ends, hs, hz, "displacement")
+        log.info("fitting baselines on %d training windows", len(tr_ends))
+        ratio = bl.tune_kalman_ratio(tr.past_pos, tr_y, hz)
+        # kNN is only as good as its memory: it keeps every training window unless capped
+        knn_cap = b.get("knn_max_windows")
+        knn_train, knn_val = (_motion(split, _sample(split["ends"], int(knn_cap or 10**12),
+                                                     seed + i), ws, hs, hz)
+                              for i, split in enumerate((train, val)))
+        k = bl.tune_knn_k(*knn_train, *knn_val, ks=list(b["knn_k"]), max_windows=None,
+                          seed=seed)
+        labels = np.asarray(train["labels"][tr_ends])
+        log.info("kNN: k = %d on %d training windows", k, len(knn_train[0]))
+        return cls(
+            ws=ws, hs=hs, hz=hz, scaling=scaling, label_cfg=dict(cfg["labels"]),
+            ridge=bl.fit_ridge(tr.x, tr_y, float(b["ridge_alpha"])),
+            knn=bl.fit_knn(*knn_train, k, max_windows=None, seed=seed), knn_k=k,
+            kalman_ratio=ratio,
+            forest=bl.fit_state_forest(bl.window_summary_features(tr.x), labels, seed,
+                                       n_estimators=int(b["forest_trees"]), max_windows=None),
+        )
+
+    def inputs(self, arrays: Mapping[str, np.ndarray], ends: np.ndarray) -> WindowInputs:
+        return WindowInputs.of(arrays, ends, self.ws, self.scaling)
+
+    def trajectories(self, w: WindowInputs) -> dict[str, np.ndarray]:
+        """Every trajectory baseline's displacements (n, HS, 3), keyed as TRAJECTORY_BASELINES."""
+        hs, hz = self.hs, self.hz
+        return {
+            "hold": bl.hold_position(len(w.past_pos), hs),
+            "constant_velocity": bl.constant_velocity(w.past_vel[:, -1], hs, hz),
+            "finite_difference": bl.finite_difference_velocity(w.past_pos, hs, hz),
+            "constant_acceleration": bl.constant_acceleration(w.past_pos, hs, hz),
+            "kalman": bl.kalman_cv(w.past_pos, hs, hz, self.kalman_ratio),
+            "ridge": bl.predict_ridge(self.ridge, w.x, hs),
+            "knn": bl.predict_knn(self.knn, bl.knn_features(w.past_pos, w.past_vel, hz), hs),
+        }
+
+    def states(self, w: WindowInputs) -> dict[str, np.ndarray]:
+        """Every state baseline's probabilities (n, 5) (the rule's are 0 or 1)."""
+        out = {}
+        if w.past_yaw is not None:
+            out["causal_rule"] = bl.causal_rule_states(
+                w.past_vel[..., 0], w.past_vel[..., 1], w.past_vel[..., 2], w.past_yaw,
+                w.past_airborne, self.hz, self.label_cfg).astype(np.float64)
+        else:
+            log.warning("yaw_sin/yaw_cos are not input features: no labelling-rule baseline")
+        out["forest"] = bl.predict_state_forest(self.forest, bl.window_summary_features(w.x))
+        return out
+
+    def fitted(self) -> dict[str, Any]:
+        """What was chosen on the training and validation flights, for the report and MLflow."""
+        return {"kalman_noise_ratio": self.kalman_ratio, "knn_k": self.knn_k,
+                "knn_windows": int(self.knn[-1].n_samples_fit_),
+                "ridge_alpha": float(self.ridge.alpha),
+                "forest_trees": len(self.forest.estimators_)}

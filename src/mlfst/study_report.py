@@ -1,0 +1,271 @@
+"""`mlfst study report`: the multi-task claim and the spread over split seeds, in one report.
+
+Multi-task: the pipeline's joint model against the two single-task models (same trunk, data and
+budget) on the default split's test windows, each difference with a paired flight-bootstrap
+interval. Seeds: the default model's evaluation (model and every baseline) repeated on the test
+flights of each seed's split. Writes reports/studies/ and logs it to the `mlfst-studies`
+experiment.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import mlflow
+import numpy as np
+import pandas as pd
+
+from mlfst import STATES, atomic, tracking
+from mlfst.evaluate import (
+    evaluate_test,
+    flight_parameters,
+    load_model,
+    predict,
+)
+from mlfst.metrics import horizon_steps, state_metrics, trajectory_errors
+from mlfst.paths import resolve
+from mlfst.report import name, verdict
+from mlfst.studies import EXPERIMENT, seed_config, seed_dir, single_task_dir
+from mlfst.uncertainty import FlightBootstrap, f1_difference
+from mlfst.windows import Scaling, build_windows, future_targets, load_split
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SEED_NOTE = "the pipeline's own split"
+
+
+def multitask(joint: Any, trajectory_only: Any, state_only: Any,
+              test: Mapping[str, np.ndarray], cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """Joint minus single-task, per task, on the same test windows (paired intervals)."""
+    ends = np.asarray(test["ends"])
+    hp = joint.hparams
+    steps = horizon_steps(cfg["evaluate"]["horizons_s"], hp.hz, hp.hs)
+    threshold = float(cfg["evaluate"]["threshold"])
+    true = future_targets(test, ends, hp.hs, hp.hz, "displacement")
+    labels = np.asarray(test["labels"][ends])
+    boot = FlightBootstrap(np.asarray(test["flight"][ends]), int(cfg["evaluate"]["bootstrap"]),
+                           int(cfg["seed"]))
+    out: dict[str, Any] = {"windows": len(ends), "trajectory": {}, "states": {}}
+    preds = {}
+    for key, module in (("joint", joint), ("trajectory_only", trajectory_only),
+                        ("state_only", state_only)):
+        prob, traj = predict(module, test, ends, Scaling.from_dict(module.hparams.scaling),
+                             progress=False)
+        preds[key] = (prob, trajectory_errors(traj, true)["3d"])
+    for key in ("joint", "trajectory_only"):
+        err = preds[key][1]
+        out["trajectory"][key] = {h: boot.mean(err[:, k]).to_dict() for h, k in steps.items()}
+    out["trajectory"]["joint_minus_single"] = {
+        h: boot.mean(preds["joint"][1][:, k] - preds["trajectory_only"][1][:, k]).to_dict()
+        for h, k in steps.items()}
+    turn = STATES.index("TURN")
+    on = {key: (preds[key][0] >= threshold).astype(int) for key in ("joint", "state_only")}
+    for key in ("joint", "state_only"):
+        m = state_metrics(labels, preds[key][0], threshold)
+        out["states"][key] = {"macro_f1": m["macro"]["f1"],
+                              "TURN_f1": m["per_class"]["TURN"]["f1"]}
+    out["states"]["joint_minus_single"] = {
+        "macro_f1": f1_difference(boot, labels, on["joint"], on["state_only"]).to_dict(),
+        "TURN_f1": f1_difference(boot, labels, on["joint"], on["state_only"], turn).to_dict()}
+    return out
+
+
+def seed_summary(results: Mapping[str, Any]) -> dict[str, Any]:
+    """The figures of one seed's evaluation that the spread is taken over."""
+    traj = results["trajectory"]
+    horizons = list(traj["model"]["all"]["3d"])
+    return {
+        "test_flights": results["flights"], "test_windows": results["windows"],
+        "model": {h: traj["model"]["all"]["3d"][h]["mean"] for h in horizons},
+        "baselines": {b: {h: traj[b]["all"]["3d"][h]["mean"] for h in horizons}
+                      for b in traj if b != "model"},
+        "best_baseline": dict(results["best_baseline"]),
+        "model_minus_best": {h: results["intervals"]["trajectory"]["model_minus"][b][h]
+                             for h, b in results["best_baseline"].items()},
+        "macro_f1": results["states"]["macro"]["f1"],
+        "TURN_f1": results["states"]["per_class"]["TURN"]["f1"],
+        "state_baselines_macro_f1": {k: v["macro"]["f1"]
+                                     for k, v in results["state_baselines"].items()},
+    }
+
+
+def spread(values: Sequence[float]) -> dict[str, float]:
+    v = np.asarray(values, dtype=float)
+    return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+            "min": float(v.min()), "max": float(v.max())}
+
+
+def seeds_spread(per_seed: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
+    first = next(iter(per_seed.values()))
+    horizons = list(first["model"])
+    out: dict[str, Any] = {"model": {h: spread([s["model"][h] for s in per_seed.values()])
+                                     for h in horizons}}
+    out["baselines"] = {b: {h: spread([s["baselines"][b][h] for s in per_seed.values()])
+                            for h in horizons} for b in first["baselines"]}
+    out["macro_f1"] = spread([s["macro_f1"] for s in per_seed.values()])
+    out["TURN_f1"] = spread([s["TURN_f1"] for s in per_seed.values()])
+    return out
+
+
+def _seed_figure(per_seed: Mapping[int, Mapping[str, Any]], path: Path) -> Path:
+    first = next(iter(per_seed.values()))
+    horizons = list(first["model"])
+    keys = ["model", *sorted({b for s in per_seed.values() for b in s["best_baseline"].values()}),
+            "constant_velocity"]
+    keys = list(dict.fromkeys(keys))
+    fig, axes = plt.subplots(1, len(horizons), figsize=(4.2 * len(horizons), 3.6))
+    for ax, h in zip(np.atleast_1d(axes), horizons, strict=True):
+        for i, key in enumerate(keys):
+            vals = [s["model"][h] if key == "model" else s["baselines"][key][h]
+                    for s in per_seed.values()]
+            ax.scatter(np.full(len(vals), i) + np.linspace(-0.12, 0.12, len(vals)), vals,
+                       color="black" if key == "model" else f"C{i}", s=18)
+        ax.set_xticks(range(len(keys)), [name(k) for k in keys], rotation=25, ha="right",
+                      fontsize=8)
+        ax.set_title(f"t + {h[:-1]} s")
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3, axis="y")
+    np.atleast_1d(axes)[0].set_ylabel("mean 3-D error (m)")
+    fig.suptitle(f"Test error over {len(per_seed)} split seeds (one dot per seed)", y=1.02)
+    atomic.write_with(path, lambda p: fig.savefig(p, format="png", dpi=110, bbox_inches="tight"))
+    plt.close(fig)
+    return path
+
+
+def _fmt(iv: Mapping[str, float], f: str = "+.3f") -> str:
+    return f"{iv['estimate']:{f}} [{iv['low']:{f}}, {iv['high']:{f}}]"
+
+
+def markdown(mt: Mapping[str, Any], per_seed: Mapping[int, Mapping[str, Any]],
+             seeds: Mapping[str, Any], trained: Mapping[str, Mapping[str, Any]],
+             default_seed: int) -> str:
+    horizons = list(mt["trajectory"]["joint"])
+    tv = {h: verdict(mt["trajectory"]["joint_minus_single"][h]) for h in horizons}
+    sv = {k: verdict(mt["states"]["joint_minus_single"][k], lower_is_better=False)
+          for k in ("macro_f1", "TURN_f1")}
+    lines = [
+        "# MLF-ST studies: the multi-task claim and the spread over split seeds",
+        "",
+        "## Does one shared model do both tasks as well as two?",
+        "",
+        "The joint model is the pipeline's (models/model.ckpt); each single-task model has the "
+        "same trunk, windows, seed and training budget with the other task's loss weight set "
+        f"to 0. All three are scored on the same {mt['windows']:,} test windows; intervals "
+        "are paired flight-bootstrap 95 % intervals of the difference (joint − single).",
+        "",
+        "| task | figure | joint | single-task | joint − single [95 % CI] | verdict |",
+        "|---|---|---|---|---|---|",
+    ]
+    for h in horizons:
+        lines.append(
+            f"| trajectory | mean 3-D error t+{h[:-1]} s (m) | "
+            f"{mt['trajectory']['joint'][h]['estimate']:.3f} | "
+            f"{mt['trajectory']['trajectory_only'][h]['estimate']:.3f} | "
+            f"{_fmt(mt['trajectory']['joint_minus_single'][h])} | joint {tv[h]} |")
+    for k, label in (("macro_f1", "macro F1"), ("TURN_f1", "TURN F1")):
+        lines.append(
+            f"| state | {label} | {mt['states']['joint'][k]:.3f} | "
+            f"{mt['states']['state_only'][k]:.3f} | "
+            f"{_fmt(mt['states']['joint_minus_single'][k])} | joint {sv[k]} |")
+    lines += ["", "Training (epochs until early stopping or max_epochs, best validation loss):",
+              ""]
+    for key, t in trained.items():
+        lines.append(f"- {key}: {t['epochs']} epochs, {t['wall_s']:.0f} s, best val/loss "
+                     f"{t['best_val_loss']:.4f}")
+    lines += [
+        "",
+        "## Spread over split seeds",
+        "",
+        f"The default pipeline from the split on (split, windows, training, every baseline) "
+        f"with {len(per_seed)} seeds; seed {default_seed} is {DEFAULT_SEED_NOTE}. Each seed "
+        "puts different flights in the test set, so this spread is what a reader should "
+        "expect between two honest runs of the same code.",
+        "",
+        "| seed | test flights | " + " | ".join(f"model t+{h[:-1]} s" for h in horizons)
+        + " | best baseline at 3 s | model − it at 3 s [95 % CI] | macro F1 | TURN F1 |",
+        "|---|---|" + "---|" * len(horizons) + "---|---|---|---|",
+    ]
+    last = horizons[-1]
+    for seed, s in per_seed.items():
+        b = s["best_baseline"][last]
+        lines.append(
+            f"| {seed} | {s['test_flights']} | "
+            + " | ".join(f"{s['model'][h]:.3f}" for h in horizons)
+            + f" | {name(b)} {s['baselines'][b][last]:.3f} | "
+            f"{_fmt(s['model_minus_best'][last])} | {s['macro_f1']:.3f} | {s['TURN_f1']:.3f} |")
+    lines += ["", "Across seeds (mean ± sd, min – max):", "",
+              "| figure | model | " + " | ".join(name(b) for b in seeds["baselines"]) + " |",
+              "|---|---|" + "---|" * len(seeds["baselines"])]
+    for h in horizons:
+        cell = [seeds["model"][h], *(seeds["baselines"][b][h] for b in seeds["baselines"])]
+        lines.append(f"| mean 3-D error t+{h[:-1]} s (m) | " + " | ".join(
+            f"{c['mean']:.3f} ± {c['sd']:.3f} ({c['min']:.3f} – {c['max']:.3f})" for c in cell)
+            + " |")
+    for k, label in (("macro_f1", "macro F1"), ("TURN_f1", "TURN F1")):
+        c = seeds[k]
+        lines.append(f"| {label} | {c['mean']:.3f} ± {c['sd']:.3f} ({c['min']:.3f} – "
+                     f"{c['max']:.3f}) |" + " – |" * len(seeds["baselines"]))
+    lines += ["", "![seeds](figures/seeds.png)", ""]
+    return "\n".join(lines)
+
+
+def report(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    out_dir = resolve("reports/studies")
+    joint = load_model(resolve("models/model.ckpt"))
+    singles = {task: load_model(single_task_dir(task) / "model.ckpt")
+               for task in ("trajectory", "state")}
+    test = load_split(resolve("data/windows/test"))
+    log.info("multi-task comparison on %d test windows", len(test["ends"]))
+    mt = multitask(joint, singles["trajectory"], singles["state"], test, cfg)
+    trained = {"joint": json.loads(resolve("models/train.json").read_text()),
+               **{f"{t} only": json.loads((single_task_dir(t) / "train.json").read_text())
+                  for t in singles}}
+
+    labelled = pd.read_parquet(resolve("data/labelled/steps.parquet"))
+    params = flight_parameters(labelled)
+    hz = float(cfg["data"]["resample_hz"])
+    default_seed = int(cfg["seed"])
+    per_seed: dict[int, dict[str, Any]] = {}
+    for seed in [default_seed, *[int(s) for s in cfg["studies"]["seeds"]]]:
+        seed_cfg = seed_config(cfg, seed)
+        if seed == default_seed:
+            module, splits_path = joint, resolve("data/splits/splits.json")
+        else:
+            module = load_model(seed_dir(seed) / "model.ckpt")
+            splits_path = seed_dir(seed) / "splits.json"
+        splits = json.loads(splits_path.read_text())
+        per_split, _ = build_windows(labelled, splits, seed_cfg["windows"], hz)
+        log.info("seed %d: evaluating on %d test flights", seed, len(splits["test"]))
+        per_seed[seed] = seed_summary(evaluate_test(module, per_split, seed_cfg, params,
+                                                    progress=False))
+        if seed != default_seed:
+            trained[f"seed {seed}"] = json.loads((seed_dir(seed) / "train.json").read_text())
+    seeds = seeds_spread(per_seed)
+    metrics = {"multitask": mt, "seeds": {str(k): v for k, v in per_seed.items()},
+               "seed_spread": seeds, "trained": trained}
+    atomic.write_json(out_dir / "metrics.json", metrics)
+    fig = _seed_figure(per_seed, out_dir / "figures" / "seeds.png")
+    text = markdown(mt, per_seed, seeds, trained, default_seed)
+    atomic.write_text(out_dir / "report.md", text)
+    with tracking.mlflow_run("study-report", run_name="studies report", experiment=EXPERIMENT):
+        mlflow.set_tag("study", "report")
+        flat = {f"multitask/{task}_{h}": iv["estimate"]
+                for task, d in (("traj_joint_minus_single", mt["trajectory"]
+                                 ["joint_minus_single"]),
+                                ("state_joint_minus_single", mt["states"]["joint_minus_single"]))
+                for h, iv in d.items()}
+        flat.update({f"seeds/model_fde_{h}_sd_m": v["sd"] for h, v in seeds["model"].items()})
+        flat.update({f"seeds/model_fde_{h}_mean_m": v["mean"] for h, v in seeds["model"].items()})
+        mlflow.log_metrics(flat)
+        for f in (out_dir / "metrics.json", out_dir / "report.md", fig):
+            mlflow.log_artifact(str(f))
+    print(text)
+    return metrics
