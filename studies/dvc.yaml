@@ -59,6 +59,7 @@ stages:
       - src/mlfst/baseline_suite.py
       - src/mlfst/baselines.py
       - src/mlfst/uncertainty.py
+      - src/mlfst/metrics.py
     params:
       - seed
       - data.resample_hz

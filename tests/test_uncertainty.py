@@ -80,7 +80,7 @@ def test_paired_f1_difference_is_zero_for_the_same_predictions_and_signed_otherw
     same = f1_difference(boot, true, worse, worse)
     assert (same.low, same.high) == (0.0, 0.0)
     better = f1_difference(boot, true, true, worse)
-    assert better.excludes_zero() and better.low > 0
+    assert better.low > 0
     assert f1_difference(boot, true, true, worse, class_index=1).estimate == pytest.approx(
         1 - f1_score(true[:, 1], worse[:, 1]))
 

@@ -32,7 +32,7 @@ from mlfst.metrics import (
     label_set_names,
     state_metrics,
     trajectory_errors,
-    trajectory_metrics,
+    trajectory_summary,
 )
 from mlfst.model import MLFSTModule
 from mlfst.paths import resolve
@@ -183,8 +183,7 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
             np.asarray(arrays["vel"][ends], dtype=np.float64), hp.hs, hp.hz)
     errors = {name: trajectory_errors(p, true) for name, p in predictions.items()}
     errors_3d = {name: e["3d"] for name, e in errors.items()}
-    trajectory = {name: trajectory_metrics(p, true, airborne, steps)
-                  for name, p in predictions.items()}
+    trajectory = {name: trajectory_summary(e, airborne, steps) for name, e in errors.items()}
     best = best_baselines(trajectory)
     boot = FlightBootstrap(flights, int(eval_cfg["bootstrap"]), seed)
     predicted = {name: (p >= threshold).astype(int) for name, p in state_probs.items()}

@@ -50,10 +50,15 @@ def trajectory_errors(pred_m: np.ndarray, true_m: np.ndarray) -> dict[str, np.nd
 
 def trajectory_metrics(pred_m: np.ndarray, true_m: np.ndarray, airborne: np.ndarray,
                        steps: dict[str, int]) -> dict[str, Any]:
-    """{"all"|"airborne": {"3d"|"horizontal": {"1s": {mean, median, p90}}}} plus the ADE."""
-    errs = trajectory_errors(pred_m, true_m)
+    """{"all"|"airborne": {kind: {"1s": {mean, median, p90, p95}}}} plus the ADE."""
+    return trajectory_summary(trajectory_errors(pred_m, true_m), airborne, steps)
+
+
+def trajectory_summary(errs: dict[str, np.ndarray], airborne: np.ndarray,
+                       steps: dict[str, int]) -> dict[str, Any]:
+    """`trajectory_metrics` from errors already computed by `trajectory_errors`."""
     out: dict[str, Any] = {}
-    for subset, mask in (("all", np.ones(len(true_m), bool)), ("airborne", airborne)):
+    for subset, mask in (("all", np.ones(len(airborne), bool)), ("airborne", airborne)):
         out[subset] = {kind: {h: error_stats(e[mask, k]) for h, k in steps.items()}
                        for kind, e in errs.items()}
         out[subset]["ade_3d_mean"] = float(errs["3d"][mask].mean()) if mask.any() else float(

@@ -26,12 +26,6 @@ class Interval:
     def to_dict(self) -> dict[str, float]:
         return {"estimate": self.estimate, "low": self.low, "high": self.high}
 
-    def overlaps(self, other: Interval) -> bool:
-        return self.low <= other.high and other.low <= self.high
-
-    def excludes_zero(self) -> bool:
-        return self.low > 0 or self.high < 0
-
 
 class FlightBootstrap:
     """Replicate weights (B, F): how often each of the F flights is drawn in each replicate."""
