@@ -36,14 +36,12 @@ from mlfst.monitor import (
     RowParser,
     Steps,
     as_index,
-    grid_range,
     grid_ranges,
     load_predictor,
     occurrence,
     round6,
     rounds,
     run_stream,
-    unwrap_step,
     unwrap_steps,
 )
 from mlfst.prepare import prepare_flight, prepare_folder, uniform_grid
@@ -274,7 +272,7 @@ def test_grid_range_is_uniform_grid():
     rng = np.random.default_rng(0)
     for t0 in np.round(rng.uniform(0, 500, 300), 2):
         t1 = t0 + float(rng.choice([0.0, 0.1, 0.2, 0.37, 1.0]))
-        k0, k1 = grid_range(t0, t1, HZ)
+        k0, k1 = (int(k[0]) for k in grid_ranges(np.array([t0]), np.array([t1]), HZ))
         np.testing.assert_array_equal(np.arange(k0, k1 + 1) / HZ, uniform_grid(t0, t1, HZ))
 
 
@@ -299,7 +297,7 @@ def test_unwrap_step_matches_numpy():
     raw = np.angle(np.exp(1j * np.cumsum(np.full(200, 0.3))))  # wraps many times
     fix, out = 0.0, [raw[0]]
     for a, b in itertools.pairwise(raw):
-        fix = unwrap_step(a, b, fix)
+        fix = float(unwrap_steps(np.array([a]), np.array([b]), np.array([fix]))[0])
         out.append(b + fix)
     np.testing.assert_allclose(out, np.unwrap(raw), atol=1e-12)
 

@@ -76,11 +76,9 @@ class WindowInputs:
         )
 
 
-def _sample(ends: np.ndarray, cap: int, seed: int) -> np.ndarray:
+def _sample(ends: np.ndarray, cap: int | None, seed: int) -> np.ndarray:
     ends = np.asarray(ends)
-    if len(ends) <= cap:
-        return ends
-    return np.sort(np.random.default_rng(seed).choice(ends, cap, replace=False))
+    return ends[bl.subsample(len(ends), cap, seed)]
 
 
 def _motion(arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int, hs: int,
@@ -124,8 +122,8 @@ class BaselineSuite:
         ratio = bl.tune_kalman_ratio(tr.past_pos, tr_y, hz)
         # kNN is only as good as its memory: it keeps every training window unless capped
         knn_cap = b.get("knn_max_windows")
-        knn_train, knn_val = (_motion(split, _sample(split["ends"], int(knn_cap or 10**12),
-                                                     seed + i), ws, hs, hz)
+        knn_train, knn_val = (_motion(split, _sample(split["ends"], knn_cap, seed + i), ws,
+                                      hs, hz)
                               for i, split in enumerate((train, val)))
         k = bl.tune_knn_k(*knn_train, *knn_val, ks=list(b["knn_k"]), max_windows=None,
                           seed=seed)

@@ -192,7 +192,7 @@ def knn_features(past_pos: np.ndarray, past_vel: np.ndarray, hz: float,
     return np.concatenate([pos[:, -1], np.asarray(past_vel, np.float64)[:, -1], *rel], axis=1)
 
 
-def _subsample(n: int, max_windows: int | None, seed: int) -> np.ndarray:
+def subsample(n: int, max_windows: int | None, seed: int) -> np.ndarray:
     """Sorted indices of at most `max_windows` of n windows, drawn without replacement."""
     if max_windows is None or n <= max_windows:
         return np.arange(n)
@@ -207,7 +207,7 @@ def fit_knn(features: np.ndarray, future_disp: np.ndarray, k: int,
     At most `max_windows` training windows (a seeded subsample) are kept: the prediction cost
     grows with the number stored. k is clamped to the number of windows kept.
     """
-    idx = _subsample(len(features), max_windows, seed)
+    idx = subsample(len(features), max_windows, seed)
     y = np.asarray(future_disp, np.float64)[idx].reshape(len(idx), -1)
     model = Pipeline([
         ("scale", StandardScaler()),
@@ -244,7 +244,7 @@ def tune_knn_k(train_feats: np.ndarray, train_y: np.ndarray, val_feats: np.ndarr
     ones, which is what a KNeighborsRegressor with that k would average (up to distance ties).
     Validation windows are processed in chunks to bound memory (chunk x max k x HS x 3).
     """
-    idx = _subsample(len(train_feats), max_windows, seed)     # the windows fit_knn keeps
+    idx = subsample(len(train_feats), max_windows, seed)     # the windows fit_knn keeps
     y_fit = np.asarray(train_y, np.float64)[idx].reshape(len(idx), -1)
     ks = [k for k in sorted({int(k) for k in ks}) if k <= len(idx)] or [len(idx)]
     model = fit_knn(np.asarray(train_feats)[idx], y_fit, max(ks), None, seed, weights)
@@ -311,7 +311,7 @@ def fit_state_forest(features: np.ndarray, labels: np.ndarray, seed: int,
     `min_samples_leaf` windows keep the trees small. On the real windows (96 summary features)
     10k windows fit in about 5 s on 2 cores, 20k in about 14 s for slightly better TURN F1.
     """
-    idx = _subsample(len(features), max_windows, seed)
+    idx = subsample(len(features), max_windows, seed)
     forest = RandomForestClassifier(n_estimators=n_estimators, min_samples_leaf=min_samples_leaf,
                                     n_jobs=min(n_jobs, 2), random_state=seed)
     return forest.fit(np.asarray(features)[idx], np.asarray(labels, np.uint8)[idx])

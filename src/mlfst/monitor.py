@@ -390,12 +390,6 @@ def grid_ranges(t0: np.ndarray, t1: np.ndarray, hz: float) -> tuple[np.ndarray, 
             np.floor(round6(t1 * hz)).astype(np.int64))
 
 
-def grid_range(t0: float, t1: float, hz: float) -> tuple[int, int]:
-    """`grid_ranges` for one interval."""
-    k0, k1 = grid_ranges(np.array([t0]), np.array([t1]), hz)
-    return int(k0[0]), int(k1[0])
-
-
 def interpolate(g: np.ndarray, t0: np.ndarray, v0: np.ndarray, t1: np.ndarray,
                 v1: np.ndarray) -> np.ndarray:
     """(S, C): sample s between rows (t0[s], v0[s]) and (t1[s], v1[s]), as np.interp does it:
@@ -412,11 +406,6 @@ def unwrap_steps(prev_raw: np.ndarray, raw: np.ndarray, correction: np.ndarray) 
     ddmod = np.mod(dd + math.pi, 2 * math.pi) - math.pi
     ddmod = np.where((ddmod == -math.pi) & (dd > 0), math.pi, ddmod)
     return np.where(np.abs(dd) < math.pi, correction, correction + ddmod - dd)
-
-
-def unwrap_step(prev_raw: float, raw: float, correction: float) -> float:
-    """`unwrap_steps` for one chain."""
-    return float(unwrap_steps(np.array([prev_raw]), np.array([raw]), np.array([correction]))[0])
 
 
 def occurrence(keys: np.ndarray) -> np.ndarray:

@@ -54,7 +54,7 @@ def _h(h: str) -> str:
     return f"{h[:-1]} s" if h.endswith("s") else h
 
 
-def _ci(iv: Mapping[str, float], fmt: str = ".2f") -> str:
+def ci(iv: Mapping[str, float], fmt: str = ".2f") -> str:
     return f"{iv['estimate']:{fmt}} [{iv['low']:{fmt}}, {iv['high']:{fmt}}]"
 
 
@@ -257,7 +257,7 @@ def summary(results: Mapping[str, Any]) -> str:
     macro, turn = sivs["predictors"]["model"]["macro"], sivs["predictors"]["model"]["TURN"]
     met = macro["estimate"] >= TARGET_F1["macro"] and turn["estimate"] >= TARGET_F1["TURN"]
     parts.append(
-        f"State identification: macro F1 {_ci(macro, '.3f')} and TURN F1 {_ci(turn, '.3f')}, "
+        f"State identification: macro F1 {ci(macro, '.3f')} and TURN F1 {ci(turn, '.3f')}, "
         f"{'meeting' if met else 'short of'} the targets of {TARGET_F1['macro']} and "
         f"{TARGET_F1['TURN']}.")
     for key, sb in results["state_baselines"].items():
@@ -281,7 +281,7 @@ def _trajectory_table(results: Mapping[str, Any]) -> list[str]:
     for key, per_h in ivs.items():
         label = f"**{name(key)}**" if key == "model" else name(key) + (
             " (best at some horizon)" if key in best else "")
-        cells = [f"{_ci(v['mean'])} | {v['p90']['estimate']:.2f} / {v['p95']['estimate']:.2f}"
+        cells = [f"{ci(v['mean'])} | {v['p90']['estimate']:.2f} / {v['p95']['estimate']:.2f}"
                  for v in per_h.values()]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines.append("| paper, MLF-ST (Table II; p90 from its text) | " + " | ".join(
@@ -346,7 +346,7 @@ def _state_tables(results: Mapping[str, Any]) -> list[str]:
         c = st["per_class"][s]
         pp = PAPER_TABLE3[s]
         lines.append(
-            f"| {s} | {c['precision']:.3f} | {c['recall']:.3f} | {_ci(sivs['model'][s], '.3f')} | "
+            f"| {s} | {c['precision']:.3f} | {c['recall']:.3f} | {ci(sivs['model'][s], '.3f')} | "
             f"{c['support']} | {pp[0]:.3f} / {pp[1]:.3f} / {pp[2]:.3f} | "
             + " | ".join(f"{sb['per_class'][s]['f1']:.3f}"
                          for sb in results["state_baselines"].values()) + " |")
@@ -364,7 +364,7 @@ def _state_tables(results: Mapping[str, Any]) -> list[str]:
         lines.append(
             f"| {name(key)} | {m['micro']['precision']:.3f} / {m['micro']['recall']:.3f} / "
             f"{m['micro']['f1']:.3f} | {m['macro']['precision']:.3f} / {m['macro']['recall']:.3f}"
-            f" / {m['macro']['f1']:.3f} | {_ci(sivs[key]['macro'], '.3f')} | {dcells} |")
+            f" / {m['macro']['f1']:.3f} | {ci(sivs[key]['macro'], '.3f')} | {dcells} |")
     pp, pm = PAPER_TABLE4["micro"], PAPER_TABLE4["macro"]
     lines.append(f"| paper, MLF-ST | {pp[0]:.3f} / {pp[1]:.3f} / {pp[2]:.3f} | {pm[0]:.3f} / "
                  f"{pm[1]:.3f} / {pm[2]:.3f} | – | – | – |")

@@ -32,7 +32,7 @@ from mlfst.evaluate import (
 )
 from mlfst.metrics import horizon_steps, state_metrics, trajectory_errors
 from mlfst.paths import resolve
-from mlfst.report import name, verdict
+from mlfst.report import ci, name, verdict
 from mlfst.studies import EXPERIMENT, seed_config, seed_dir, single_task_dir
 from mlfst.uncertainty import FlightBootstrap, f1_difference
 from mlfst.windows import Scaling, build_windows, future_targets, load_split
@@ -140,10 +140,6 @@ def _seed_figure(per_seed: Mapping[int, Mapping[str, Any]], path: Path) -> Path:
     return path
 
 
-def _fmt(iv: Mapping[str, float], f: str = "+.3f") -> str:
-    return f"{iv['estimate']:{f}} [{iv['low']:{f}}, {iv['high']:{f}}]"
-
-
 def markdown(mt: Mapping[str, Any], per_seed: Mapping[int, Mapping[str, Any]],
              seeds: Mapping[str, Any], trained: Mapping[str, Mapping[str, Any]],
              default_seed: int) -> str:
@@ -169,12 +165,12 @@ def markdown(mt: Mapping[str, Any], per_seed: Mapping[int, Mapping[str, Any]],
             f"| trajectory | mean 3-D error t+{h[:-1]} s (m) | "
             f"{mt['trajectory']['joint'][h]['estimate']:.3f} | "
             f"{mt['trajectory']['trajectory_only'][h]['estimate']:.3f} | "
-            f"{_fmt(mt['trajectory']['joint_minus_single'][h])} | joint {tv[h]} |")
+            f"{ci(mt['trajectory']['joint_minus_single'][h], '+.3f')} | joint {tv[h]} |")
     for k, label in (("macro_f1", "macro F1"), ("TURN_f1", "TURN F1")):
         lines.append(
             f"| state | {label} | {mt['states']['joint'][k]:.3f} | "
             f"{mt['states']['state_only'][k]:.3f} | "
-            f"{_fmt(mt['states']['joint_minus_single'][k])} | joint {sv[k]} |")
+            f"{ci(mt['states']['joint_minus_single'][k], '+.3f')} | joint {sv[k]} |")
     lines += ["", "Training (epochs until early stopping or max_epochs, best validation loss):",
               ""]
     for key, t in trained.items():
@@ -200,7 +196,8 @@ def markdown(mt: Mapping[str, Any], per_seed: Mapping[int, Mapping[str, Any]],
             f"| {seed} | {s['test_flights']} | "
             + " | ".join(f"{s['model'][h]:.3f}" for h in horizons)
             + f" | {name(b)} {s['baselines'][b][last]:.3f} | "
-            f"{_fmt(s['model_minus_best'][last])} | {s['macro_f1']:.3f} | {s['TURN_f1']:.3f} |")
+            f"{ci(s['model_minus_best'][last], '+.3f')} | {s['macro_f1']:.3f} | "
+            f"{s['TURN_f1']:.3f} |")
     lines += ["", "Across seeds (mean ± sd, min – max):", "",
               "| figure | model | " + " | ".join(name(b) for b in seeds["baselines"]) + " |",
               "|---|---|" + "---|" * len(seeds["baselines"])]
