@@ -37,27 +37,24 @@ windows:
   stride_train: 4
   stride_val: 2
   stride_test: 1
+  frame: heading
   features:
-  - rel_e
-  - rel_n
-  - rel_u
-  - e
-  - n
-  - ve
-  - vn
-  - vu
-  - height
+  - rel_x
+  - rel_y
+  - rel_z
+  - vel_x
+  - vel_y
+  - vel_z
+  - yaw_rel_sin
+  - yaw_rel_cos
+  - roll
+  - pitch
+  - wind_x
+  - wind_y
   - wind_speed
-  - wind_angle_sin
-  - wind_angle_cos
+  - height
   - battery_voltage
   - battery_current
-  - orientation_x
-  - orientation_y
-  - orientation_z
-  - orientation_w
-  - yaw_sin
-  - yaw_cos
   - angular_x
   - angular_y
   - angular_z
@@ -65,6 +62,8 @@ windows:
   - linear_acceleration_y
   - linear_acceleration_z
   target: cv_residual
+  augment:
+    mirror: 0.5
 model:
   lstm1: 256
   lstm2: 128

@@ -13,7 +13,7 @@ import torch
 from mlflow.tracking import MlflowClient
 
 from mlfst.cli import main
-from mlfst.evaluate import load_model
+from mlfst.model import load_model
 from mlfst.export import META_FORMAT, export_onnx, log_model, registered_model_name, sidecar_path
 from mlfst.monitor import Monitor, load_predictor
 from test_monitor import (  # noqa: F401  (fixtures)

@@ -21,7 +21,8 @@ import torch
 
 from mlfst import STATES
 from mlfst.cli import main
-from mlfst.evaluate import load_model, predict
+from mlfst.evaluate import predict
+from mlfst.model import load_model
 from mlfst.export import ModelMeta
 from mlfst.labels import label_steps
 from mlfst.model import MLFSTModule

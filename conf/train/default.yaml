@@ -1,12 +1,17 @@
-# Fits the 20-minute `make repro` budget on 2 CPU cores (16 epochs are about 11 minutes there);
+# Fits the 12-minute `make repro` budget on 2 CPU cores (BENCHMARKS.md);
 # conf/experiment/paper.yaml is the paper's full protocol.
 lr: 1.0e-3
+# constant, or one_cycle: warm up to 2 x lr, then anneal over max_epochs
+lr_schedule: one_cycle
 batch_size: 256
-max_epochs: 16
+max_epochs: 20
 # Optional wall-clock cap on training (minutes). null by default: a cap makes the model depend
 # on how busy the machine is, epochs and early stopping do not.
 max_time_min: null
-patience: 4
+patience: 6
+# euclidean: mean distance in metres between predicted and true positions (what the evaluation
+# measures); mse: the paper's, on the standardised target
+traj_loss: euclidean
 w_traj: 1.0
 w_cls: 1.0
 num_threads: 2

@@ -3,39 +3,51 @@ hs: 30            # future steps; t+1, t+2, t+3 s are steps 10, 20, 30
 stride_train: 4   # every 4th training window: neighbours are nearly identical
 stride_val: 2     # every other validation window (early stopping only)
 stride_test: 1    # every test window
-# Per-step input channels, columns of the labelled table; rel_e, rel_n, rel_u are positions
-# relative to the window's last step, computed per window. e and n are the position east and
-# north of the take-off point (height is the third axis): every R1 flight flies one route from
-# one site, so where the drone is tells the model what comes next (as it tells kNN). Leave them
-# out for a model that must not depend on the route.
+# The frame of the inputs and of the trajectory target. heading: each window turned about the up
+# axis into the frame of the drone's yaw at its last step t (x ahead, y left, z up), so nothing
+# says where on Earth or which way the drone flies; predictions are turned back to ENU.
+# enu: east, north, up (the paper's variant).
+frame: heading
+# Per-step input channels (mlfst/kinematics.py computes the derived ones per window):
+#   rel_x, rel_y, rel_z: position relative to t, heading frame
+#   vel_x, vel_y, vel_z: velocity, heading frame
+#   yaw_rel_sin, yaw_rel_cos: yaw relative to the yaw at t
+#   roll, pitch: attitude without its yaw
+#   wind_x, wind_y: the anemometer's flow as a vector in the heading frame
+#   and, as they are: wind speed, battery, body-frame rates and accelerations, height above
+#   take-off. No absolute position or heading: the model learns how drones move, not one route
+#   (experiment=route_aware adds e and n back).
 features:
-  - rel_e
-  - rel_n
-  - rel_u
-  - e
-  - n
-  - ve
-  - vn
-  - vu
-  - height
+  - rel_x
+  - rel_y
+  - rel_z
+  - vel_x
+  - vel_y
+  - vel_z
+  - yaw_rel_sin
+  - yaw_rel_cos
+  - roll
+  - pitch
+  - wind_x
+  - wind_y
   - wind_speed
-  - wind_angle_sin
-  - wind_angle_cos
+  - height
   - battery_voltage
   - battery_current
-  - orientation_x
-  - orientation_y
-  - orientation_z
-  - orientation_w
-  - yaw_sin
-  - yaw_cos
   - angular_x
   - angular_y
   - angular_z
   - linear_acceleration_x
   - linear_acceleration_y
   - linear_acceleration_z
-# Trajectory target (what the head learns, ENU metres): cv_residual = displacement from the last
-# observed position minus the constant-velocity extrapolation (the head learns the correction);
-# displacement = the plain displacement; absolute = position relative to take-off (the paper's).
+# Trajectory target (what the head learns, metres in `frame`): cv_residual = displacement from
+# the last observed position minus the constant-velocity extrapolation (the head learns the
+# correction); displacement = the plain displacement; absolute = position relative to take-off
+# (the paper's; frame enu only).
 target: cv_residual
+# Training windows only: each is mirrored (x -> -x in the heading frame: left and right swap, the
+# M100 flies along its body y axis) with this probability,
+# so that a route flown one way round teaches turns both ways. Rotation and translation need no
+# augmentation: the heading frame and the positions relative to t are invariant to them.
+augment:
+  mirror: 0.5

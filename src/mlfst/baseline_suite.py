@@ -24,7 +24,8 @@ from sklearn.linear_model import Ridge
 from sklearn.pipeline import Pipeline
 
 from mlfst import baselines as bl
-from mlfst.windows import Scaling, future_targets, gather_inputs, input_index, step_features
+from mlfst import kinematics as kin
+from mlfst.windows import Scaling, future_targets, gather_inputs, input_index
 
 log = logging.getLogger(__name__)
 
@@ -50,28 +51,19 @@ class WindowInputs:
 
     past_pos: np.ndarray     # (n, WS, 3) ENU metres
     past_vel: np.ndarray     # (n, WS, 3) ENU m/s
+    past_yaw: np.ndarray     # (n, WS) radians, unwrapped
     x: np.ndarray            # (n, WS, F) the model's scaled inputs
-    past_yaw: np.ndarray | None   # (n, WS) radians; None when yaw is not an input feature
     past_airborne: np.ndarray     # (n, WS) bool
 
     @classmethod
     def of(cls, arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int,
            scaling: Scaling) -> WindowInputs:
         idx = input_index(np.asarray(ends), ws)
-        columns = step_features(scaling.features)
-        yaw = None
-        if {"yaw_sin", "yaw_cos"} <= set(columns):
-            i, j = columns.index("yaw_sin"), columns.index("yaw_cos")
-            steps = arrays["steps"]
-            # the steps are scaled: undo it for the two yaw channels only
-            sin = steps[:, i] * scaling.step_scale[i] + scaling.step_mean[i]
-            cos = steps[:, j] * scaling.step_scale[j] + scaling.step_mean[j]
-            yaw = np.arctan2(sin, cos)[idx]
         return cls(
             past_pos=np.asarray(arrays["pos"][idx], dtype=np.float64),
             past_vel=np.asarray(arrays["vel"][idx], dtype=np.float64),
-            x=gather_inputs(arrays["steps"], arrays["pos"], np.asarray(ends), ws, scaling),
-            past_yaw=yaw,
+            past_yaw=np.asarray(arrays["yaw"][idx], dtype=np.float64),
+            x=gather_inputs(arrays, np.asarray(ends), ws, scaling),
             past_airborne=np.asarray(arrays["airborne"][idx], dtype=bool),
         )
 
@@ -98,6 +90,7 @@ class BaselineSuite:
     hs: int
     hz: float
     scaling: Scaling
+    target: str              # ridge learns the model's target, in the model's frame
     label_cfg: Mapping[str, Any]
     ridge: Ridge
     knn: Pipeline
@@ -118,6 +111,8 @@ class BaselineSuite:
         tr_ends = _sample(train["ends"], cap, seed)
         tr = WindowInputs.of(train, tr_ends, ws, scaling)
         tr_y = future_targets(train, tr_ends, hs, hz, "displacement")
+        target = str(cfg["windows"]["target"])
+        tr_target = future_targets(train, tr_ends, hs, hz, target, scaling.frame)
         log.info("fitting baselines on %d training windows", len(tr_ends))
         ratio = bl.tune_kalman_ratio(tr.past_pos, tr_y, hz)
         # kNN is only as good as its memory: it keeps every training window unless capped
@@ -130,8 +125,8 @@ class BaselineSuite:
         labels = np.asarray(train["labels"][tr_ends])
         log.info("kNN: k = %d on %d training windows", k, len(knn_train[0]))
         return cls(
-            ws=ws, hs=hs, hz=hz, scaling=scaling, label_cfg=dict(cfg["labels"]),
-            ridge=bl.fit_ridge(tr.x, tr_y, float(b["ridge_alpha"])),
+            ws=ws, hs=hs, hz=hz, scaling=scaling, target=target, label_cfg=dict(cfg["labels"]),
+            ridge=bl.fit_ridge(tr.x, tr_target, float(b["ridge_alpha"])),
             knn=bl.fit_knn(*knn_train, k, max_windows=None, seed=seed), knn_k=k,
             kalman_ratio=ratio,
             forest=bl.fit_state_forest(bl.window_summary_features(tr.x), labels, seed,
@@ -150,19 +145,17 @@ class BaselineSuite:
             "finite_difference": bl.finite_difference_velocity(w.past_pos, hs, hz),
             "constant_acceleration": bl.constant_acceleration(w.past_pos, hs, hz),
             "kalman": bl.kalman_cv(w.past_pos, hs, hz, self.kalman_ratio),
-            "ridge": bl.predict_ridge(self.ridge, w.x, hs),
+            "ridge": kin.from_target(bl.predict_ridge(self.ridge, w.x, hs), w.past_pos[:, -1],
+                                     w.past_vel[:, -1], w.past_yaw[:, -1], hz, self.target,
+                                     self.scaling.frame),
             "knn": bl.predict_knn(self.knn, bl.knn_features(w.past_pos, w.past_vel, hz), hs),
         }
 
     def states(self, w: WindowInputs) -> dict[str, np.ndarray]:
         """Every state baseline's probabilities (n, 5) (the rule's are 0 or 1)."""
-        out = {}
-        if w.past_yaw is not None:
-            out["causal_rule"] = bl.causal_rule_states(
-                w.past_vel[..., 0], w.past_vel[..., 1], w.past_vel[..., 2], w.past_yaw,
-                w.past_airborne, self.hz, self.label_cfg).astype(np.float64)
-        else:
-            log.warning("yaw_sin/yaw_cos are not input features: no labelling-rule baseline")
+        out = {"causal_rule": bl.causal_rule_states(
+            w.past_vel[..., 0], w.past_vel[..., 1], w.past_vel[..., 2], w.past_yaw,
+            w.past_airborne, self.hz, self.label_cfg).astype(np.float64)}
         out["forest"] = bl.predict_state_forest(self.forest, bl.window_summary_features(w.x))
         return out
 

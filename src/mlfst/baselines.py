@@ -23,7 +23,10 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 from mlfst import STATES
+from mlfst.kinematics import constant_velocity
 from mlfst.labels import states_from_signals
+
+__all__ = ["constant_velocity"]  # the kinematic prior, a baseline too
 
 
 def _horizons(hs: int, hz: float) -> np.ndarray:
@@ -52,12 +55,6 @@ def _mean_3d_error(pred: np.ndarray, true: np.ndarray) -> float:
 def hold_position(n: int, hs: int) -> np.ndarray:
     """Zero displacement (n, HS, 3): the drone stays where it was at t."""
     return np.zeros((n, hs, 3), dtype=np.float64)
-
-
-def constant_velocity(vel_at_t: np.ndarray, hs: int, hz: float) -> np.ndarray:
-    """Displacement (n, HS, 3) holding the ENU velocity at t for every future step."""
-    dt = np.arange(1, hs + 1) / hz
-    return vel_at_t[:, None, :] * dt[None, :, None]
 
 
 def finite_difference_velocity(past_pos: np.ndarray, hs: int, hz: float,

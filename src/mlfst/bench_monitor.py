@@ -63,7 +63,7 @@ def default_module() -> MLFSTModule:
 
 
 def load_module(model: str | None) -> tuple[MLFSTModule, str]:
-    from mlfst.evaluate import load_model
+    from mlfst.model import load_model
 
     path = Path(model) if model else resolve("models/model.ckpt")
     if path.exists():

@@ -10,17 +10,32 @@ import pytorch_lightning as pl
 import torch
 from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
 
-from mlfst.windows import Scaling, future_targets, gather_inputs, load_scaling, load_split
+from mlfst.kinematics import MIRROR_AXIS, mirror_features
+from mlfst.windows import (
+    Scaling,
+    future_targets,
+    load_scaling,
+    load_split,
+    raw_inputs,
+    scale_inputs,
+)
 
 
 class WindowBatches(Dataset):
-    """Indexed by an array of window numbers; returns one batch as a dict of tensors."""
+    """Indexed by an array of window numbers; returns one batch as a dict of tensors.
+
+    With `mirror` > 0 each window of a batch is mirrored (x -> -x in the heading frame, inputs
+    and target alike) with that probability, from a seeded generator.
+    """
 
     def __init__(self, arrays: Mapping[str, np.ndarray], scaling: Scaling, ws: int, hs: int,
-                 hz: float, target: str = "displacement") -> None:
+                 hz: float, target: str = "cv_residual", mirror: float = 0.0,
+                 seed: int = 0) -> None:
         self.arrays, self.scaling = arrays, scaling
         self.ws, self.hs, self.hz, self.target = ws, hs, hz, target
         self.ends = np.asarray(arrays["ends"])
+        self.mirror = mirror
+        self.rng = np.random.default_rng(seed)
 
     def __len__(self) -> int:
         return len(self.ends)
@@ -28,8 +43,13 @@ class WindowBatches(Dataset):
     def __getitem__(self, windows: list[int] | np.ndarray) -> dict[str, torch.Tensor]:
         ends = self.ends[np.asarray(windows)]
         a = self.arrays
-        x = gather_inputs(a["steps"], a["pos"], ends, self.ws, self.scaling)
-        y = future_targets(a, ends, self.hs, self.hz, self.target)
+        x = raw_inputs(a, ends, self.ws, self.scaling)
+        y = future_targets(a, ends, self.hs, self.hz, self.target, self.scaling.frame)
+        if self.mirror > 0:
+            flip = self.rng.random(len(ends)) < self.mirror
+            x = mirror_features(x, self.scaling.features, flip)
+            y[flip, :, MIRROR_AXIS] *= -1.0
+        x = scale_inputs(x, self.scaling)
         return {
             "x": torch.from_numpy(x),
             "y_m": torch.from_numpy(y.astype(np.float32)),
@@ -51,18 +71,19 @@ def batch_loader(ds: WindowBatches, batch_size: int, shuffle: bool, seed: int = 
 
 class WindowDataModule(pl.LightningDataModule):
     def __init__(self, windows_dir: Path, ws: int, hs: int, hz: float, batch_size: int,
-                 target: str = "displacement", seed: int = 0) -> None:
+                 target: str = "cv_residual", seed: int = 0, mirror: float = 0.0) -> None:
         super().__init__()
         self.windows_dir, self.ws, self.hs, self.hz = Path(windows_dir), ws, hs, hz
-        self.batch_size, self.target, self.seed = batch_size, target, seed
+        self.batch_size, self.target, self.seed, self.mirror = batch_size, target, seed, mirror
         self.scaling = load_scaling(self.windows_dir)
 
-    def split(self, name: str) -> WindowBatches:
+    def split(self, name: str, mirror: float = 0.0) -> WindowBatches:
         return WindowBatches(load_split(self.windows_dir / name), self.scaling, self.ws, self.hs,
-                             self.hz, self.target)
+                             self.hz, self.target, mirror, self.seed)
 
     def train_dataloader(self) -> DataLoader:
-        return batch_loader(self.split("train"), self.batch_size, shuffle=True, seed=self.seed)
+        return batch_loader(self.split("train", self.mirror), self.batch_size, shuffle=True,
+                            seed=self.seed)
 
     def val_dataloader(self) -> DataLoader:
         return batch_loader(self.split("val"), 1024, shuffle=False)

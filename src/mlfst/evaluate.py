@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from mlfst import STATES, atomic, report, tracking
 from mlfst.baseline_suite import BaselineSuite
-from mlfst.baselines import constant_velocity
+from mlfst.kinematics import constant_velocity
 from mlfst.labels import label_steps
 from mlfst.metrics import (
     breakdown,
@@ -34,7 +34,7 @@ from mlfst.metrics import (
     trajectory_errors,
     trajectory_summary,
 )
-from mlfst.model import MLFSTModule
+from mlfst.model import MLFSTModule, load_model
 from mlfst.paths import resolve
 from mlfst.prepare import prepare_folder
 from mlfst.uncertainty import FlightBootstrap, f1_difference, f1_intervals
@@ -43,7 +43,6 @@ from mlfst.windows import (
     future_targets,
     gather_inputs,
     load_split,
-    scale_steps,
     split_arrays,
     to_displacement,
     window_ends,
@@ -53,15 +52,6 @@ log = logging.getLogger(__name__)
 
 # parameters.csv columns per flight, with their units, for the error breakdowns
 FLIGHT_PARAMETERS = {"speed": "m/s", "altitude": "m", "payload": "g"}
-
-
-def load_model(path: str | Path) -> MLFSTModule:
-    """A trained checkpoint; plain hyperparameters only, so weights_only loading works."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no model at {path}: run `make repro` (or pass --model)")
-    module = MLFSTModule.load_from_checkpoint(path, map_location="cpu", weights_only=True)
-    return module.eval()
 
 
 def predict(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndarray,
@@ -74,10 +64,10 @@ def predict(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndar
         for a in tqdm(range(0, len(ends), batch_size), desc="predict", unit="batch",
                       disable=not progress):
             e = ends[a:a + batch_size]
-            x = torch.from_numpy(gather_inputs(arrays["steps"], arrays["pos"], e, ws, scaling))
+            x = torch.from_numpy(gather_inputs(arrays, e, ws, scaling))
             p, traj = module.predict_metres(x)
             traj = to_displacement(traj.numpy().astype(np.float64), arrays, e, module.hparams.hz,
-                                   module.hparams.target)
+                                   module.hparams.target, scaling.frame)
             probs.append(p.numpy())
             trajs.append(traj)
     if not probs:
@@ -308,8 +298,8 @@ def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     files = write_outputs(results, resolve("reports"), "test flights of the default split")
     train_info = json.loads(resolve("models/train.json").read_text())
     test = splits["test"]
-    sample = gather_inputs(test["steps"], test["pos"], np.asarray(test["ends"][:8]),
-                           module.hparams.ws, Scaling.from_dict(module.hparams.scaling))
+    sample = gather_inputs(test, np.asarray(test["ends"][:8]), module.hparams.ws,
+                           Scaling.from_dict(module.hparams.scaling))
     with tracking.mlflow_run("evaluate", run_id=train_info["mlflow_run_id"]):
         log_to_mlflow(results, files, module, sample)
     print(report.console_table(results))
@@ -361,12 +351,11 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
         log.warning("flight %s left out: %s", d["flight"], d["reason"])
     labelled = label_steps(steps, float(cfg["data"]["resample_hz"]), cfg["labels"])
     flights = sorted(labelled["flight"].unique())
-    arrays = split_arrays(labelled, flights, scaling.features)
+    arrays = split_arrays(labelled, flights, scaling.channels)
     ends = window_ends(arrays.pop("segment_key"), ws, hs, 1)
     if len(ends) == 0:
         raise ValueError(f"no flight in {folder} is long enough for a window of {ws} + {hs} "
                          f"steps at {cfg['data']['resample_hz']} Hz")
-    arrays["steps"] = scale_steps(arrays["steps"], scaling)
     results = evaluate_windows(module, arrays, ends, scaling, cfg["evaluate"],
                                pipeline_suite(module, cfg), flight_parameters(labelled),
                                seed=int(cfg["seed"]))

@@ -186,7 +186,7 @@ def log_model(module: MLFSTModule, sample_x: np.ndarray, registered_model: str |
 def run_export(model: str | None, fmt: str, out: str | Path, quantize: bool = False,
                ) -> tuple[Path, Path]:
     """`mlfst export`: a checkpoint (default the pipeline's) to `out`."""
-    from mlfst.evaluate import load_model
+    from mlfst.model import load_model
     from mlfst.paths import resolve
 
     if fmt != "onnx":

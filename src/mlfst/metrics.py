@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -16,17 +15,9 @@ from sklearn.metrics import (
 )
 
 from mlfst import STATES
+from mlfst.kinematics import horizon_steps
 
-
-def horizon_steps(horizons_s: Sequence[float], hz: float, hs: int) -> dict[str, int]:
-    """Index into the HS future steps for each horizon, e.g. {"1s": 9, "2s": 19, "3s": 29}."""
-    out = {}
-    for h in horizons_s:
-        k = int(round(h * hz))
-        if not 1 <= k <= hs:
-            raise ValueError(f"horizon {h} s is step {k}, outside the {hs} predicted steps")
-        out[f"{h:g}s"] = k - 1
-    return out
+__all__ = ["horizon_steps"]  # used with the metrics; defined with the kinematics
 
 
 ERROR_KINDS = ("3d", "horizontal", "vertical")

@@ -1,8 +1,16 @@
-"""The MLF-ST network (paper, section III) and the Lightning module that trains it."""
+"""The MLF-ST networks and the Lightning module that trains them.
+
+Two networks share the module, its losses and its checkpoints:
+- `paper` (`model=paper`): the paper's architecture kept exact (section III), with its
+  time-distributed trajectory head;
+- `mlfst` (the default): this project's variant, a shared trunk over the whole window into two
+  direct heads, so that every future step is decoded from every input step.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -12,14 +20,17 @@ from sklearn.metrics import f1_score
 from torch import nn
 
 from mlfst import STATES
+from mlfst.kinematics import horizon_steps
 
 
-class MLFST(nn.Module):
-    """Shared trunk LSTM(256) -> ReLU -> LSTM(128) -> ReLU over the window, two heads.
+class PaperMLFST(nn.Module):
+    """The paper's network: LSTM(256) -> ReLU -> LSTM(128) -> ReLU over the window, two heads.
 
     State head: BatchNorm -> Linear(64) (no activation) -> Linear(5), logits (sigmoid outside).
     Trajectory head, `time_distributed` (the paper's): Linear(64) -> Linear(3) applied to each of
-    the trunk's last HS outputs; `flat`: Linear(64) -> Linear(3*HS) on the last output, for HS > WS.
+    the trunk's last HS outputs. The trunk is a one-way LSTM, so future step k is decoded from
+    the trunk's state after input step WS - HS + k: with WS = HS the 1-s forecast has not seen
+    the last 2 s of the window. `flat`: Linear(64) -> Linear(3*HS) on the last output.
     """
 
     def __init__(self, n_features: int, ws: int, hs: int, n_states: int = len(STATES),
@@ -54,32 +65,101 @@ class MLFST(nn.Module):
         return state_logits, traj
 
 
-class MLFSTModule(pl.LightningModule):
-    """Multi-task loss w_traj * MSE + w_cls * BCE, Adam, metrics in metres per epoch.
+class WindowMLFST(nn.Module):
+    """This project's MLF-ST: one shared trunk over the whole window, two direct heads.
 
-    Every hyperparameter is a plain value (numbers, strings, lists), so a checkpoint loads with
-    torch.load(weights_only=True) and carries what inference needs: the target scaling.
+    Trunk: the window (WS steps x F features) flattened -> `layers` x (Linear(hidden) -> ReLU).
+    State head: Linear(state_hidden) -> ReLU -> Linear(5), logits. Trajectory head:
+    Linear(head_hidden) -> ReLU -> Linear(3*HS), every future step at once from the trunk's
+    output, which has seen every input step (any WS, HS). On a CPU it trains over ten times
+    faster than the paper's stacked LSTMs, at better accuracy (docs/DESIGN.md).
+    """
+
+    def __init__(self, n_features: int, ws: int, hs: int, n_states: int = len(STATES),
+                 hidden: int = 512, layers: int = 2, head_hidden: int = 256,
+                 state_hidden: int = 64, dropout: float = 0.0) -> None:
+        super().__init__()
+        if layers < 1:
+            raise ValueError(f"model.layers must be at least 1, got {layers}")
+        self.ws, self.hs = ws, hs
+        trunk: list[nn.Module] = [nn.Flatten()]
+        width = ws * n_features
+        for _ in range(layers):
+            trunk += [nn.Linear(width, hidden), nn.ReLU(), nn.Dropout(dropout)]
+            width = hidden
+        self.trunk = nn.Sequential(*trunk)
+        self.state_head = nn.Sequential(nn.Linear(hidden, state_hidden), nn.ReLU(),
+                                        nn.Linear(state_hidden, n_states))
+        self.traj_head = nn.Sequential(nn.Linear(hidden, head_hidden), nn.ReLU(),
+                                       nn.Linear(head_hidden, 3 * hs))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x (B, WS, F) -> state logits (B, 5), scaled trajectory (B, HS, 3)."""
+        z = self.trunk(x)
+        return self.state_head(z), self.traj_head(z).view(-1, self.hs, 3)
+
+
+ARCHITECTURES: dict[str, type[nn.Module]] = {"paper": PaperMLFST, "window": WindowMLFST}
+TRAJ_LOSSES = ("euclidean", "mse")
+
+
+def build_net(n_features: int, ws: int, hs: int, net: Mapping[str, Any]) -> nn.Module:
+    """The network `net["arch"]` with the rest of `net` (the `model` config) as its arguments."""
+    args = dict(net)
+    arch = args.pop("arch", None)
+    if arch not in ARCHITECTURES:
+        raise ValueError(f"model.arch must be one of {', '.join(ARCHITECTURES)}, got {arch!r}")
+    return ARCHITECTURES[arch](n_features, ws, hs, len(STATES), **args)
+
+
+class MLFSTModule(pl.LightningModule):
+    """Multi-task loss w_traj * trajectory loss + w_cls * BCE, Adam, metrics in metres per epoch.
+
+    The trajectory loss is `euclidean` (the mean distance in metres between predicted and true
+    positions: what the evaluation measures) or `mse` (the paper's, on the standardised target).
+    Every hyperparameter is a plain value (numbers, strings, lists, dicts), so a checkpoint loads
+    with torch.load(weights_only=True) and carries what inference needs: the input and target
+    scaling.
     """
 
     def __init__(self, n_features: int, ws: int, hs: int, hz: float,
                  target_mean: Sequence[float], target_scale: Sequence[float],
-                 lstm1: int = 256, lstm2: int = 128, head_hidden: int = 64,
-                 traj_head: str = "time_distributed", dropout: float = 0.0,
-                 lr: float = 1e-3, w_traj: float = 1.0, w_cls: float = 1.0,
-                 threshold: float = 0.5, target: str = "displacement",
+                 net: Mapping[str, Any], lr: float = 1e-3, w_traj: float = 1.0,
+                 w_cls: float = 1.0, traj_loss: str = "euclidean", lr_schedule: str = "constant",
+                 threshold: float = 0.5, target: str = "cv_residual",
                  scaling: dict[str, Any] | None = None,
                  config: dict[str, Any] | None = None) -> None:
         super().__init__()
+        if traj_loss not in TRAJ_LOSSES:
+            raise ValueError(f"train.traj_loss must be one of {', '.join(TRAJ_LOSSES)}, "
+                             f"got {traj_loss!r}")
+        if lr_schedule not in ("constant", "one_cycle"):
+            raise ValueError("train.lr_schedule must be constant or one_cycle, "
+                             f"got {lr_schedule!r}")
         # `scaling` and `config` ride in the checkpoint so it alone can run on new flights;
         # MLflow gets the config as params from the train stage, not these long lists.
         self.save_hyperparameters(logger=False)
-        self.net = MLFST(n_features, ws, hs, len(STATES), lstm1, lstm2, head_hidden, traj_head,
-                         dropout)
+        self.net = build_net(n_features, ws, hs, net)
         self.register_buffer("t_mean", torch.tensor(target_mean, dtype=torch.float32).view(hs, 3))
-        self.register_buffer("t_scale", torch.tensor(target_scale, dtype=torch.float32).view(hs,
-                                                                                             3))
-        self.mse, self.bce = nn.MSELoss(), nn.BCEWithLogitsLoss()
+        self.register_buffer("t_scale",
+                             torch.tensor(target_scale, dtype=torch.float32).view(hs, 3))
+        self.bce = nn.BCEWithLogitsLoss()
         self._val: list[tuple[np.ndarray, ...]] = []
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any], scaling: Any) -> MLFSTModule:
+        """The module that `cfg` (params.yaml) describes, for inputs scaled by `scaling`."""
+        t, w = cfg["train"], cfg["windows"]
+        return cls(
+            n_features=len(scaling.features), ws=int(w["ws"]), hs=int(w["hs"]),
+            hz=float(cfg["data"]["resample_hz"]), target_mean=scaling.target_mean,
+            target_scale=scaling.target_scale, net=dict(cfg["model"]), lr=float(t["lr"]),
+            w_traj=float(t["w_traj"]), w_cls=float(t["w_cls"]),
+            traj_loss=str(t.get("traj_loss", "euclidean")),
+            lr_schedule=str(t.get("lr_schedule", "constant")),
+            threshold=float(cfg["evaluate"]["threshold"]), target=str(w["target"]),
+            scaling=scaling.to_dict(), config=dict(cfg),
+        )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.net(x)
@@ -87,19 +167,22 @@ class MLFSTModule(pl.LightningModule):
     def predict_metres(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """State probabilities (B, 5) and the trajectory in the target space, metres (B, HS, 3).
 
-        `mlfst.windows.to_displacement` turns the trajectory into displacements from t.
+        `mlfst.windows.to_displacement` turns the trajectory into ENU displacements from t.
         """
         logits, traj = self.net(x)
         return torch.sigmoid(logits), traj * self.t_scale + self.t_mean
 
     def _losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         logits, traj = self.net(batch["x"])
-        target = (batch["y_m"] - self.t_mean) / self.t_scale
-        loss_traj = self.mse(traj, target)
+        traj_m = traj * self.t_scale + self.t_mean
+        if self.hparams.traj_loss == "euclidean":
+            loss_traj = torch.linalg.vector_norm(traj_m - batch["y_m"], dim=-1).mean()
+        else:
+            loss_traj = ((traj - (batch["y_m"] - self.t_mean) / self.t_scale) ** 2).mean()
         loss_cls = self.bce(logits, batch["state"])
         loss = self.hparams.w_traj * loss_traj + self.hparams.w_cls * loss_cls
         return {"loss": loss, "loss_traj": loss_traj, "loss_cls": loss_cls, "logits": logits,
-                "traj_m": traj * self.t_scale + self.t_mean}
+                "traj_m": traj_m}
 
     def training_step(self, batch: dict[str, torch.Tensor], _: int) -> torch.Tensor:
         out = self._losses(batch)
@@ -124,11 +207,11 @@ class MLFSTModule(pl.LightningModule):
         prob = np.concatenate([v[1] for v in self._val])
         true = np.concatenate([v[2] for v in self._val])
         self._val.clear()
-        hz = self.hparams.hz
+        hz, hs = self.hparams.hz, self.hparams.hs
         self.log("val/ade_m", float(err.mean()))
-        for s in range(1, int(self.hparams.hs / hz) + 1):
-            self.log(f"val/fde_{s}s_m", float(err[:, int(round(s * hz)) - 1].mean()),
-                     prog_bar=s == 3)
+        whole = [s for s in range(1, int(hs / hz) + 1)]
+        for h, k in horizon_steps(whole, hz, hs).items():
+            self.log(f"val/fde_{h}_m", float(err[:, k].mean()), prog_bar=h == "3s")
         pred = (prob >= self.hparams.threshold).astype(int)
         self.log("val/f1_macro", float(f1_score(true, pred, average="macro", zero_division=0)),
                  prog_bar=True)
@@ -136,18 +219,26 @@ class MLFSTModule(pl.LightningModule):
     def exportable(self) -> ExportedMLFST:
         return ExportedMLFST(self.net, self.t_mean, self.t_scale).eval()
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.parameters(), lr=self.hparams.lr)
+    def configure_optimizers(self) -> Any:
+        opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr)
+        if self.hparams.lr_schedule == "constant":
+            return opt
+        # one cycle over the whole run: warm up to 2 x lr, then anneal
+        sched = torch.optim.lr_scheduler.OneCycleLR(
+            opt, max_lr=2 * self.hparams.lr,
+            total_steps=max(1, int(self.trainer.estimated_stepping_batches)))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
 
 class ExportedMLFST(nn.Module):
     """The network with its target scaling, for MLflow and other runtimes.
 
     x (B, WS, F) scaled inputs -> (B, 5 + 3*HS): state probabilities, then the predicted
-    displacements in metres (or ENU positions for target=absolute), step by step, x y z.
+    trajectory in metres in the target space (`windows.to_displacement` turns it into ENU
+    displacements), step by step, x y z.
     """
 
-    def __init__(self, net: MLFST, t_mean: torch.Tensor, t_scale: torch.Tensor) -> None:
+    def __init__(self, net: nn.Module, t_mean: torch.Tensor, t_scale: torch.Tensor) -> None:
         super().__init__()
         self.net = net
         self.register_buffer("t_mean", t_mean.clone())
@@ -157,3 +248,12 @@ class ExportedMLFST(nn.Module):
         logits, traj = self.net(x)
         metres = traj * self.t_scale + self.t_mean
         return torch.cat([torch.sigmoid(logits), metres.flatten(1)], dim=1)
+
+
+def load_model(path: str | Path) -> MLFSTModule:
+    """A trained checkpoint; plain hyperparameters only, so weights_only loading works."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no model at {path}: run `make repro` (or pass --model)")
+    module = MLFSTModule.load_from_checkpoint(path, map_location="cpu", weights_only=True)
+    return module.eval()

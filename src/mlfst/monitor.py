@@ -3,7 +3,7 @@
 Pure core: `Monitor.push(rows)` takes raw CMU-format telemetry rows of any drones, in arrival
 order, and returns one record per 10 Hz grid step whose input window is full (`push_lines`: the
 same records as JSON lines). Per drone it does the offline preparation incrementally, with the
-same arithmetic as `prepare.prepare_flight` and `windows.gather_inputs`. Every drone's state is
+same arithmetic as `prepare.prepare_flight` and `kinematics.window_features`. Every drone's state is
 a row of arrays (`FleetBuffers`), so a fleet's batch is handled in rounds of array operations:
 every drone's first row of the batch, then every second, ... (the order-dependent steps are
 per drone, never across drones):
@@ -13,8 +13,9 @@ per drone, never across drones):
   empties the drone's window (nothing is interpolated across it);
 - ENU with the origin at the drone's first fix, body velocity rotated to ENU with the
   sign-continuous, renormalised quaternion, yaw unwrapped within the segment;
-- the windows of every drone that advanced are scaled with the checkpoint's scaler and run in
-  one forward pass; predictions go back to latitude, longitude and altitude, and each is scored
+- the windows of every drone that advanced become the model's features
+  (`kinematics.window_features`, the windows stage's own function), are scaled with the
+  checkpoint's scaler and run in one forward pass; predictions go back to latitude, longitude and altitude, and each is scored
   against where the drone is when its time comes (1, 2, 3 s later).
 
 Thin I/O: `run_stream` (`StreamRun`) reads CSV (a flight file or stdin with a drone id column),
@@ -46,14 +47,10 @@ from scipy.spatial.transform import Rotation
 
 from mlfst import STATES
 from mlfst.export import META_FILE, ModelMeta, in_eval_mode, sidecar_path
+from mlfst.kinematics import window_features
 from mlfst.prepare import BODY_VEL, LINEAR_CHANNELS, QUAT, rotate_body_to_enu
 from mlfst.schema import FLIGHT_COLUMNS, DataError
-from mlfst.windows import (
-    RELATIVE_FEATURES,
-    scale_steps,
-    step_features,
-    to_displacement,
-)
+from mlfst.windows import scale_inputs, to_displacement
 
 COL = {c: i for i, c in enumerate(FLIGHT_COLUMNS)}
 # What is interpolated onto the grid, per raw row (the wind angle as its sine and cosine).
@@ -206,7 +203,7 @@ def load_predictor(source: str | None = None, backend: str = "auto", threads: in
                              ".onnx")
         net, meta = load_mlflow_model(uri, tracking_uri)
     else:
-        from mlfst.evaluate import load_model
+        from mlfst.model import load_model
 
         module = load_model(source)
         net, meta = module.exportable(), ModelMeta.from_module(module)
@@ -583,9 +580,10 @@ class Windows:
     occurrence: np.ndarray   # 0 for a drone's first step in the push, 1 for its second, ...
     k: np.ndarray            # grid step index (t * hz)
     t: np.ndarray
-    x: np.ndarray            # (B, WS, F) model inputs (the relative positions still to fill)
+    x: np.ndarray            # (B, WS, C) the windows' channels, unscaled
     pos: np.ndarray          # (B, WS, 3) ENU
     vel: np.ndarray          # (B, 3) ENU velocity at t, float32 as in the step arrays
+    yaw: np.ndarray          # (B,) yaw at t, the heading frame's angle
     geo: np.ndarray          # (B, 3) lat, lon, alt at t
 
     def __len__(self) -> int:
@@ -727,11 +725,11 @@ class Monitor:
         self.model, self.meta, self.alert_m = model, meta, alert_m
         self.ws, self.hs, self.hz = meta.ws, meta.hs, meta.hz
         self.scaling = meta.scaling
-        self.step_names = step_features(self.scaling.features)
-        unknown = [f for f in self.step_names if f not in STREAMABLE]
+        self.channels = list(self.scaling.channels)
+        unknown = [c for c in self.channels if c not in STREAMABLE]
         if unknown:
-            raise ValueError(f"feature(s) {unknown} cannot be computed from live telemetry; the "
-                             f"monitor computes {sorted(STREAMABLE | set(RELATIVE_FEATURES))}")
+            raise ValueError(f"feature channel(s) {unknown} cannot be computed from live "
+                             f"telemetry; the monitor computes {sorted(STREAMABLE)}")
         data = meta.config["data"]
         self.max_gap_s = float(data["max_gap_s"])
         horizons = meta.config.get("evaluate", {}).get("horizons_s", [1, 2, 3])
@@ -740,18 +738,12 @@ class Monitor:
                          for h in horizons if 1 <= int(round(h * self.hz)) <= self.hs]
         self.h_idx = np.array([s - 1 for _, s in self.horizons], dtype=int)
         self.format = RecordFormat([h for h, _ in self.horizons], meta.threshold, alert_m)
-        features = list(self.scaling.features)
-        self.n_features = len(features)
-        self._step_at = as_index([features.index(f) for f in self.step_names])
-        rel_at = [i for i, f in enumerate(features) if f in RELATIVE_FEATURES]
-        self._rel_at = as_index(rel_at)
-        self._rel_axes = as_index([RELATIVE_FEATURES.index(features[i]) for i in rel_at])
         self.drones: dict[str, int] = {}    # drone id -> slot
         self.names: list[str] = []          # slot -> drone id
         self._ids: list[bytes] = []         # slot -> drone id as JSON (ASCII)
-        # the buffers hold each step as the model's input row (the relative positions, which
-        # depend on the window, are filled per window)
-        self.buffers = FleetBuffers(self.ws, self.n_features, [s for _, s in self.horizons])
+        # the buffers hold each step's channels, unscaled, as the windows stage stores them; the
+        # features, which depend on the window's last step, are computed per window
+        self.buffers = FleetBuffers(self.ws, len(self.channels), [s for _, s in self.horizons])
 
     # the public steps
 
@@ -897,9 +889,7 @@ class Monitor:
         occ = occurrence(samples.slots)
         by_round = rounds(occ)
         cols = self._columns(samples, by_round)
-        steps = np.zeros((len(samples), self.n_features), np.float32)
-        steps[:, self._step_at] = scale_steps(
-            np.column_stack([cols[f] for f in self.step_names]).astype(np.float32), self.scaling)
+        steps = np.column_stack([cols[c] for c in self.channels]).astype(np.float32)
         pos = np.column_stack([cols["e"], cols["n"], cols["u"]])
         b = self.buffers
         got, xs, ps = [], [], []
@@ -928,24 +918,24 @@ class Monitor:
             slots=samples.slots[which], occurrence=occ[which], k=k, t=k / self.hz, x=x,
             pos=w_pos,
             vel=np.column_stack([cols["ve"], cols["vn"], cols["vu"]])[which].astype(np.float32),
+            yaw=cols["yaw"][which],
             geo=np.column_stack([cols["lat"], cols["lon"], cols["alt"]])[which])
 
     # prediction
 
     def _inputs(self, w: Windows) -> np.ndarray:
-        """(B, WS, F) model inputs: `windows.gather_inputs`'s arithmetic; the steps are already
-        in place in the buffers' layout, the relative positions are written in."""
-        rel = (w.pos - w.pos[:, -1:, :]) / np.asarray(self.scaling.rel_scale)
-        w.x[..., self._rel_at] = rel[..., self._rel_axes]
-        return w.x
+        """(B, WS, F) scaled model inputs: the windows stage's own arithmetic."""
+        return scale_inputs(window_features(w.x, w.pos, self.channels, self.scaling.features),
+                            self.scaling)
 
     def _predict(self, w: Windows) -> Steps:
         b = len(w)
         out = np.asarray(self.model.run(self._inputs(w)))
         probs = out[:, :len(STATES)]
         traj = out[:, len(STATES):].reshape(b, self.hs, 3).astype(np.float64)
-        last = {"pos": w.pos[:, -1], "vel": w.vel}
-        disp = to_displacement(traj, last, np.arange(b), self.hz, self.meta.target)
+        last = {"pos": w.pos[:, -1], "vel": w.vel, "yaw": w.yaw}
+        disp = to_displacement(traj, last, np.arange(b), self.hz, self.meta.target,
+                               self.scaling.frame)
         at = last["pos"][:, None, :] + disp[:, self.h_idx, :]           # (B, H, 3) ENU
         origin = self.buffers.origin[w.slots][:, None, :]
         lat, lon, alt = pymap3d.enu2geodetic(at[..., 0], at[..., 1], at[..., 2], origin[..., 0],

@@ -27,10 +27,10 @@ from mlfst import STATES, atomic, tracking
 from mlfst.evaluate import (
     evaluate_test,
     flight_parameters,
-    load_model,
     predict,
 )
 from mlfst.metrics import horizon_steps, state_metrics, trajectory_errors
+from mlfst.model import load_model
 from mlfst.paths import resolve
 from mlfst.report import ci, name, verdict
 from mlfst.studies import EXPERIMENT, seed_config, seed_dir, single_task_dir

@@ -19,6 +19,7 @@ from mlfst import atomic, tracking
 from mlfst.data import WindowDataModule
 from mlfst.model import MLFSTModule
 from mlfst.paths import resolve
+from mlfst.windows import mirror_probability
 
 log = logging.getLogger(__name__)
 
@@ -68,18 +69,6 @@ class EpochSummary(Callback):
               flush=True)
 
 
-def build_module(cfg: Mapping[str, Any], dm: WindowDataModule, hz: float) -> MLFSTModule:
-    m, t, w = cfg["model"], cfg["train"], cfg["windows"]
-    return MLFSTModule(
-        n_features=len(dm.scaling.features), ws=int(w["ws"]), hs=int(w["hs"]), hz=hz,
-        target_mean=dm.scaling.target_mean, target_scale=dm.scaling.target_scale,
-        lstm1=m["lstm1"], lstm2=m["lstm2"], head_hidden=m["head_hidden"],
-        traj_head=m["traj_head"], dropout=m["dropout"], lr=t["lr"], w_traj=t["w_traj"],
-        w_cls=t["w_cls"], threshold=cfg["evaluate"]["threshold"], target=w["target"],
-        scaling=dm.scaling.to_dict(), config=dict(cfg),
-    )
-
-
 def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
         extra_callbacks: list[Callback] | None = None, progress: bool = True,
         ) -> tuple[pl.Trainer, ModelCheckpoint, TrainThroughput]:
@@ -89,8 +78,9 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
     pl.seed_everything(int(cfg["seed"]), workers=True, verbose=False)
     hz = float(cfg["data"]["resample_hz"])
     dm = WindowDataModule(windows_dir, int(cfg["windows"]["ws"]), int(cfg["windows"]["hs"]), hz,
-                          int(t["batch_size"]), cfg["windows"]["target"], int(cfg["seed"]))
-    module = build_module(cfg, dm, hz)
+                          int(t["batch_size"]), cfg["windows"]["target"], int(cfg["seed"]),
+                          mirror_probability(cfg["windows"]))
+    module = MLFSTModule.from_config(cfg, dm.scaling)
     ckpt = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/loss", mode="min",
                            save_last=True, enable_version_counter=False)
     throughput = TrainThroughput()

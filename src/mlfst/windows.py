@@ -20,20 +20,14 @@ import pandas as pd
 from sklearn.preprocessing import StandardScaler
 
 from mlfst import STATES, atomic
-from mlfst.baselines import constant_velocity
+from mlfst import kinematics as kin
 from mlfst.labels import LABEL_COLUMNS
 from mlfst.paths import resolve
 from mlfst.split import SPLITS
 
 log = logging.getLogger(__name__)
 
-RELATIVE_FEATURES = ("rel_e", "rel_n", "rel_u")
-ARRAY_NAMES = ("steps", "pos", "vel", "labels", "airborne", "flight", "t", "ends")
-
-
-def step_features(features: Sequence[str]) -> list[str]:
-    """The per-step columns (everything but positions relative to the window's last step)."""
-    return [f for f in features if f not in RELATIVE_FEATURES]
+ARRAY_NAMES = ("steps", "pos", "vel", "yaw", "labels", "airborne", "flight", "t", "ends")
 
 
 def window_ends(segment_key: np.ndarray, ws: int, hs: int, stride: int) -> np.ndarray:
@@ -53,12 +47,19 @@ def window_ends(segment_key: np.ndarray, ws: int, hs: int, stride: int) -> np.nd
 
 @dataclass(frozen=True)
 class Scaling:
-    """Standardisation fitted on training flights only, stored as plain lists."""
+    """How windows become model inputs, fitted on training flights only, as plain lists.
+
+    `channels` are the per-step columns stored in a split's `steps` array (unscaled);
+    `kinematics.window_features` turns a window of them into `features`, which are then
+    standardised with `feature_mean` / `feature_scale`. `frame` is the frame of the features and
+    of the trajectory target; the target is standardised per (future step, axis).
+    """
 
     features: list[str]
-    step_mean: list[float]
-    step_scale: list[float]
-    rel_scale: list[float]          # per ENU axis, for positions relative to the last step
+    channels: list[str]
+    frame: str
+    feature_mean: list[float]
+    feature_scale: list[float]
     target_mean: list[float]        # per (future step, axis), flattened
     target_scale: list[float]
 
@@ -67,7 +68,11 @@ class Scaling:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Scaling:
-        return cls(**{k: list(d[k]) for k in cls.__dataclass_fields__})
+        missing = [k for k in cls.__dataclass_fields__ if k not in d]
+        if missing:
+            raise ValueError(f"scaling lacks {missing}: the model or windows were made by an "
+                             "older version; rerun `make repro`")
+        return cls(**{k: d[k] if k == "frame" else list(d[k]) for k in cls.__dataclass_fields__})
 
 
 def run_ids(*keys: np.ndarray) -> np.ndarray:
@@ -79,17 +84,18 @@ def run_ids(*keys: np.ndarray) -> np.ndarray:
 
 
 def split_arrays(labelled: pd.DataFrame, flights: Sequence[int],
-                 features: Sequence[str]) -> dict[str, np.ndarray]:
+                 channels: Sequence[str]) -> dict[str, np.ndarray]:
     """The unscaled step arrays of the given flights, in flight then time order."""
     part = labelled[labelled["flight"].isin(list(flights))].sort_values(["flight", "segment", "t"])
-    missing = [c for c in step_features(features) if c not in part.columns]
+    missing = [c for c in channels if c not in part.columns]
     if missing:
-        raise KeyError(f"feature(s) {missing} are not columns of the labelled steps; "
+        raise KeyError(f"feature channel(s) {missing} are not columns of the labelled steps; "
                        f"available: {sorted(part.columns)}")
     return {
-        "steps": part[step_features(features)].to_numpy(np.float32),
+        "steps": part[list(channels)].to_numpy(np.float32),
         "pos": part[["e", "n", "u"]].to_numpy(np.float64),
         "vel": part[["ve", "vn", "vu"]].to_numpy(np.float32),
+        "yaw": part["yaw"].to_numpy(np.float64),
         "labels": part[LABEL_COLUMNS].to_numpy(np.uint8),
         "airborne": part["airborne"].to_numpy(bool),
         "flight": part["flight"].to_numpy(np.int32),
@@ -106,91 +112,107 @@ def future_index(ends: np.ndarray, hs: int) -> np.ndarray:
     return ends[:, None] + np.arange(1, hs + 1)
 
 
-TARGETS = ("displacement", "cv_residual", "absolute")
+def future_displacement(arrays: Mapping[str, np.ndarray], ends: np.ndarray,
+                        hs: int) -> np.ndarray:
+    """(n, HS, 3) ENU metres: the true positions of the HS future steps relative to t."""
+    pos = arrays["pos"]
+    future = np.asarray(pos[future_index(ends, hs)], dtype=np.float64)
+    return future - np.asarray(pos[ends], dtype=np.float64)[:, None, :]
 
 
 def future_targets(arrays: Mapping[str, np.ndarray], ends: np.ndarray, hs: int, hz: float,
-                   target: str) -> np.ndarray:
-    """(n, HS, 3) metres: what the trajectory head learns for the windows ending at `ends`.
-
-    displacement: future position minus the last input position (the default);
-    cv_residual: that displacement minus the constant-velocity extrapolation from t;
-    absolute: ENU position relative to the flight's take-off point (the paper's variant).
-    The error of a prediction is the same in all three spaces.
-    """
-    pos = arrays["pos"]
-    future = np.asarray(pos[future_index(ends, hs)], dtype=np.float64)
-    if target == "absolute":
-        return future
-    disp = future - np.asarray(pos[ends], dtype=np.float64)[:, None, :]
-    if target == "displacement":
-        return disp
-    if target == "cv_residual":
-        return disp - constant_velocity(np.asarray(arrays["vel"][ends], np.float64), hs, hz)
-    raise ValueError(f"windows.target must be one of {', '.join(TARGETS)}, got '{target}'")
+                   target: str, frame: str = "enu") -> np.ndarray:
+    """(n, HS, 3) metres: what the trajectory head learns for the windows ending at `ends`
+    (`kinematics.to_target`)."""
+    return kin.to_target(future_displacement(arrays, ends, hs), *kin.last_step(arrays, ends), hz,
+                         target, frame)
 
 
 def to_displacement(pred: np.ndarray, arrays: Mapping[str, np.ndarray], ends: np.ndarray,
-                    hz: float, target: str) -> np.ndarray:
-    """Predictions in the target space back to displacements from the last input position."""
-    if target == "displacement":
-        return pred
-    if target == "absolute":
-        return pred - np.asarray(arrays["pos"][ends], dtype=np.float64)[:, None, :]
-    if target == "cv_residual":
-        return pred + constant_velocity(np.asarray(arrays["vel"][ends], np.float64),
-                                       pred.shape[1], hz)
-    raise ValueError(f"windows.target must be one of {', '.join(TARGETS)}, got '{target}'")
+                    hz: float, target: str, frame: str = "enu") -> np.ndarray:
+    """Predictions in the target space back to ENU displacements from the last input position."""
+    return kin.from_target(pred, *kin.last_step(arrays, ends), hz, target, frame)
 
 
-def fit_scaling(arrays: Mapping[str, np.ndarray], ends: np.ndarray, features: Sequence[str],
-                ws: int, hs: int, hz: float, target: str) -> Scaling:
-    steps = StandardScaler().fit(arrays["steps"])
-    rel = arrays["pos"][input_index(ends, ws)] - arrays["pos"][ends][:, None, :]
-    rel_scale = StandardScaler(with_mean=False).fit(rel.reshape(-1, 3))
-    tgt = StandardScaler().fit(future_targets(arrays, ends, hs, hz, target).reshape(len(ends), -1))
-    return Scaling(
-        features=list(features),
-        step_mean=steps.mean_.tolist(), step_scale=steps.scale_.tolist(),
-        rel_scale=rel_scale.scale_.tolist(),
-        target_mean=tgt.mean_.tolist(), target_scale=tgt.scale_.tolist(),
-    )
+def raw_inputs(arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int,
+               scaling: Scaling) -> np.ndarray:
+    """Unscaled model inputs (n, WS, F) of the windows ending at `ends`."""
+    idx = input_index(np.asarray(ends), ws)
+    return kin.window_features(np.asarray(arrays["steps"][idx]), arrays["pos"][idx],
+                               scaling.channels, scaling.features)
 
 
-def scale_steps(steps: np.ndarray, scaling: Scaling) -> np.ndarray:
-    return ((steps - np.asarray(scaling.step_mean)) / np.asarray(scaling.step_scale)).astype(
-        np.float32)
+def scale_inputs(x: np.ndarray, scaling: Scaling) -> np.ndarray:
+    return ((x - np.asarray(scaling.feature_mean, np.float32))
+            / np.asarray(scaling.feature_scale, np.float32)).astype(np.float32)
 
 
-def gather_inputs(steps_scaled: np.ndarray, pos: np.ndarray, ends: np.ndarray, ws: int,
+def gather_inputs(arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int,
                   scaling: Scaling) -> np.ndarray:
-    """Model inputs (n, WS, F) in the order of `scaling.features`."""
-    idx = input_index(ends, ws)
-    per_step = np.asarray(steps_scaled[idx], dtype=np.float32)
-    rel = (pos[idx] - pos[ends][:, None, :]) / np.asarray(scaling.rel_scale)
-    columns = {name: per_step[..., i] for i, name in enumerate(step_features(scaling.features))}
-    columns.update({name: rel[..., i] for i, name in enumerate(RELATIVE_FEATURES)})
-    return np.stack([columns[f] for f in scaling.features], axis=-1).astype(np.float32)
+    """Model inputs (n, WS, F), scaled, in the order of `scaling.features`."""
+    return scale_inputs(raw_inputs(arrays, ends, ws, scaling), scaling)
+
+
+SCALER_WINDOWS = 20000  # training windows (seeded sample) the input scaler is fitted on
+
+
+def fit_scaling(arrays: Mapping[str, np.ndarray], ends: np.ndarray, win_cfg: Mapping[str, Any],
+                hz: float, seed: int = 0) -> Scaling:
+    features, frame = list(win_cfg["features"]), str(win_cfg.get("frame", "enu"))
+    ws, hs, target = int(win_cfg["ws"]), int(win_cfg["hs"]), str(win_cfg["target"])
+    channels = kin.channels_for(features, frame)
+    sample = np.sort(np.random.default_rng(seed).permutation(len(ends))[:SCALER_WINDOWS])
+    probe = Scaling(features, channels, frame, [0.0] * len(features), [1.0] * len(features),
+                    [], [])
+    x = raw_inputs(arrays, ends[sample], ws, probe).reshape(-1, len(features))
+    inputs = StandardScaler().fit(x)
+    # a feature that is constant over the window's last step (positions relative to t) or over
+    # the data is left unscaled rather than divided by zero
+    scale = np.where(inputs.scale_ > 1e-9, inputs.scale_, 1.0)
+    tgt = StandardScaler().fit(
+        future_targets(arrays, ends, hs, hz, target, frame).reshape(len(ends), -1))
+    feature_mean, target_mean = inputs.mean_.copy(), tgt.mean_.reshape(hs, 3).copy()
+    if mirror_probability(win_cfg) > 0:
+        # training sees every window and its mirror image: what flips sign has mean zero there
+        feature_mean[[f in kin.MIRROR_NEGATES for f in features]] = 0.0
+        target_mean[:, kin.MIRROR_AXIS] = 0.0
+    return Scaling(features=features, channels=channels, frame=frame,
+                   feature_mean=feature_mean.tolist(), feature_scale=scale.tolist(),
+                   target_mean=target_mean.ravel().tolist(), target_scale=tgt.scale_.tolist())
+
+
+def mirror_probability(win_cfg: Mapping[str, Any]) -> float:
+    """The chance a training window is mirrored; checked against the features and frame."""
+    p = float((win_cfg.get("augment") or {}).get("mirror", 0.0))
+    if not 0.0 <= p <= 1.0:
+        raise ValueError(f"windows.augment.mirror is a probability, got {p}")
+    if p > 0:
+        if win_cfg.get("frame", "enu") != "heading":
+            raise ValueError("windows.augment.mirror needs windows.frame=heading (a mirror is "
+                             "x -> -x in the heading frame)")
+        bad = kin.mirrorable(list(win_cfg["features"]))
+        if bad:
+            raise ValueError(f"windows.augment.mirror: feature(s) {bad} have no mirror image "
+                             "(set windows.augment.mirror=0 for this feature set)")
+    return p
 
 
 def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
                   win_cfg: Mapping[str, Any], hz: float,
                   ) -> tuple[dict[str, dict[str, np.ndarray]], Scaling]:
-    """Arrays and window ends for each split, steps scaled with the training flights' scaler."""
-    ws, hs, features = int(win_cfg["ws"]), int(win_cfg["hs"]), list(win_cfg["features"])
+    """Arrays and window ends for each split, and the input scaling fitted on the training split."""
+    ws, hs = int(win_cfg["ws"]), int(win_cfg["hs"])
+    channels = kin.channels_for(list(win_cfg["features"]), str(win_cfg.get("frame", "enu")))
     strides = {"train": win_cfg["stride_train"], "val": win_cfg["stride_val"],
                "test": win_cfg["stride_test"]}
     out = {}
     for name in SPLITS:
-        arrays = split_arrays(labelled, splits[name], features)
+        arrays = split_arrays(labelled, splits[name], channels)
         arrays["ends"] = window_ends(arrays.pop("segment_key"), ws, hs, int(strides[name]))
         if len(arrays["ends"]) == 0:
             raise ValueError(f"the {name} flights give no window of {ws} + {hs} steps")
         out[name] = arrays
-    scaling = fit_scaling(out["train"], out["train"]["ends"], features, ws, hs, hz,
-                          win_cfg["target"])
-    for arrays in out.values():
-        arrays["steps"] = scale_steps(arrays["steps"], scaling)
+    scaling = fit_scaling(out["train"], out["train"]["ends"], win_cfg, hz)
     return out, scaling
 
 
@@ -213,6 +235,7 @@ def save_windows(root: Path, per_split: Mapping[str, Mapping[str, np.ndarray]],
     meta = {
         "ws": int(cfg["windows"]["ws"]), "hs": int(cfg["windows"]["hs"]),
         "hz": float(cfg["data"]["resample_hz"]), "target": cfg["windows"]["target"],
+        "frame": scaling.frame, "channels": scaling.channels,
         "features": list(cfg["windows"]["features"]), "states": list(STATES),
         "windows": {n: len(a["ends"]) for n, a in per_split.items()},
         "flights": {n: len(splits[n]) for n in SPLITS},

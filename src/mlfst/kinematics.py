@@ -1,0 +1,263 @@
+"""How a drone moves, written once: horizons, the constant-velocity prior, the heading frame and
+the model's per-window input features.
+
+Everything here is a pure function of arrays. The windows stage, training, evaluation, the
+baselines and the monitor all call it, so the features a model sees offline and in a live stream
+are the same arithmetic by construction.
+
+The heading frame of a window is the ENU frame turned about the up axis by the drone's yaw at
+the window's last step t: x along the body's x axis projected on the ground, y to its left, z up.
+A window expressed in it no longer says where on Earth, or which way, the drone flies: rotating a
+whole flight about the vertical axis leaves every heading-frame feature unchanged, and
+translating it leaves every feature relative to t unchanged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+# --------------------------------------------------------------------------------------------
+# Horizons and the constant-velocity prior
+# --------------------------------------------------------------------------------------------
+
+
+def horizon_steps(horizons_s: Sequence[float], hz: float, hs: int) -> dict[str, int]:
+    """Index into the HS future steps for each horizon, e.g. {"1s": 9, "2s": 19, "3s": 29}."""
+    out = {}
+    for h in horizons_s:
+        k = int(round(h * hz))
+        if not 1 <= k <= hs:
+            raise ValueError(f"horizon {h} s is step {k}, outside the {hs} predicted steps")
+        out[f"{h:g}s"] = k - 1
+    return out
+
+
+def constant_velocity(vel_at_t: np.ndarray, hs: int, hz: float) -> np.ndarray:
+    """Displacement (n, HS, 3) holding the velocity at t for every future step 1..HS."""
+    dt = np.arange(1, hs + 1) / hz
+    return np.asarray(vel_at_t)[:, None, :] * dt[None, :, None]
+
+
+# --------------------------------------------------------------------------------------------
+# The heading frame
+# --------------------------------------------------------------------------------------------
+
+FRAMES = ("enu", "heading")
+
+
+def rotate_xy(vectors: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Vectors (n, ..., 2 or 3) turned counter-clockwise about the up axis by `angle` (n,) rad.
+
+    The third component (up), when there is one, is unchanged. `rotate_xy(v, -a)` undoes it.
+    """
+    v = np.asarray(vectors)
+    a = np.asarray(angle, dtype=np.float64).reshape((-1,) + (1,) * (v.ndim - 2))
+    c, s = np.cos(a), np.sin(a)
+    out = v.astype(np.result_type(v.dtype, np.float32), copy=True)
+    out[..., 0] = c * v[..., 0] - s * v[..., 1]
+    out[..., 1] = s * v[..., 0] + c * v[..., 1]
+    return out
+
+
+def to_heading(vectors_enu: np.ndarray, yaw_t: np.ndarray) -> np.ndarray:
+    """ENU vectors into each window's heading frame (the frame of its yaw at t)."""
+    return rotate_xy(vectors_enu, -np.asarray(yaw_t))
+
+
+def from_heading(vectors_frame: np.ndarray, yaw_t: np.ndarray) -> np.ndarray:
+    """Heading-frame vectors back to ENU."""
+    return rotate_xy(vectors_frame, yaw_t)
+
+
+def roll_pitch(quat_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Roll and pitch (rad, ZYX Euler) of body-to-ENU quaternions (..., 4): yaw-free attitude."""
+    x, y, z, w = (quat_xyzw[..., i] for i in range(4))
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    return roll, pitch
+
+
+# --------------------------------------------------------------------------------------------
+# Per-window input features
+# --------------------------------------------------------------------------------------------
+
+QUAT = ("orientation_x", "orientation_y", "orientation_z", "orientation_w")
+
+# Features computed per window: the per-step columns (channels) each one is made of. The
+# positions (e, n, u) travel beside the channels, in float64. A feature not named here is a
+# channel of the labelled steps taken as it is (battery, body-frame rates and accelerations,
+# height, or the world-frame columns of the paper's variant).
+DERIVED: dict[str, tuple[str, ...]] = {
+    # position relative to t: in the heading frame, or in ENU (the paper's variant)
+    "rel_x": ("yaw",), "rel_y": ("yaw",), "rel_z": (),
+    "rel_e": (), "rel_n": (), "rel_u": (),
+    # velocity in the heading frame
+    "vel_x": ("ve", "vn", "yaw"), "vel_y": ("ve", "vn", "yaw"), "vel_z": ("vu",),
+    # yaw relative to the yaw at t
+    "yaw_rel_sin": ("yaw",), "yaw_rel_cos": ("yaw",),
+    # attitude without its yaw
+    "roll": QUAT, "pitch": QUAT,
+    # the anemometer's flow (a compass bearing) as a vector in the heading frame
+    "wind_x": ("wind_speed", "wind_angle_sin", "wind_angle_cos", "yaw"),
+    "wind_y": ("wind_speed", "wind_angle_sin", "wind_angle_cos", "yaw"),
+}
+
+# Features that change sign when a window is mirrored in the heading frame's y-z plane (x -> -x,
+# the body's x axis with it). The M100 flies along its body's y axis, so this mirror swaps left
+# and right and keeps ahead ahead. Under it the yaw and pitch rotations reverse their sense and
+# roll keeps it; angular velocity is a pseudovector, so its y and z components flip.
+MIRROR_NEGATES = frozenset({
+    "rel_x", "vel_x", "wind_x", "yaw_rel_sin", "pitch", "angular_y", "angular_z",
+    "linear_acceleration_x",
+})
+# Features whose mirror image is themselves.
+MIRROR_KEEPS = frozenset({
+    "rel_y", "rel_z", "vel_y", "vel_z", "yaw_rel_cos", "wind_y", "roll", "angular_x",
+    "linear_acceleration_y", "linear_acceleration_z", "height", "wind_speed",
+    "battery_voltage", "battery_current",
+    # the flight plan (parameters.csv): planned cruise speed, altitude and payload
+    "speed", "altitude", "payload",
+})
+MIRROR_AXIS = 0  # the heading-frame axis a mirror negates (of the trajectory target too)
+# Features that say where, or which way, a drone flies on Earth: a route-agnostic model must do
+# without them (the route-aware experiment keeps e and n).
+WORLD_FEATURES = frozenset({
+    "e", "n", "u", "ve", "vn", "rel_e", "rel_n", "yaw", "yaw_sin", "yaw_cos", "wind_angle",
+    "wind_angle_sin", "wind_angle_cos", *QUAT, "lat", "lon", "alt",
+})
+
+
+def channels_for(features: Sequence[str], frame: str) -> list[str]:
+    """The per-step columns that the features (and, in the heading frame, the frame) need."""
+    if frame not in FRAMES:
+        raise ValueError(f"windows.frame must be one of {', '.join(FRAMES)}, got '{frame}'")
+    need: list[str] = ["yaw"] if frame == "heading" else []
+    for f in features:
+        need += DERIVED.get(f, (f,))
+    return list(dict.fromkeys(need))
+
+
+def mirrorable(features: Sequence[str]) -> list[str]:
+    """The features that have no mirror image (empty when the whole window can be mirrored)."""
+    return [f for f in features if f not in MIRROR_NEGATES | MIRROR_KEEPS]
+
+
+def window_features(steps: np.ndarray, pos: np.ndarray, channels: Sequence[str],
+                    features: Sequence[str]) -> np.ndarray:
+    """Unscaled model inputs (B, WS, F) of windows of per-step channels (B, WS, C) and ENU
+    positions (B, WS, 3); the last step of each window is its time t."""
+    col = {name: steps[..., i] for i, name in enumerate(channels)}
+    pos = np.asarray(pos, dtype=np.float64)
+    rel = pos - pos[:, -1:, :]
+    cache: dict[str, np.ndarray] = {}
+
+    def yaw_t() -> np.ndarray:
+        return np.asarray(col["yaw"][:, -1], dtype=np.float64)
+
+    def rel_frame() -> np.ndarray:
+        if "rel_frame" not in cache:
+            cache["rel_frame"] = to_heading(rel, yaw_t())
+        return cache["rel_frame"]
+
+    def vel_frame() -> np.ndarray:
+        if "vel_frame" not in cache:
+            v = np.stack([col["ve"], col["vn"]], axis=-1).astype(np.float64)
+            cache["vel_frame"] = to_heading(v, yaw_t())
+        return cache["vel_frame"]
+
+    def wind_frame() -> np.ndarray:
+        if "wind_frame" not in cache:
+            # a bearing b (clockwise from north) points along east sin b, north cos b
+            speed = np.asarray(col["wind_speed"], dtype=np.float64)
+            v = np.stack([speed * col["wind_angle_sin"], speed * col["wind_angle_cos"]], axis=-1)
+            cache["wind_frame"] = to_heading(v, yaw_t())
+        return cache["wind_frame"]
+
+    def attitude() -> tuple[np.ndarray, np.ndarray]:
+        if "roll" not in cache:
+            q = np.stack([col[c] for c in QUAT], axis=-1).astype(np.float64)
+            cache["roll"], cache["pitch"] = roll_pitch(q)
+        return cache["roll"], cache["pitch"]
+
+    def yaw_rel() -> np.ndarray:
+        return np.asarray(col["yaw"], dtype=np.float64) - yaw_t()[:, None]
+
+    compute = {
+        "rel_x": lambda: rel_frame()[..., 0], "rel_y": lambda: rel_frame()[..., 1],
+        "rel_z": lambda: rel[..., 2],
+        "rel_e": lambda: rel[..., 0], "rel_n": lambda: rel[..., 1], "rel_u": lambda: rel[..., 2],
+        "vel_x": lambda: vel_frame()[..., 0], "vel_y": lambda: vel_frame()[..., 1],
+        "vel_z": lambda: col["vu"],
+        "yaw_rel_sin": lambda: np.sin(yaw_rel()), "yaw_rel_cos": lambda: np.cos(yaw_rel()),
+        "roll": lambda: attitude()[0], "pitch": lambda: attitude()[1],
+        "wind_x": lambda: wind_frame()[..., 0], "wind_y": lambda: wind_frame()[..., 1],
+    }
+    out = np.empty((*steps.shape[:2], len(features)), dtype=np.float32)
+    for i, f in enumerate(features):
+        out[..., i] = compute[f]() if f in compute else col[f]
+    return out
+
+
+def mirror_features(x: np.ndarray, features: Sequence[str], which: np.ndarray) -> np.ndarray:
+    """Windows (B, WS, F) of unscaled features, mirrored (x -> -x) where `which` (B,) is true."""
+    bad = mirrorable(features)
+    if bad:
+        raise ValueError(f"feature(s) {bad} have no mirror image: mirroring needs heading-frame "
+                         "features only (turn windows.augment.mirror off for this feature set)")
+    sign = np.where([f in MIRROR_NEGATES for f in features], -1.0, 1.0).astype(np.float32)
+    out = x.copy()
+    out[which] *= sign
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Trajectory targets
+# --------------------------------------------------------------------------------------------
+
+TARGETS = ("displacement", "cv_residual", "absolute")
+
+
+def to_target(disp_enu: np.ndarray, pos_t: np.ndarray, vel_t: np.ndarray, yaw_t: np.ndarray,
+              hz: float, target: str, frame: str) -> np.ndarray:
+    """Future displacements from t (n, HS, 3, ENU metres) into what the trajectory head learns.
+
+    displacement: the displacement itself; cv_residual: the displacement minus the constant-
+    velocity extrapolation from t; absolute: the position relative to take-off (the paper's,
+    ENU only). In the heading frame both are turned into the frame of the yaw at t. Every space
+    is a rotation and a shift of the displacement, so an error has the same length in all.
+    """
+    disp = np.asarray(disp_enu, dtype=np.float64)
+    if target == "absolute":
+        if frame != "enu":
+            raise ValueError("windows.target=absolute is a position on the route: it needs "
+                             "windows.frame=enu")
+        return disp + np.asarray(pos_t, dtype=np.float64)[:, None, :]
+    if target not in TARGETS:
+        raise ValueError(f"windows.target must be one of {', '.join(TARGETS)}, got '{target}'")
+    if target == "cv_residual":
+        disp = disp - constant_velocity(np.asarray(vel_t, np.float64), disp.shape[1], hz)
+    return to_heading(disp, yaw_t) if frame == "heading" else disp
+
+
+def from_target(pred: np.ndarray, pos_t: np.ndarray, vel_t: np.ndarray, yaw_t: np.ndarray,
+                hz: float, target: str, frame: str) -> np.ndarray:
+    """The inverse of `to_target`: predictions back to ENU displacements from t (metres)."""
+    pred = np.asarray(pred, dtype=np.float64)
+    if target == "absolute":
+        return pred - np.asarray(pos_t, dtype=np.float64)[:, None, :]
+    if target not in TARGETS:
+        raise ValueError(f"windows.target must be one of {', '.join(TARGETS)}, got '{target}'")
+    disp = from_heading(pred, yaw_t) if frame == "heading" else pred
+    if target == "cv_residual":
+        disp = disp + constant_velocity(np.asarray(vel_t, np.float64), disp.shape[1], hz)
+    return disp
+
+
+def last_step(arrays: Mapping[str, np.ndarray], ends: np.ndarray,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity (ENU) and yaw at t of the windows ending at `ends`."""
+    return (np.asarray(arrays["pos"][ends], np.float64), np.asarray(arrays["vel"][ends],
+                                                                    np.float64),
+            np.asarray(arrays["yaw"][ends], np.float64))
