@@ -65,17 +65,20 @@ windows:
   augment:
     mirror: 0.5
 model:
-  lstm1: 256
-  lstm2: 128
-  head_hidden: 64
-  traj_head: time_distributed
+  arch: window
+  hidden: 512
+  layers: 2
+  head_hidden: 256
+  state_hidden: 64
   dropout: 0.0
 train:
   lr: 0.001
+  lr_schedule: one_cycle
   batch_size: 256
-  max_epochs: 16
+  max_epochs: 20
   max_time_min: null
-  patience: 4
+  patience: 6
+  traj_loss: euclidean
   w_traj: 1.0
   w_cls: 1.0
   num_threads: 2

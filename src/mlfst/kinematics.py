@@ -17,6 +17,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation
 
 # --------------------------------------------------------------------------------------------
 # Horizons and the constant-velocity prior
@@ -261,3 +263,53 @@ def last_step(arrays: Mapping[str, np.ndarray], ends: np.ndarray,
     return (np.asarray(arrays["pos"][ends], np.float64), np.asarray(arrays["vel"][ends],
                                                                     np.float64),
             np.asarray(arrays["yaw"][ends], np.float64))
+
+
+# --------------------------------------------------------------------------------------------
+# A whole flight turned about the vertical axis, or mirrored
+# --------------------------------------------------------------------------------------------
+
+BODY_MIRROR = {  # body-frame channels under the mirror x -> -x (body x axis too)
+    "velocity_x": -1.0, "linear_acceleration_x": -1.0,
+    # angular velocity is a pseudovector: under a mirror its other two components flip
+    "angular_y": -1.0, "angular_z": -1.0,
+}
+
+
+def turn_flight(steps: pd.DataFrame, angle: float, mirror: bool = False) -> pd.DataFrame:
+    """The flight of `steps` (prepared or labelled columns) mirrored in the east axis's normal
+    plane (east -> -east, with the body's x axis) when `mirror`, then turned counter-clockwise
+    by `angle` (rad) about the vertical axis through its take-off point (the ENU origin).
+
+    A physically consistent flight: ENU positions and velocities, yaw, the attitude quaternion,
+    the wind bearing and the body-frame channels all move together, so that its heading-frame
+    features are those of the original (mirrored: `mirror_features` of them). Labels, the
+    airborne flag and everything else stay as they are. Latitude and longitude are dropped:
+    the turned flight is not on the same ground.
+    """
+    out = steps.drop(columns=[c for c in ("lat", "lon") if c in steps.columns]).copy()
+    sign = -1.0 if mirror else 1.0
+    for e, n in (("e", "n"), ("ve", "vn")):
+        east = sign * out[e].to_numpy(np.float64)
+        turned = rotate_xy(np.column_stack([east, out[n].to_numpy(np.float64)]), np.full(1, angle))
+        out[e], out[n] = turned[:, 0], turned[:, 1]
+    yaw = angle + sign * out["yaw"].to_numpy(np.float64)
+    out["yaw"], out["yaw_sin"], out["yaw_cos"] = yaw, np.sin(yaw), np.cos(yaw)
+    # the mirror M R M of a rotation R (M = diag(-1, 1, 1)) has the quaternion (x, -y, -z, w)
+    q = out[list(QUAT)].to_numpy(np.float64)
+    if mirror:
+        q = q * np.array([1.0, -1.0, -1.0, 1.0])
+    q = (Rotation.from_euler("z", angle) * Rotation.from_quat(q)).as_quat()
+    out[list(QUAT)] = q
+    # a compass bearing b points along (sin b, cos b) (east, north): the mirror negates the
+    # sine, and a counter-clockwise turn by `angle` lowers the bearing by it
+    bearing = np.arctan2(sign * out["wind_angle_sin"].to_numpy(np.float64),
+                         out["wind_angle_cos"].to_numpy(np.float64)) - angle
+    out["wind_angle_sin"], out["wind_angle_cos"] = np.sin(bearing), np.cos(bearing)
+    if "wind_angle" in out.columns:
+        out["wind_angle"] = np.rad2deg(bearing) % 360.0
+    if mirror:
+        for col, s in BODY_MIRROR.items():
+            if col in out.columns:
+                out[col] = s * out[col]
+    return out

@@ -40,6 +40,40 @@ def split_flights(flights: Sequence[int], fractions: Mapping[str, float],
     return {s: sorted(p.tolist()) for s, p in zip(SPLITS, parts, strict=True)}
 
 
+CONFIGURATION = ("speed", "payload", "altitude")  # a flight's plan, from parameters.csv
+
+
+def split_configurations(plans: pd.DataFrame, fractions: Mapping[str, float],
+                         seed: int) -> dict[str, list[int]]:
+    """Leave-configuration-out: whole configurations (planned speed x payload x altitude) into
+    train, validation and test, so that no test flight's plan is flown in training.
+
+    `plans` has one row per flight: `flight` and the CONFIGURATION columns. Configurations are
+    shuffled with `seed` and handed out in turn to whichever set is furthest below its share of
+    the flights.
+    """
+    missing = [c for c in ("flight", *CONFIGURATION) if c not in plans.columns]
+    if missing:
+        raise ValueError(f"leave-configuration-out needs the flights' {missing} "
+                         "(parameters.csv)")
+    per_flight = plans.drop_duplicates("flight")
+    groups = [sorted(g["flight"].astype(int).tolist())
+              for _, g in per_flight.groupby(list(CONFIGURATION), dropna=False)]
+    if len(groups) < 3:
+        raise ValueError(f"need at least 3 configurations to split into {SPLITS}, "
+                         f"got {len(groups)}")
+    total = sum(fractions[s] for s in SPLITS)
+    target = {s: fractions[s] / total * len(per_flight) for s in SPLITS}
+    order = np.random.default_rng(seed).permutation(len(groups))
+    out: dict[str, list[int]] = {s: [] for s in SPLITS}
+    # every set gets one configuration first, then the one furthest below its share takes the next
+    for i, g in enumerate(order):
+        name = SPLITS[i] if i < len(SPLITS) else min(
+            SPLITS, key=lambda s: len(out[s]) / target[s] if target[s] else np.inf)
+        out[name] += groups[g]
+    return {s: sorted(v) for s, v in out.items()}
+
+
 def run(cfg: Mapping[str, Any]) -> dict[str, list[int]]:
     flights = pd.read_parquet(resolve("data/labelled/steps.parquet"), columns=["flight"])
     splits = split_flights(flights["flight"].unique(), cfg["split"], int(cfg["split"]["seed"]))
