@@ -45,7 +45,8 @@ from mlfst.monitor import (
     unwrap_steps,
 )
 from mlfst.prepare import prepare_flight, prepare_folder, uniform_grid
-from mlfst.schema import FLIGHT_COLUMNS, read_flight
+from mlfst.schema import FLIGHT_COLUMNS
+from mlfst.validate import read_flight
 from mlfst.windows import (
     TARGETS,
     Scaling,

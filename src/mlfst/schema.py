@@ -1,18 +1,14 @@
-"""The CMU per-flight CSV format and parameters.csv: reading with validation.
+"""The CMU per-flight CSV format and parameters.csv: their columns, and the error that says where
+input breaks them.
 
-Every problem is reported as a `DataError` that names the file, and the row and column where
-there is one, and says what was expected.
+A `DataError` names the file, and the row and column where there is one, and says what was
+expected. The checks, and the readers that apply them, are in `mlfst.validate`, which builds on
+this module.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
-
-import pandas as pd
-
-if TYPE_CHECKING:
-    from mlfst.validate import Checked
 
 FLIGHT_COLUMNS: tuple[str, ...] = (
     "time", "wind_speed", "wind_angle", "battery_voltage", "battery_current",
@@ -39,37 +35,6 @@ class DataError(ValueError):
         if column is not None:
             where.append(f"column '{column}'")
         super().__init__(f"{', '.join(where)}: {problem}")
-
-
-def _first_error_or(checked: Checked) -> pd.DataFrame:
-    """The checked table, or a DataError for the first problem (saying how many more there are)."""
-    if checked.errors:
-        first, n = checked.errors[0], len(checked.errors) - 1
-        more = f" (and {n} more problem(s): mlfst validate {first.file})" if n else ""
-        raise DataError(first.file, first.problem + more, row=first.row, column=first.column)
-    assert checked.table is not None
-    return checked.table
-
-
-def read_flight(path: str | Path) -> pd.DataFrame:
-    """One flight as float64 columns, validated: numeric, finite, time strictly increasing.
-
-    Raises a DataError for the first problem that `mlfst.validate.check_flight` finds (it
-    collects all of them). Row numbers in messages are file lines (the header is line 1).
-    """
-    from mlfst.validate import check_flight  # validate builds on this module's format
-
-    return _first_error_or(check_flight(path))
-
-
-def read_parameters(path: str | Path) -> pd.DataFrame:
-    """parameters.csv indexed by flight id (int), one row per flight; any problem is an error.
-
-    The prepare stage uses `mlfst.validate.check_parameters`, where one bad row costs one flight.
-    """
-    from mlfst.validate import check_parameters
-
-    return _first_error_or(check_parameters(path)).drop(columns="_row")
 
 
 def flight_id(path: Path) -> int:

@@ -4,7 +4,8 @@ Pure core: `check_flight_rows` and `check_parameter_rows` take the parsed text (
 with their file line numbers) and return the table with a list of `Problem` records (file, row,
 column, problem, severity). `check_flight` / `check_parameters` read a file, `plan_folder`
 cross-checks a folder against its parameters.csv, and `validate_paths` is `mlfst validate`.
-`schema.read_flight` and the prepare stage use the same checks, so they never disagree.
+`read_flight` / `read_parameters` (the first problem as a `DataError`) and the prepare
+stage use the same checks, so they never disagree.
 
 Severity "error" makes a file unusable; "warning" (a gap in time) does not, prepare splits the
 flight into segments there. Row numbers are file lines: the header is line 1.
@@ -502,3 +503,32 @@ def format_report(results: Mapping[str, list[Problem]]) -> tuple[str, bool]:
                   for p in problems]
     lines.append(f"{usable} of {len(results)} file(s) usable")
     return "\n".join(lines), usable == len(results)
+
+
+# --- readers: the first problem as a DataError ---------------------------------------------------
+
+def _first_error_or(checked: Checked) -> pd.DataFrame:
+    """The checked table, or a DataError for the first problem (saying how many more there are)."""
+    if checked.errors:
+        first, n = checked.errors[0], len(checked.errors) - 1
+        more = f" (and {n} more problem(s): mlfst validate {first.file})" if n else ""
+        raise DataError(first.file, first.problem + more, row=first.row, column=first.column)
+    assert checked.table is not None
+    return checked.table
+
+
+def read_flight(path: str | Path) -> pd.DataFrame:
+    """One flight as float64 columns, validated: numeric, finite, time strictly increasing.
+
+    Raises a DataError for the first problem that `check_flight` finds (it collects all of
+    them). Row numbers in messages are file lines (the header is line 1).
+    """
+    return _first_error_or(check_flight(path))
+
+
+def read_parameters(path: str | Path) -> pd.DataFrame:
+    """parameters.csv indexed by flight id (int), one row per flight; any problem is an error.
+
+    The prepare stage uses `check_parameters`, where one bad row costs one flight.
+    """
+    return _first_error_or(check_parameters(path)).drop(columns="_row")
