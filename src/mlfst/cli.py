@@ -1,15 +1,30 @@
-"""`mlfst`: the pipeline stages (as DVC runs them) and the user-facing commands."""
+"""`mlfst`: the pipeline stages (as DVC runs them) and the user-facing commands.
+
+Each command's parser names its handler (`set_defaults(func=...)`); a handler takes the parsed
+arguments and returns the exit status. The pipeline stages share one handler, `run_stage`, which
+runs the `run(cfg)` of the module `STAGE_MODULES` names for the stage.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import sys
 from collections.abc import Sequence
 
 from mlfst.schema import DataError
 
-STAGES = ("prepare", "label", "split", "windows", "train", "evaluate")
+# Pipeline stage -> the module whose `run(cfg)` it is, in pipeline order.
+STAGE_MODULES: dict[str, str] = {
+    "prepare": "mlfst.prepare",
+    "label": "mlfst.labels",
+    "split": "mlfst.split",
+    "windows": "mlfst.windows",
+    "train": "mlfst.train",
+    "evaluate": "mlfst.evaluate",
+}
+STAGES = tuple(STAGE_MODULES)
 
 
 def _stage(name: str) -> None:
@@ -23,7 +38,7 @@ def _stage(name: str) -> None:
 
     start = time.perf_counter()
     cfg = as_dict(load_params())
-    module = __import__(f"mlfst.{ {'label': 'labels'}.get(name, name) }", fromlist=["run"])
+    module = importlib.import_module(STAGE_MODULES[name])
     print(f"== stage {name} ==", flush=True)
     module.run(cfg)
     wall = time.perf_counter() - start
@@ -31,6 +46,12 @@ def _stage(name: str) -> None:
     atomic.write_json(resolve(f"reports/stage_times/{name}.json"),
                       {"stage": name, "wall_s": round(wall, 1), "peak_rss_mib": round(peak_mib)})
     print(f"== stage {name} done in {wall:.1f} s, peak memory {peak_mib:.0f} MiB ==", flush=True)
+
+
+def run_stage(args: argparse.Namespace) -> int:
+    """`mlfst <stage>`: the stage named by its parser's `stage` default."""
+    _stage(args.stage)
+    return 0
 
 
 def _params(args: argparse.Namespace) -> int:
@@ -55,28 +76,68 @@ def _params(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     if args.flights is None:
-        _stage("evaluate")
-        return 0
+        return run_stage(args)
     from mlfst.evaluate import evaluate_folder
 
     evaluate_folder(args.flights, args.model, log_mlflow=not args.no_mlflow)
     return 0
 
 
-def _study(args: argparse.Namespace) -> int:
-    from mlfst import studies
+def _study_config() -> dict:
     from mlfst.config import as_dict, load_params
 
-    cfg = as_dict(load_params())
-    print(f"== study {args.study} ==", flush=True)
-    if args.study == "single-task":
-        studies.train_single_task(cfg, args.task)
-    elif args.study == "seed":
-        studies.train_seed(cfg, args.seed)
-    else:
-        from mlfst.study_report import report
+    return as_dict(load_params())
 
-        report(cfg)
+
+def _study_single_task(args: argparse.Namespace) -> int:
+    from mlfst.studies import train_single_task
+
+    print("== study single-task ==", flush=True)
+    train_single_task(_study_config(), args.task)
+    return 0
+
+
+def _study_seed(args: argparse.Namespace) -> int:
+    from mlfst.studies import train_seed
+
+    print("== study seed ==", flush=True)
+    train_seed(_study_config(), args.seed)
+    return 0
+
+
+def _study_report(args: argparse.Namespace) -> int:
+    from mlfst.study_report import report
+
+    print("== study report ==", flush=True)
+    report(_study_config())
+    return 0
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from mlfst.tune import main as tune_main
+
+    return tune_main(args)
+
+
+def _monitor(args: argparse.Namespace) -> int:
+    from mlfst.monitor import monitor_main
+
+    return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
+                        args.id_column, args.threads, args.bf16)
+
+
+def _export(args: argparse.Namespace) -> int:
+    from mlfst.export import run_export
+
+    onnx, side = run_export(args.model, args.format, args.out, args.quantize)
+    print(f"wrote {onnx} and {side}")
+    return 0
+
+
+def _data_download(args: argparse.Namespace) -> int:
+    from mlfst.download import download
+
+    download(args.dest)
     return 0
 
 
@@ -99,18 +160,21 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mlfst", description=__doc__)
+    parser = argparse.ArgumentParser(prog="mlfst", description=__doc__.partition("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("params", help="compose conf/ into params.yaml")
     p.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. experiment=paper")
     p.add_argument("--check", action="store_true", help="exit 1 if params.yaml is out of date")
+    p.set_defaults(func=_params)
     for name in STAGES[:-1]:
-        sub.add_parser(name, help=f"run the {name} stage with params.yaml")
+        sub.add_parser(name, help=f"run the {name} stage with params.yaml").set_defaults(
+            func=run_stage, stage=name)
     p = sub.add_parser("evaluate", help="the evaluate stage, or a trained model on any flights")
     p.add_argument("--flights", help="a folder of flights in the CMU per-flight format "
                                      "(flights/*.csv or *.csv, parameters.csv optional)")
     p.add_argument("--model", help="checkpoint (default models/model.ckpt)")
     p.add_argument("--no-mlflow", action="store_true", help="do not record an MLflow run")
+    p.set_defaults(func=_evaluate, stage="evaluate")
     p = sub.add_parser("tune", help="Optuna study over loss weights and window sizes (make tune)")
     p.add_argument("--n-trials", type=int, help="the study's total of finished trials")
     p.add_argument("--study", help="study name (a rerun continues it)")
@@ -118,11 +182,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--storage", help="Optuna storage URL (default sqlite:///optuna.db)")
     p.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     p.add_argument("overrides", nargs="*", help="Hydra overrides: tune.* or the base config")
+    p.set_defaults(func=_tune)
     p = sub.add_parser("validate", help="check flight CSVs, parameters.csv or folders; exit 0 "
                                         "only when every file is usable")
     p.add_argument("paths", nargs="+", help="flight CSVs, parameters.csv, or folders of them")
     p.add_argument("--routes", nargs="+", help="in a folder, only the flights on these routes")
     p.add_argument("--any-site", action="store_true", help="skip the data.site check")
+    p.set_defaults(func=_validate)
     p = sub.add_parser("monitor", help="live state and 3-s trajectory from streaming telemetry "
                                        "(one JSON line per step)")
     p.add_argument("source", help="a flight CSV in the CMU per-flight format, or - for CSV rows "
@@ -142,22 +208,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bf16", action="store_true",
                    help="torch backend in bfloat16: ~2-3x the fleet throughput on CPUs with AMX "
                         "/ AVX-512 BF16; probabilities move by up to ~0.01, positions by cm")
+    p.set_defaults(func=_monitor)
     p = sub.add_parser("export", help="the model for other runtimes (ONNX for onnxruntime)")
     p.add_argument("--format", choices=("onnx",), default="onnx")
     p.add_argument("--model", help="checkpoint (default models/model.ckpt)")
     p.add_argument("--out", default="exports/model.onnx",
                    help="the .onnx to write; its metadata goes beside it as .json")
     p.add_argument("--quantize", action="store_true", help="int8 weights (faster, less exact)")
+    p.set_defaults(func=_export)
     p = sub.add_parser("study", help="the studies beside the pipeline (make studies): "
                                      "single-task models, other split seeds, their report")
     study = p.add_subparsers(dest="study", required=True)
     q = study.add_parser("single-task", help="the default model trained on one task only")
     q.add_argument("--task", choices=("trajectory", "state"), required=True)
+    q.set_defaults(func=_study_single_task)
     q = study.add_parser("seed", help="split, windows and training with another seed")
     q.add_argument("--seed", type=int, required=True)
-    study.add_parser("report", help="evaluate the studies: reports/studies/")
+    q.set_defaults(func=_study_seed)
+    q = study.add_parser("report", help="evaluate the studies: reports/studies/")
+    q.set_defaults(func=_study_report)
     p = sub.add_parser("data-download", help="fetch flights.zip and parameters.csv from figshare")
     p.add_argument("--dest", default="data/raw")
+    p.set_defaults(func=_data_download)
     return parser
 
 
@@ -165,36 +237,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
     try:
-        if args.command == "params":
-            return _params(args)
-        if args.command == "evaluate":
-            return _evaluate(args)
-        if args.command == "tune":
-            from mlfst.tune import main as tune_main
-
-            return tune_main(args)
-        if args.command == "validate":
-            return _validate(args)
-        if args.command == "monitor":
-            from mlfst.monitor import monitor_main
-
-            return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
-                                args.id_column, args.threads, args.bf16)
-        if args.command == "export":
-            from mlfst.export import run_export
-
-            onnx, side = run_export(args.model, args.format, args.out, args.quantize)
-            print(f"wrote {onnx} and {side}")
-            return 0
-        if args.command == "study":
-            return _study(args)
-        if args.command == "data-download":
-            from mlfst.download import download
-
-            download(args.dest)
-            return 0
-        _stage(args.command)
-        return 0
+        return int(args.func(args))
     except DataError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
