@@ -21,6 +21,10 @@ from optuna.trial import TrialState
 from mlfst import tune
 from mlfst.config import as_dict, compose_config
 from mlfst.paths import repo_root
+from mlfst.tune import cache
+from mlfst.tune.context import compose, require_inputs
+from mlfst.tune.space import SearchParam, baseline_point, config_values, parse_space
+from mlfst.tune.storage import FINISHED
 
 sys.path.insert(0, str(Path(__file__).parent))  # tests/synthetic.py
 from synthetic import write_dataset
@@ -94,7 +98,56 @@ def progress(db: Path) -> tuple[int, list[int]]:
 
 
 def finished_numbers(study: optuna.Study) -> list[int]:
-    return sorted(t.number for t in study.get_trials(states=tune.FINISHED))
+    return sorted(t.number for t in study.get_trials(states=FINISHED))
+
+
+BASE = {"train": {"w_traj": 1.0, "w_cls": 3.0, "lr": 1e-3},
+        "windows": {"ws": 30, "hs": 30}, "model": {"traj_head": "time_distributed"}}
+
+
+def test_the_default_space_parses_and_holds_the_base_config() -> None:
+    space = parse_space(as_dict(compose_config(["+tune=default"]))["tune"]["space"])
+    assert [p.name for p in space] == ["loss_ratio", "ws", "lr"]
+    assert space[0].keys == ("train.w_traj", "train.w_cls")
+    assert baseline_point(space, as_dict(compose_config())) == {
+        "loss_ratio": 1.0, "ws": 30, "lr": 1e-3}
+
+
+def test_a_ratio_keeps_the_base_sum_and_a_short_window_takes_the_flat_head() -> None:
+    space = [SearchParam.from_spec("r", {"ratio": ["train.w_traj", "train.w_cls"],
+                                         "type": "float", "low": 0.1, "high": 10}),
+             SearchParam.from_spec("ws", {"key": "windows.ws", "type": "categorical",
+                                          "choices": [10, 30]})]
+    assert baseline_point(space, BASE) == {"r": pytest.approx(1 / 3), "ws": 30}
+    values = config_values(space, {"r": 4.0, "ws": 10}, BASE)
+    assert values == {"train.w_traj": pytest.approx(3.2), "train.w_cls": pytest.approx(0.8),
+                      "windows.ws": 10, "model.traj_head": "flat"}
+    assert "model.traj_head" not in config_values(space, {"r": 4.0, "ws": 30}, BASE)
+    # Outside the space: no baseline trial.
+    assert baseline_point(space, {**BASE, "windows": {"ws": 20, "hs": 30}}) is None
+
+
+@pytest.mark.parametrize("spec, message", [
+    ({"key": "train.weighting", "type": "categorical", "choices": [1], "requires": "x"},
+     "unknown field"),
+    ({"key": "train.lr", "ratio": ["a", "b"], "type": "float", "low": 0, "high": 1}, "either"),
+    ({"ratio": ["a", "b", "c"], "type": "float", "low": 0, "high": 1}, "two config keys"),
+    ({"key": "train.lr", "type": "uniform", "low": 0, "high": 1}, "type must be"),
+])
+def test_a_bad_space_entry_names_itself(spec: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=rf"tune\.space\.bad.*{message}"):
+        SearchParam.from_spec("bad", spec)
+
+
+def test_trial_values_are_merged_typed_and_must_be_config_keys() -> None:
+    cfg = compose([], {"train.lr": 0.002, "windows.ws": 10, "model.traj_head": "flat"},
+                  {"train": {"limit_train_batches": 0.5}})
+    assert (cfg["train"]["lr"], cfg["windows"]["ws"], cfg["model"]["traj_head"]) == (
+        0.002, 10, "flat")
+    assert cfg["train"]["limit_train_batches"] == 0.5
+    assert cfg["split"]["seed"] == cfg["seed"]  # interpolations resolved after the merge
+    with pytest.raises(Exception, match="weighting"):
+        compose([], {"train.weighting": "fixed"})
 
 
 def test_missing_inputs_say_run_split(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -102,7 +155,7 @@ def test_missing_inputs_say_run_split(tmp_path: Path, monkeypatch: pytest.Monkey
     repo_root.cache_clear()
     try:
         with pytest.raises(ValueError, match="dvc repro split"):
-            tune.require_inputs()
+            require_inputs()
     finally:
         monkeypatch.undo()
         repo_root.cache_clear()
@@ -110,8 +163,8 @@ def test_missing_inputs_say_run_split(tmp_path: Path, monkeypatch: pytest.Monkey
 
 def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     builds: list[int] = []
-    real_build = tune.build_cache
-    monkeypatch.setattr(tune, "build_cache",
+    real_build = cache.build_cache
+    monkeypatch.setattr(cache, "build_cache",
                         lambda cfg, out, fp: (builds.append(cfg["windows"]["ws"]),
                                               real_build(cfg, out, fp)))
     summary = tune.run_study(settings(3, "three"))
@@ -198,7 +251,7 @@ def test_killed_study_resumes_without_duplicates(root: Path, tmp_path: Path) -> 
     assert set(finished_numbers(before)) <= set(finished_numbers(study))
     assert not study.get_trials(states=(TrialState.RUNNING,))
     # A trial killed while running is failed (its place freed), never left running.
-    assert all(study.trials[n].state in (TrialState.FAIL, *tune.FINISHED) for n in running)
+    assert all(study.trials[n].state in (TrialState.FAIL, *FINISHED) for n in running)
     runs = children(summary["mlflow_parent_run_id"])
     done = [r for r in runs if r.data.tags["trial_state"] in ("complete", "pruned")]
     assert sorted(int(r.data.tags["optuna.trial"]) for r in done) == finished_numbers(study)
@@ -212,6 +265,6 @@ def test_two_workers_share_one_study(root: Path, tmp_path: Path) -> None:
                                       extra=("tune.trial.windows.stride_train=2",)))
     study = load("parallel", storage)
     assert summary["finished"] == 4 and len(finished_numbers(study)) == 4
-    pids = {t.user_attrs["worker"]["pid"] for t in study.get_trials(states=tune.FINISHED)}
+    pids = {t.user_attrs["worker"]["pid"] for t in study.get_trials(states=FINISHED)}
     assert len(pids) == 2
     assert len(children(summary["mlflow_parent_run_id"])) >= 4

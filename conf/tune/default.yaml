@@ -43,15 +43,17 @@ pruner:               # median of the completed trials' value at the same epoch
 heartbeat_s: 10
 grace_s: 60
 
-# The search space. Each entry: an Optuna parameter of that name, setting config `key`.
-#   type float | int (low, high, log) or categorical (choices);
-#   key "a/b": the ratio a/b, keeping the base config's a + b (the loss weights);
-#   requires: searched only when the base config has that key (e.g. a weighting strategy).
+# The search space: each entry is an Optuna parameter of that name, which sets either
+#   key: one config value (a dotted key of the pipeline config), or
+#   ratio: [a, b], the ratio a/b of two config values, keeping the base config's a + b (so only
+#          the balance of the two loss weights changes);
+# with type float | int (low, high, optional log, int step) or categorical (choices).
+# Set an entry to null to leave it out, e.g. `tune.space.lr=null`.
 # When windows.ws < windows.hs the trial uses model.traj_head=flat (the paper's head needs
 # hs <= ws); the tuned config then says so.
 space:
   loss_ratio:
-    key: train.w_traj/train.w_cls
+    ratio: [train.w_traj, train.w_cls]
     type: float
     low: 0.05
     high: 20.0
@@ -66,11 +68,6 @@ space:
     low: 3.0e-4
     high: 3.0e-3
     log: true
-  weighting:
-    key: train.weighting
-    type: categorical
-    choices: [fixed, uncertainty]
-    requires: train.weighting
 
 # Merged over every trial's config (not written to the tuned config): the short-trial budget.
 # Validation always covers all the cache's validation windows (the baseline is computed on them).
