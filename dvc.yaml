@@ -5,6 +5,11 @@ stages:
     cmd: mlfst prepare
     deps:
       - data/raw
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
+      - src/mlfst/paths.py
       - src/mlfst/prepare.py
       - src/mlfst/schema.py
       - src/mlfst/validate.py
@@ -24,7 +29,13 @@ stages:
     cmd: mlfst label
     deps:
       - data/prepared
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
       - src/mlfst/labels.py
+      - src/mlfst/paths.py
+      - src/mlfst/schema.py
     params:
       - data.resample_hz
       - labels
@@ -37,6 +48,12 @@ stages:
     cmd: mlfst split
     deps:
       - data/labelled
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
+      - src/mlfst/paths.py
+      - src/mlfst/schema.py
       - src/mlfst/split.py
     params:
       - split
@@ -47,6 +64,15 @@ stages:
     deps:
       - data/labelled
       - data/splits
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
+      - src/mlfst/baselines.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
+      - src/mlfst/labels.py
+      - src/mlfst/paths.py
+      - src/mlfst/schema.py
+      - src/mlfst/split.py
       - src/mlfst/windows.py
     params:
       - data.resample_hz
@@ -57,9 +83,20 @@ stages:
     cmd: mlfst train
     deps:
       - data/windows
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
+      - src/mlfst/baselines.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
       - src/mlfst/data.py
+      - src/mlfst/labels.py
       - src/mlfst/model.py
+      - src/mlfst/paths.py
+      - src/mlfst/schema.py
+      - src/mlfst/split.py
+      - src/mlfst/tracking.py
       - src/mlfst/train.py
+      - src/mlfst/windows.py
       - reports/data_quality.json  # logged to the run
     params:
       - seed
@@ -77,13 +114,26 @@ stages:
       - models
       - data/windows
       - data/labelled  # each flight's planned speed, altitude, payload for the breakdowns
-      - src/mlfst/evaluate.py
-      - src/mlfst/export.py
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
       - src/mlfst/baseline_suite.py
       - src/mlfst/baselines.py
-      - src/mlfst/uncertainty.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
+      - src/mlfst/evaluate.py
+      - src/mlfst/export.py
+      - src/mlfst/labels.py
       - src/mlfst/metrics.py
+      - src/mlfst/model.py
+      - src/mlfst/paths.py
+      - src/mlfst/prepare.py
       - src/mlfst/report.py
+      - src/mlfst/schema.py
+      - src/mlfst/split.py
+      - src/mlfst/tracking.py
+      - src/mlfst/uncertainty.py
+      - src/mlfst/validate.py
+      - src/mlfst/windows.py
     params:
       - seed
       - labels  # the labelling rule is also a state baseline

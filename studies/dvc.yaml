@@ -12,10 +12,21 @@ stages:
       cmd: mlfst study single-task --task ${item}
       deps:
         - data/windows
+        - src/mlfst/__init__.py
+        - src/mlfst/atomic.py
+        - src/mlfst/baselines.py
+        - src/mlfst/cli.py
+        - src/mlfst/config.py
         - src/mlfst/data.py
+        - src/mlfst/labels.py
         - src/mlfst/model.py
-        - src/mlfst/train.py
+        - src/mlfst/paths.py
+        - src/mlfst/schema.py
+        - src/mlfst/split.py
         - src/mlfst/studies.py
+        - src/mlfst/tracking.py
+        - src/mlfst/train.py
+        - src/mlfst/windows.py
       params:
         - seed
         - model
@@ -30,12 +41,21 @@ stages:
       cmd: mlfst study seed --seed ${item}
       deps:
         - data/labelled
-        - src/mlfst/split.py
-        - src/mlfst/windows.py
+        - src/mlfst/__init__.py
+        - src/mlfst/atomic.py
+        - src/mlfst/baselines.py
+        - src/mlfst/cli.py
+        - src/mlfst/config.py
         - src/mlfst/data.py
+        - src/mlfst/labels.py
         - src/mlfst/model.py
-        - src/mlfst/train.py
+        - src/mlfst/paths.py
+        - src/mlfst/schema.py
+        - src/mlfst/split.py
         - src/mlfst/studies.py
+        - src/mlfst/tracking.py
+        - src/mlfst/train.py
+        - src/mlfst/windows.py
       params:
         - split
         - windows
@@ -53,13 +73,30 @@ stages:
       - data/labelled
       - studies/single_task
       - studies/seeds
-      - src/mlfst/study_report.py
-      - src/mlfst/report.py
-      - src/mlfst/evaluate.py
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
       - src/mlfst/baseline_suite.py
       - src/mlfst/baselines.py
-      - src/mlfst/uncertainty.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
+      - src/mlfst/data.py
+      - src/mlfst/evaluate.py
+      - src/mlfst/export.py
+      - src/mlfst/labels.py
       - src/mlfst/metrics.py
+      - src/mlfst/model.py
+      - src/mlfst/paths.py
+      - src/mlfst/prepare.py
+      - src/mlfst/report.py
+      - src/mlfst/schema.py
+      - src/mlfst/split.py
+      - src/mlfst/studies.py
+      - src/mlfst/study_report.py
+      - src/mlfst/tracking.py
+      - src/mlfst/train.py
+      - src/mlfst/uncertainty.py
+      - src/mlfst/validate.py
+      - src/mlfst/windows.py
     params:
       - seed
       - data.resample_hz
