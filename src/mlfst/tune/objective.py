@@ -90,6 +90,7 @@ class Objective:
         if self.worker == 0 and wants_baseline(trial.study, self.ctx):
             trial.set_user_attr("baseline", True)  # BaselineFirst gives it the base values
         values = suggest(trial, self.ctx.space, self.ctx.base)
+        trial.set_user_attr("config_values", values)  # what tuned.yaml is written from
         cfg = trial_config(self.ctx, values)
         started = time.perf_counter()
         windows_dir, built = cached_windows(cfg, self.cache_root)
