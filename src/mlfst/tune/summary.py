@@ -28,6 +28,7 @@ from mlfst.paths import repo_root, resolve
 from mlfst.tune.context import Context, compose, shown_url
 from mlfst.tune.objective import OBJECTIVE_TEXT
 from mlfst.tune.retry import with_retry
+from mlfst.tune.space import config_values
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +102,10 @@ def tuned_text(ctx: Context, best: FrozenTrial, counts: Mapping[str, int],
 
 def write_tuned(ctx: Context, best: FrozenTrial, counts: Mapping[str, int],
                 baseline: FrozenTrial | None = None) -> Path:
-    cfg = compose(ctx.base_overrides, best.user_attrs["config_values"])
+    # A trial stored before config_values were kept: its values from its params.
+    values = best.user_attrs.get("config_values") or config_values(ctx.space, best.params,
+                                                                   ctx.base)
+    cfg = compose(ctx.base_overrides, values)
     body = overlay(cfg, compose())
     path = resolve(str(ctx.tune["tuned_path"]))
     atomic.write_text(path, tuned_text(ctx, best, counts, body, baseline))
