@@ -136,3 +136,123 @@ def write_dataset(root: Path, n_flights: int = 6, first_id: int = 1, gap_flight:
     pd.DataFrame(rows, columns=list(PARAMETER_COLUMNS)).to_csv(root / "parameters.csv",
                                                                 index=False)
     return root
+
+
+# --------------------------------------------------------------------------------------------
+# Hand-made worlds for the heading-frame tests: windows of every per-step channel, which can be
+# rotated about the vertical axis, translated, or mirrored in a window's heading frame exactly.
+# --------------------------------------------------------------------------------------------
+
+BODY_VECTORS = ("angular", "linear_acceleration")
+
+
+def random_world(n: int, steps: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """`n` independent tracks of `steps` 10 Hz steps: ENU positions and velocities, a body-to-ENU
+    attitude (yaw, pitch, roll), the anemometer's flow (speed, compass bearing), body-frame
+    rates and accelerations, height and battery. Step `ws - 1` of a track is a window's t."""
+    rng = np.random.default_rng(seed)
+    acc = rng.normal(0.0, 1.0, (n, steps, 3)) * [1.0, 1.0, 0.3]
+    vel = rng.normal(0.0, 4.0, (n, 1, 3)) * [1.0, 1.0, 0.3] + np.cumsum(acc * 0.1, axis=1)
+    pos = rng.uniform(-300.0, 300.0, (n, 1, 3)) + np.cumsum(vel * 0.1, axis=1)
+    yaw = rng.uniform(-np.pi, np.pi, (n, 1)) + np.cumsum(rng.normal(0, 0.08, (n, steps)), axis=1)
+    pitch, roll = rng.normal(0.0, 0.15, (2, n, steps))
+    quat = Rotation.from_euler("ZYX", np.stack([yaw, pitch, roll], -1).reshape(-1, 3)).as_quat()
+    return {
+        "pos": pos, "vel": vel, "yaw": yaw, "quat": quat.reshape(n, steps, 4),
+        "wind_speed": rng.uniform(0.5, 6.0, (n, steps)),
+        "wind_bearing": rng.uniform(0, 2 * np.pi, (n, 1)) + rng.normal(0, 0.2, (n, steps)),
+        "angular": rng.normal(0.0, 0.3, (n, steps, 3)),
+        "linear_acceleration": rng.normal(0.0, 1.0, (n, steps, 3)) + np.array([0.0, 0.0, -9.81]),
+        "height": pos[..., 2] - pos[:, :1, 2] + 20.0,
+        "battery_voltage": rng.uniform(22.0, 25.0, (n, steps)),
+        "battery_current": rng.uniform(0.0, 30.0, (n, steps)),
+    }
+
+
+def _rz(angle: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotations about the up axis."""
+    c, s = np.cos(angle), np.sin(angle)
+    out = np.zeros((len(angle), 3, 3))
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1], out[:, 2, 2] = c, -s, s, c, 1.0
+    return out
+
+
+def _apply(m: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Per-track matrices (n, 3, 3) applied to per-step vectors (n, steps, 3)."""
+    return np.einsum("nij,nsj->nsi", m, v)
+
+
+def rotate_world(world: dict[str, np.ndarray], theta: np.ndarray) -> dict[str, np.ndarray]:
+    """Every track turned counter-clockwise about the ENU origin's up axis by theta (n,) rad:
+    positions and velocities rotate, the yaw grows by theta, the wind's compass bearing
+    (clockwise from north) shrinks by it, the attitude is pre-multiplied by the z-rotation and
+    the body-frame channels are unchanged."""
+    n, steps = world["yaw"].shape
+    rz = _rz(theta)
+    quat = (Rotation.from_matrix(np.repeat(rz, steps, axis=0))
+            * Rotation.from_quat(world["quat"].reshape(-1, 4))).as_quat()
+    return {**world, "pos": _apply(rz, world["pos"]), "vel": _apply(rz, world["vel"]),
+            "yaw": world["yaw"] + theta[:, None],
+            "wind_bearing": world["wind_bearing"] - theta[:, None],
+            "quat": quat.reshape(n, steps, 4)}
+
+
+def translate_world(world: dict[str, np.ndarray], offset: np.ndarray) -> dict[str, np.ndarray]:
+    """Every track's positions moved by offset (n, 3) metres; nothing else changes."""
+    return {**world, "pos": world["pos"] + offset[:, None, :]}
+
+
+def mirror_world(world: dict[str, np.ndarray], t: int) -> dict[str, np.ndarray]:
+    """Each track reflected in the vertical plane through its position at step t that holds the
+    heading frame's y axis (x -> -x in the frame of the yaw at t). The reflected drone keeps a
+    right-handed body frame by negating its body x axis: attitude R -> M R D with M the world
+    reflection and D = diag(-1, 1, 1); body vectors v -> D v, body rates (a pseudovector)
+    w -> -D w; the yaw relative to t and the pitch change sign, the roll does not."""
+    n, steps = world["yaw"].shape
+    yaw_t = world["yaw"][:, t]
+    d = np.diag([-1.0, 1.0, 1.0])
+    m = _rz(yaw_t) @ d @ _rz(-yaw_t)
+    pos_t = world["pos"][:, t:t + 1]
+    r = Rotation.from_quat(world["quat"].reshape(-1, 4)).as_matrix().reshape(n, steps, 3, 3)
+    r_mirror = np.einsum("nij,nsjk,kl->nsil", m, r, d)
+    bearing = world["wind_bearing"]
+    flow = np.stack([np.sin(bearing), np.cos(bearing), np.zeros_like(bearing)], axis=-1)
+    flow = _apply(m, flow)
+    quat = Rotation.from_matrix(r_mirror.reshape(-1, 3, 3)).as_quat().reshape(n, steps, 4)
+    return {**world, "pos": pos_t + _apply(m, world["pos"] - pos_t),
+            "vel": _apply(m, world["vel"]), "yaw": 2 * yaw_t[:, None] - world["yaw"],
+            "quat": quat, "wind_bearing": np.arctan2(flow[..., 0], flow[..., 1]),
+            "angular": -world["angular"] @ d,
+            "linear_acceleration": world["linear_acceleration"] @ d}
+
+
+def world_channel(world: dict[str, np.ndarray], name: str) -> np.ndarray:
+    """One per-step column (n, steps) of the labelled steps, from a world."""
+    axes = {"_x": 0, "_y": 1, "_z": 2}
+    if name in ("ve", "vn", "vu"):
+        return world["vel"][..., ("ve", "vn", "vu").index(name)]
+    if name.startswith("orientation_"):
+        return world["quat"][..., "xyzw".index(name[-1])]
+    if name == "wind_angle_sin":
+        return np.sin(world["wind_bearing"])
+    if name == "wind_angle_cos":
+        return np.cos(world["wind_bearing"])
+    for vec in BODY_VECTORS:
+        if name.startswith(vec + "_") and name[len(vec):] in axes:
+            return world[vec][..., axes[name[len(vec):]]]
+    if name in ("e", "n", "u"):
+        return world["pos"][..., "enu".index(name)]
+    return world[name]
+
+
+def world_arrays(world: dict[str, np.ndarray], channels: list[str], ws: int,
+                 ) -> dict[str, np.ndarray]:
+    """A split's step arrays (steps, pos, vel, yaw) of the tracks laid end to end, and `ends`:
+    one window per track, ending at its step ws - 1."""
+    n, steps = world["yaw"].shape
+    cols = [world_channel(world, c).reshape(-1) for c in channels]
+    return {"steps": np.stack(cols, axis=-1).astype(np.float32),
+            "pos": world["pos"].reshape(-1, 3).astype(np.float64),
+            "vel": world["vel"].reshape(-1, 3).astype(np.float32),
+            "yaw": world["yaw"].reshape(-1).astype(np.float64),
+            "ends": np.arange(n, dtype=np.int64) * steps + ws - 1}

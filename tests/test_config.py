@@ -23,8 +23,17 @@ def test_paper_experiment_overlays_the_papers_protocol() -> None:
     assert cfg.train.batch_size == 64
     assert cfg.train.max_epochs == 100
     assert cfg.windows.stride_train == 1
-    # the architecture stays the paper's in every experiment
+    # the paper's experiment trains the paper's network (model=paper)
+    assert cfg.model.arch == "paper"
     assert (cfg.model.lstm1, cfg.model.lstm2, cfg.model.head_hidden) == (256, 128, 64)
+    assert cfg.model.traj_head == "time_distributed"
+
+
+def test_model_paper_is_the_papers_architecture_and_the_default_is_the_window_model() -> None:
+    paper = compose_config(["model=paper"], conf_dir=ROOT / "conf").model
+    assert paper.arch == "paper" and paper.traj_head == "time_distributed"
+    assert (paper.lstm1, paper.lstm2, paper.head_hidden) == (256, 128, 64)
+    assert compose_config(conf_dir=ROOT / "conf").model.arch == "window"
 
 
 def test_conf_has_no_interpolations_that_dvc_would_bake_in() -> None:

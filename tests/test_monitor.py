@@ -20,12 +20,12 @@ import pytorch_lightning as pl
 import torch
 
 from mlfst import STATES
+from mlfst import kinematics as kin
 from mlfst.cli import main
 from mlfst.evaluate import predict
-from mlfst.model import load_model
 from mlfst.export import ModelMeta
 from mlfst.labels import label_steps
-from mlfst.model import MLFSTModule
+from mlfst.model import MLFSTModule, load_model
 from mlfst.monitor import (
     FleetBuffers,
     Monitor,
@@ -49,19 +49,21 @@ from mlfst.prepare import prepare_flight, prepare_folder, uniform_grid
 from mlfst.schema import FLIGHT_COLUMNS
 from mlfst.validate import read_flight
 from mlfst.windows import (
-    TARGETS,
     Scaling,
     build_windows,
     fit_scaling,
     future_targets,
     gather_inputs,
-    scale_steps,
+    mirror_probability,
     split_arrays,
 )
 from synthetic import make_flight, write_dataset
 
 WS, HS, HZ = 30, 30, 10.0
-TINY = {"lstm1": 16, "lstm2": 8, "head_hidden": 8}
+TINY = {"arch": "window", "hidden": 16, "layers": 1, "head_hidden": 8, "state_hidden": 8,
+        "dropout": 0.0}
+VALID_TARGETS = [(t, f) for t in kin.TARGETS for f in kin.FRAMES
+                 if (t, f) != ("absolute", "heading")]
 
 
 def tiny_checkpoint(cfg: dict[str, Any], root: Path) -> Path:
@@ -71,20 +73,20 @@ def tiny_checkpoint(cfg: dict[str, Any], root: Path) -> Path:
     labelled = label_steps(steps, HZ, cfg["labels"])
     cfg = copy.deepcopy(cfg)
     cfg["windows"].update(ws=WS, hs=HS, stride_train=8, stride_val=8, stride_test=8)
+    cfg["model"] = dict(TINY)
     per_split, scaling = build_windows(labelled, {"train": [1, 2], "val": [3], "test": [3]},
                                        cfg["windows"], HZ)
     torch.manual_seed(0)
-    module = MLFSTModule(n_features=len(scaling.features), ws=WS, hs=HS, hz=HZ,
-                         target_mean=scaling.target_mean, target_scale=scaling.target_scale,
-                         target=cfg["windows"]["target"], scaling=scaling.to_dict(), config=cfg,
-                         **TINY)
+    module = MLFSTModule.from_config(cfg, scaling)
     from mlfst.data import WindowBatches, batch_loader
 
     args = {"scaling": scaling, "ws": WS, "hs": HS, "hz": HZ, "target": cfg["windows"]["target"]}
+    mirror = mirror_probability(cfg["windows"])
     trainer = pl.Trainer(max_epochs=1, logger=False, accelerator="cpu", enable_checkpointing=False,
                          enable_progress_bar=False, enable_model_summary=False,
                          num_sanity_val_steps=0, limit_train_batches=3, limit_val_batches=1)
-    trainer.fit(module, batch_loader(WindowBatches(per_split["train"], **args), 32, shuffle=True),
+    trainer.fit(module, batch_loader(WindowBatches(per_split["train"], mirror=mirror, **args), 32,
+                                     shuffle=True),
                 batch_loader(WindowBatches(per_split["val"], **args), 64, shuffle=False))
     path = root / "tiny.ckpt"
     trainer.save_checkpoint(path)
@@ -122,11 +124,27 @@ def replay(monitor: Monitor, csv_text: str, source: str = "test", default_id: st
     return [json.loads(line) for line in out.getvalue().splitlines()], err.getvalue()
 
 
-def offline(path: Path, cfg: dict[str, Any], features: list[str]) -> dict[str, np.ndarray]:
+def offline(path: Path, cfg: dict[str, Any], channels: list[str]) -> dict[str, np.ndarray]:
     """The pipeline's step arrays for one flight (prepare, label, split_arrays)."""
     steps = prepare_flight(read_flight(path), 1, cfg["data"])
     labelled = label_steps(steps, HZ, cfg["labels"])
-    return split_arrays(labelled, [1], features)
+    return split_arrays(labelled, [1], channels)
+
+
+def win_cfg(cfg: dict[str, Any], features: list[str] | None = None, frame: str = "heading",
+            target: str = "cv_residual") -> dict[str, Any]:
+    """The windows config with WS, HS and, optionally, other features, frame or target (no
+    mirroring where the features have no mirror image)."""
+    features = list(cfg["windows"]["features"] if features is None else features)
+    mirror = 0.5 if frame == "heading" and not kin.mirrorable(features) else 0.0
+    return {**cfg["windows"], "ws": WS, "hs": HS, "features": features, "frame": frame,
+            "target": target, "augment": {"mirror": mirror}}
+
+
+def neutral_scaling(features: list[str], frame: str = "heading") -> Scaling:
+    n = len(features)
+    return Scaling(features, kin.channels_for(features, frame), frame, [0.0] * n, [1.0] * n,
+                   [0.0] * 3 * HS, [1.0] * 3 * HS)
 
 
 def first_fix(path: Path) -> tuple[float, float, float]:
@@ -161,16 +179,28 @@ class Capture:
 # The important one: the monitor's model inputs are the offline pipeline's
 
 
-def test_streaming_inputs_equal_the_offline_pipeline(cfg, tmp_path: Path):
-    features = [*cfg["windows"]["features"], "yaw", "wind_angle"]
+# The default features (heading frame: positions, velocity and wind turned by the yaw at t,
+# the yaw relative to t, roll and pitch), and world-frame channels of the route-aware variant.
+EXTRA_FEATURES = ["yaw", "wind_angle", "e", "n", "yaw_sin", "wind_angle_cos"]
+
+
+@pytest.mark.parametrize("frame", ["heading", "enu"])
+def test_streaming_inputs_equal_the_offline_pipeline(cfg, tmp_path: Path, frame):
+    features = [*cfg["windows"]["features"], *EXTRA_FEATURES]
+    if frame == "enu":
+        features = ["rel_e", "rel_n", "rel_u", "ve", "vn", "vu", *features]
+    win = win_cfg(cfg, features, frame)
+    assert {"rel_x", "vel_x", "wind_x", "yaw_rel_sin", "roll", "pitch"} <= set(features)
+    channels = kin.channels_for(features, frame)
     path = flight_csv(tmp_path / "1.csv", seed=3, gap_at_s=40.0, gap_s=2.5)
-    arrays = offline(path, cfg, features)
+    arrays = offline(path, cfg, channels)
     assert len(np.unique(arrays["segment_key"])) == 2  # the gap splits the flight
     ends = full_window_ends(arrays["segment_key"], WS)
-    scaling = fit_scaling(arrays, ends[ends < len(arrays["t"]) - HS], features, WS, HS, HZ,
-                          "cv_residual")
-    expected = gather_inputs(scale_steps(arrays["steps"], scaling), arrays["pos"], ends, WS,
-                             scaling)
+    scaling = fit_scaling(arrays, ends[ends < len(arrays["t"]) - HS], win, HZ)
+    assert scaling.frame == frame and scaling.channels == channels
+    expected = gather_inputs(arrays, ends, WS, scaling)
+    # the heading-frame features are not ENU ones in disguise: the drone turns in this flight
+    assert np.ptp(arrays["yaw"]) > 1.0
 
     capture = Capture(HS)
     meta = ModelMeta(ws=WS, hs=HS, hz=HZ, target="cv_residual", threshold=0.5,
@@ -180,8 +210,10 @@ def test_streaming_inputs_equal_the_offline_pipeline(cfg, tmp_path: Path):
     assert err == ""
     got = np.concatenate(capture.inputs)
     np.testing.assert_allclose([r["t"] for r in records], arrays["t"][ends], atol=1e-9)
-    assert got.shape == expected.shape
-    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+    assert got.shape == expected.shape == (len(ends), WS, len(features))
+    for i, f in enumerate(features):
+        np.testing.assert_allclose(got[..., i], expected[..., i], rtol=1e-5, atol=1e-5,
+                                   err_msg=f)
     # with zero residuals the prediction is constant velocity from the offline position
     origin = first_fix(path)
     for r, i in zip(records[::40], ends[::40], strict=True):
@@ -196,30 +228,29 @@ RAW = Path(__file__).resolve().parents[1] / "data" / "raw" / "flights"
 @pytest.mark.skipif(not (RAW / "109.csv").exists(), reason="data/raw is absent: `dvc pull`")
 def test_streaming_inputs_equal_the_offline_pipeline_on_a_real_flight(cfg):
     path = RAW / "109.csv"  # a logging gap over 1 s in the air
-    features = [*cfg["windows"]["features"], "yaw", "wind_angle"]
-    arrays = offline(path, cfg, features)
+    features = [*cfg["windows"]["features"], *EXTRA_FEATURES]
+    win = win_cfg(cfg, features)
+    arrays = offline(path, cfg, kin.channels_for(features, "heading"))
     ends = full_window_ends(arrays["segment_key"], WS)
-    scaling = fit_scaling(arrays, ends[ends < len(arrays["t"]) - HS], features, WS, HS, HZ,
-                          "cv_residual")
+    scaling = fit_scaling(arrays, ends[ends < len(arrays["t"]) - HS], win, HZ)
     capture = Capture(HS)
     meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features), scaling, cfg)
     records, err = replay(Monitor(Predictor(capture, meta, "capture", "t")), path.read_text())
     assert err == ""
     np.testing.assert_allclose([r["t"] for r in records], arrays["t"][ends], atol=1e-9)
     np.testing.assert_allclose(np.concatenate(capture.inputs),
-                               gather_inputs(scale_steps(arrays["steps"], scaling),
-                                             arrays["pos"], ends, WS, scaling),
-                               rtol=1e-5, atol=1e-5)
+                               gather_inputs(arrays, ends, WS, scaling), rtol=1e-5, atol=1e-5)
 
 
 class Oracle:
     """A stand-in network that knows the flight: it predicts the true future, in `target` space
     (past a segment's end, the last position: those predictions are not checked)."""
 
-    def __init__(self, arrays: dict[str, np.ndarray], ends: np.ndarray, target: str) -> None:
+    def __init__(self, arrays: dict[str, np.ndarray], ends: np.ndarray, target: str,
+                 frame: str) -> None:
         padded = {**arrays, "pos": np.vstack([arrays["pos"], np.repeat(arrays["pos"][-1:], HS,
                                                                         axis=0)])}
-        self.future = future_targets(padded, ends, HS, HZ, target).reshape(len(ends), -1)
+        self.future = future_targets(padded, ends, HS, HZ, target, frame).reshape(len(ends), -1)
         self.done = 0
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
@@ -228,18 +259,20 @@ class Oracle:
         return np.hstack([np.full((len(x), len(STATES)), 0.25), out]).astype(np.float32)
 
 
-@pytest.mark.parametrize("target", TARGETS)
-def test_predictions_go_back_to_the_true_future_and_score_zero(cfg, tmp_path: Path, target):
+@pytest.mark.parametrize(("target", "frame"), VALID_TARGETS)
+def test_predictions_go_back_to_the_true_future_and_score_zero(cfg, tmp_path: Path, target,
+                                                               frame):
     path = flight_csv(tmp_path / "1.csv", seed=8, gap_at_s=40.0, gap_s=2.5)
-    features = cfg["windows"]["features"]
-    arrays = offline(path, cfg, features)
+    features = cfg["windows"]["features"] if frame == "heading" else ["rel_e", "ve", "height"]
+    win = win_cfg(cfg, features, frame, target)
+    arrays = offline(path, cfg, kin.channels_for(features, frame))
     ends = full_window_ends(arrays["segment_key"], WS)   # every window the monitor makes
     key = arrays["segment_key"]
     inside = ends[(ends + HS < len(key)) & (key[np.minimum(ends + HS, len(key) - 1)] == key[ends])]
-    scaling = fit_scaling(arrays, inside, features, WS, HS, HZ, target)
+    scaling = fit_scaling(arrays, inside, win, HZ)
     meta = ModelMeta(WS, HS, HZ, target, 0.5, len(features), scaling, cfg)
-    records, _ = replay(Monitor(Predictor(Oracle(arrays, ends, target), meta, "oracle", "t")),
-                        path.read_text())
+    records, _ = replay(Monitor(Predictor(Oracle(arrays, ends, target, frame), meta, "oracle",
+                                          "t")), path.read_text())
     assert len(records) == len(ends)
     origin = first_fix(path)
     at = {int(i): r for i, r in zip(ends, records, strict=True)}
@@ -255,9 +288,10 @@ def test_predictions_go_back_to_the_true_future_and_score_zero(cfg, tmp_path: Pa
 def test_rows_one_at_a_time_give_the_same_inputs_as_one_batch(cfg, tmp_path: Path):
     path = flight_csv(tmp_path / "1.csv", seed=4)
     features = cfg["windows"]["features"]
-    arrays = offline(path, cfg, features)
+    win = win_cfg(cfg, target="displacement")
+    arrays = offline(path, cfg, kin.channels_for(features, win["frame"]))
     ends = full_window_ends(arrays["segment_key"], WS)
-    scaling = fit_scaling(arrays, ends[:-HS], features, WS, HS, HZ, "displacement")
+    scaling = fit_scaling(arrays, ends[:-HS], win, HZ)
     meta = ModelMeta(ws=WS, hs=HS, hz=HZ, target="displacement", threshold=0.5,
                      n_features=len(features), scaling=scaling, config=cfg)
     df = pd.read_csv(path)
@@ -441,8 +475,7 @@ def fleet_rows(n_drones: int) -> list[Row]:
 
 def test_a_fleet_in_one_push_gives_what_row_by_row_gives(cfg):
     features = cfg["windows"]["features"]
-    n = len(features) - 3
-    scaling = Scaling(features, [0.0] * n, [1.0] * n, [5.0] * 3, [0.0] * 3 * HS, [1.0] * 3 * HS)
+    scaling = neutral_scaling(features)
     meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features), scaling, cfg)
     rows = fleet_rows(4)
     together, bad = Monitor(Predictor(Echo(HS), meta, "echo", "t"), alert_m=1.0).push(rows)
@@ -464,8 +497,7 @@ def test_bench_step_runs_the_stream_path(cfg):
     from mlfst.bench_monitor import step, stream, telemetry
 
     features = cfg["windows"]["features"]
-    n = len(features) - 3
-    scaling = Scaling(features, [0.0] * n, [1.0] * n, [5.0] * 3, [0.0] * 3 * HS, [1.0] * 3 * HS)
+    scaling = neutral_scaling(features)
     meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features), scaling, cfg)
     run = stream(Predictor(Echo(HS), meta, "echo", "t"))
     made = [step(run, lines) for lines in telemetry(3, WS + 2)]
@@ -475,8 +507,7 @@ def test_bench_step_runs_the_stream_path(cfg):
 
 def test_features_the_monitor_cannot_compute_live_are_refused(cfg):
     features = [*cfg["windows"]["features"], "airborne"]
-    n = len(features) - 3
-    sc = Scaling(features, [0.0] * n, [1.0] * n, [1.0] * 3, [0.0] * 3 * HS, [1.0] * 3 * HS)
+    sc = neutral_scaling(features)
     meta = ModelMeta(WS, HS, HZ, "displacement", 0.5, len(features), sc, cfg)
     with pytest.raises(ValueError, match="airborne"):
         Monitor(Predictor(Capture(HS), meta, "capture", "t"))
@@ -492,7 +523,7 @@ def test_replay_lines_fields_and_lat_lon_back_from_enu(ckpt: Path, tmp_path: Pat
     records, err = replay(Monitor(predictor), path.read_text(), default_id="7")
     assert err == ""
     scaling = predictor.meta.scaling
-    arrays = offline(path, module.hparams.config, scaling.features)
+    arrays = offline(path, module.hparams.config, scaling.channels)
     ends = full_window_ends(arrays["segment_key"], WS)
     assert len(records) == len(ends)  # one line per step once the window is full, per segment
     r = records[0]
@@ -505,7 +536,7 @@ def test_replay_lines_fields_and_lat_lon_back_from_enu(ckpt: Path, tmp_path: Pat
     # the predictions, converted back from lat/lon/alt to ENU about the first fix, are the
     # offline model's (current position plus predicted displacement) within a metre; in fact
     # within the records' rounding (1e-8 degree, 1 mm)
-    arrays["steps"] = scale_steps(arrays["steps"], scaling)
+    assert scaling.frame == "heading"
     prob, disp = predict(module, arrays, ends, scaling, progress=False)
     origin = first_fix(path)
     got = np.array([pred_enu(rec, origin) for rec in records])

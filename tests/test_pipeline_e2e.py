@@ -18,7 +18,7 @@ from synthetic import write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
-    "model.lstm1=16", "model.lstm2=8", "model.head_hidden=8",
+    "model.hidden=16", "model.layers=1", "model.head_hidden=8", "model.state_hidden=8",
     "train.max_epochs=2", "train.batch_size=64", "train.patience=1",
     "windows.stride_train=4", "windows.stride_val=4", "evaluate.baselines.max_windows=500",
     "evaluate.bootstrap=200", "studies.seeds=[1]",
@@ -88,7 +88,7 @@ def test_metrics_cover_model_and_baselines_in_metres(tiny_project: Path) -> None
     assert all(8 not in flights for flights in splits.values())
     # params record what ran: the tiny model, not the default
     params = yaml.safe_load((tiny_project / "params.yaml").read_text())
-    assert params["model"]["lstm1"] == 16
+    assert params["model"]["hidden"] == 16
 
 
 @pytest.mark.slow
@@ -100,7 +100,7 @@ def test_train_and_evaluate_are_one_mlflow_run_with_params_metrics_and_model(
     assert exp.artifact_location.startswith((tiny_project / "mlartifacts").as_uri())
     (run,) = client.search_runs([exp.experiment_id])
     assert run.info.status == "FINISHED"
-    assert run.data.params["model.lstm1"] == "16"
+    assert run.data.params["model.hidden"] == "16"
     assert run.data.tags["data_md5"]
     assert {"val/loss", "val/fde_3s_m", "test/fde_3s_m", "test/f1_macro",
             "test_constant_velocity/fde_3s_m"} <= set(run.data.metrics)

@@ -8,19 +8,21 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from mlfst import kinematics as kin
+from mlfst.data import WindowBatches
 from mlfst.labels import LABEL_COLUMNS, label_steps
 from mlfst.prepare import prepare_folder
 from mlfst.windows import (
     ARRAY_NAMES,
-    RELATIVE_FEATURES,
-    TARGETS,
     Scaling,
     build_windows,
     future_targets,
     gather_inputs,
     load_split,
+    mirror_probability,
+    raw_inputs,
+    scale_inputs,
     split_arrays,
-    step_features,
     to_displacement,
     window_ends,
 )
@@ -88,7 +90,7 @@ def test_windows_never_span_two_flights_whatever_the_segment_numbers():
     n = 20
     steps = pd.DataFrame({"flight": [1] * n + [2] * n, "segment": [1000] * n + [0] * n,
                           "t": np.r_[np.arange(n), np.arange(n)] / HZ})
-    for col in ["e", "n", "u", "ve", "vn", "vu", *LABEL_COLUMNS]:
+    for col in ["e", "n", "u", "ve", "vn", "vu", "yaw", *LABEL_COLUMNS]:
         steps[col] = 0.0
     steps["airborne"] = True
     arrays = split_arrays(steps, [1, 2], ["ve"])
@@ -109,38 +111,74 @@ def labelled(cfg, synthetic_raw) -> pd.DataFrame:
 def test_build_windows_array_shapes(cfg, labelled):
     win = cfg["windows"]
     per_split, scaling = build_windows(labelled, SPLITS, win, HZ)
-    n_step_features = len(step_features(win["features"]))
+    channels = kin.channels_for(win["features"], win["frame"])
+    assert scaling.channels == channels and scaling.frame == win["frame"] == "heading"
     assert set(per_split) == {"train", "val", "test"}
     for name, arrays in per_split.items():
         assert set(arrays) == set(ARRAY_NAMES)
         n = int(labelled["flight"].isin(SPLITS[name]).sum())
-        assert arrays["steps"].shape == (n, n_step_features)
+        assert arrays["steps"].shape == (n, len(channels))
         assert arrays["steps"].dtype == np.float32
         assert arrays["pos"].shape == arrays["vel"].shape == (n, 3)
+        assert arrays["yaw"].shape == (n,)
         assert arrays["labels"].shape == (n, len(LABEL_COLUMNS))
         assert arrays["airborne"].shape == arrays["flight"].shape == arrays["t"].shape == (n,)
         assert set(np.unique(arrays["flight"])) == set(SPLITS[name])
         assert arrays["ends"].max() + win["hs"] < n
     strides = np.diff(per_split["train"]["ends"])
     assert (strides >= win["stride_train"]).all()
-    assert len(scaling.step_mean) == len(scaling.step_scale) == n_step_features
+    assert len(scaling.feature_mean) == len(scaling.feature_scale) == len(win["features"])
     assert len(scaling.target_mean) == len(scaling.target_scale) == win["hs"] * 3
-    assert len(scaling.rel_scale) == 3
     assert scaling.features == list(win["features"])
 
 
-def test_training_steps_are_standardised(cfg, labelled):
-    per_split, _ = build_windows(labelled, SPLITS, cfg["windows"], HZ)
-    steps = per_split["train"]["steps"].astype(np.float64)
-    varying = steps.std(axis=0) > 0
-    np.testing.assert_allclose(steps.mean(axis=0), 0.0, atol=1e-4)
-    np.testing.assert_allclose(steps.std(axis=0)[varying], 1.0, atol=1e-3)
+def test_step_arrays_hold_the_labelled_channels_unscaled(cfg, labelled):
+    per_split, scaling = build_windows(labelled, SPLITS, cfg["windows"], HZ)
+    part = labelled[labelled["flight"].isin(SPLITS["train"])].sort_values(["flight", "segment",
+                                                                           "t"])
+    train = per_split["train"]
+    np.testing.assert_array_equal(train["steps"], part[scaling.channels].to_numpy(np.float32))
+    np.testing.assert_array_equal(train["yaw"], part["yaw"].to_numpy())
+    np.testing.assert_array_equal(train["pos"], part[["e", "n", "u"]].to_numpy())
 
 
-def distort(labelled: pd.DataFrame, flights: list[int], features: list[str]) -> pd.DataFrame:
+def test_training_inputs_are_standardised(cfg, labelled):
+    # mirroring off: every feature has mean 0 and (where it varies) sd 1 on the training windows
+    win = {**cfg["windows"], "augment": {"mirror": 0.0}}
+    per_split, scaling = build_windows(labelled, SPLITS, win, HZ)
+    train = per_split["train"]
+    assert len(train["ends"]) < 20000  # the scaler saw every window
+    x = gather_inputs(train, train["ends"], win["ws"], scaling).reshape(-1, len(win["features"]))
+    x = x.astype(np.float64)
+    varying = np.asarray(scaling.feature_scale) != 1.0
+    assert varying.sum() >= len(win["features"]) - 2
+    np.testing.assert_allclose(x.mean(axis=0), 0.0, atol=1e-3)
+    np.testing.assert_allclose(x.std(axis=0)[varying], 1.0, atol=1e-3)
+    y = future_targets(train, train["ends"], win["hs"], HZ, win["target"], win["frame"])
+    np.testing.assert_allclose(y.reshape(len(y), -1).mean(axis=0), scaling.target_mean,
+                               atol=1e-6)
+
+
+def test_with_mirroring_what_flips_sign_has_mean_zero(cfg, labelled):
+    win = cfg["windows"]
+    assert mirror_probability(win) > 0
+    _, mirrored = build_windows(labelled, SPLITS, win, HZ)
+    _, plain = build_windows(labelled, SPLITS, {**win, "augment": {"mirror": 0.0}}, HZ)
+    assert mirrored.feature_scale == plain.feature_scale
+    for f, m, p in zip(win["features"], mirrored.feature_mean, plain.feature_mean, strict=True):
+        assert m == (0.0 if f in kin.MIRROR_NEGATES else p), f
+    tm = np.reshape(mirrored.target_mean, (-1, 3))
+    tp = np.reshape(plain.target_mean, (-1, 3))
+    np.testing.assert_array_equal(tm[:, kin.MIRROR_AXIS], 0.0)
+    assert np.abs(tp[:, kin.MIRROR_AXIS]).max() > 0
+    np.testing.assert_array_equal(np.delete(tm, kin.MIRROR_AXIS, 1),
+                                  np.delete(tp, kin.MIRROR_AXIS, 1))
+
+
+def distort(labelled: pd.DataFrame, flights: list[int], channels: list[str]) -> pd.DataFrame:
     out = labelled.copy()
     rows = out["flight"].isin(flights)
-    for col in [*step_features(features), "e", "n", "u"]:
+    for col in [*channels, "e", "n", "u", "ve", "vn", "vu", "yaw"]:
         out.loc[rows, col] = out.loc[rows, col] * 50.0 + 1e3
     return out
 
@@ -148,7 +186,7 @@ def distort(labelled: pd.DataFrame, flights: list[int], features: list[str]) -> 
 def test_scaler_is_fitted_on_training_flights_only(cfg, labelled):
     win = cfg["windows"]
     _, scaling = build_windows(labelled, SPLITS, win, HZ)
-    changed = distort(labelled, SPLITS["val"] + SPLITS["test"], win["features"])
+    changed = distort(labelled, SPLITS["val"] + SPLITS["test"], scaling.channels)
     _, scaling_changed = build_windows(changed, SPLITS, win, HZ)
     assert scaling_changed == scaling
 
@@ -157,8 +195,9 @@ def test_scaler_follows_the_training_flights(cfg, labelled):
     # The counterpart: the same change to a training flight does move the scaler.
     win = cfg["windows"]
     _, scaling = build_windows(labelled, SPLITS, win, HZ)
-    _, scaling_changed = build_windows(distort(labelled, [1], win["features"]), SPLITS, win, HZ)
-    assert scaling_changed.step_mean != scaling.step_mean
+    _, scaling_changed = build_windows(distort(labelled, [1], scaling.channels), SPLITS, win, HZ)
+    assert scaling_changed.feature_scale != scaling.feature_scale
+    assert scaling_changed.target_scale != scaling.target_scale
 
 
 def test_build_windows_raises_when_a_split_has_no_window(cfg, labelled):
@@ -168,48 +207,125 @@ def test_build_windows_raises_when_a_split_has_no_window(cfg, labelled):
 
 
 def test_build_windows_names_an_unknown_feature(cfg, labelled):
-    win = {**cfg["windows"], "features": [*cfg["windows"]["features"], "airspeed"]}
+    win = {**cfg["windows"], "features": [*cfg["windows"]["features"], "airspeed"],
+           "augment": {"mirror": 0.0}}
     with pytest.raises(KeyError, match="airspeed"):
         build_windows(labelled, SPLITS, win, HZ)
+
+
+def test_scaling_round_trips_through_a_dict_and_names_what_an_old_one_lacks(cfg, labelled):
+    _, scaling = build_windows(labelled, SPLITS, cfg["windows"], HZ)
+    assert Scaling.from_dict(scaling.to_dict()) == scaling
+    old = {k: v for k, v in scaling.to_dict().items() if k not in ("channels", "frame")}
+    with pytest.raises(ValueError, match="older version"):
+        Scaling.from_dict(old)
+
+
+# mirror_probability
+
+
+def test_mirror_probability_of_the_default_config(cfg):
+    assert mirror_probability(cfg["windows"]) == 0.5
+    assert mirror_probability({**cfg["windows"], "augment": None}) == 0.0
+    assert mirror_probability({k: v for k, v in cfg["windows"].items() if k != "augment"}) == 0.0
+
+
+@pytest.mark.parametrize("feature", ["e", "n", "yaw", "ve", "rel_e", "wind_angle_sin",
+                                     "orientation_z"])
+def test_mirror_probability_rejects_world_frame_features(cfg, feature):
+    win = {**cfg["windows"], "features": [*cfg["windows"]["features"], feature]}
+    with pytest.raises(ValueError, match=f"'{feature}'"):
+        mirror_probability(win)
+    # without mirroring the same feature set is fine
+    assert mirror_probability({**win, "augment": {"mirror": 0.0}}) == 0.0
+
+
+def test_mirror_probability_needs_the_heading_frame_and_a_probability(cfg):
+    with pytest.raises(ValueError, match="frame=heading"):
+        mirror_probability({**cfg["windows"], "frame": "enu"})
+    for p in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="probability"):
+            mirror_probability({**cfg["windows"], "augment": {"mirror": p}})
+
+
+# WindowBatches mirrors inputs and targets of the same windows
+
+
+def test_window_batches_mirror_inputs_and_targets_of_the_same_windows(cfg, labelled):
+    win = cfg["windows"]
+    per_split, scaling = build_windows(labelled, SPLITS, win, HZ)
+    train = per_split["train"]
+    args = {"ws": win["ws"], "hs": win["hs"], "hz": HZ, "target": win["target"]}
+    windows = np.arange(len(train["ends"]))
+    plain = WindowBatches(train, scaling, **args)[windows]
+    half = WindowBatches(train, scaling, mirror=0.5, seed=3, **args)[windows]
+    every = WindowBatches(train, scaling, mirror=1.0, **args)[windows]
+    raw = raw_inputs(train, train["ends"], win["ws"], scaling)
+    mirrored_x = scale_inputs(kin.mirror_features(raw, scaling.features,
+                                                  np.ones(len(windows), bool)), scaling)
+    np.testing.assert_array_equal(every["x"].numpy(), mirrored_x)
+    y0, y1 = plain["y_m"].numpy(), every["y_m"].numpy()
+    np.testing.assert_array_equal(y1[..., kin.MIRROR_AXIS], -y0[..., kin.MIRROR_AXIS])
+    np.testing.assert_array_equal(np.delete(y1, kin.MIRROR_AXIS, -1),
+                                  np.delete(y0, kin.MIRROR_AXIS, -1))
+    for key in ("state", "airborne"):
+        if key in plain:
+            np.testing.assert_array_equal(every[key].numpy(), plain[key].numpy())
+    # with p = 0.5 about half the windows are mirrored, the inputs and the target alike (a
+    # window on the ground may have a zero target: its inputs still say it was mirrored)
+    assert not np.any(np.all(mirrored_x == plain["x"].numpy(), axis=(1, 2)))
+    flipped = ~np.all(half["x"].numpy() == plain["x"].numpy(), axis=(1, 2))
+    assert 0.3 < flipped.mean() < 0.7
+    np.testing.assert_array_equal(half["x"].numpy()[flipped], mirrored_x[flipped])
+    np.testing.assert_array_equal(half["x"].numpy()[~flipped], plain["x"].numpy()[~flipped])
+    np.testing.assert_array_equal(half["y_m"].numpy()[flipped], y1[flipped])
+    np.testing.assert_array_equal(half["y_m"].numpy()[~flipped], y0[~flipped])
+    moving = np.abs(y0[..., kin.MIRROR_AXIS]).max(axis=1) > 0.05
+    assert (flipped & moving).sum() > 10 and (~flipped & moving).sum() > 10
+    # seeded: the same seed mirrors the same windows
+    again = WindowBatches(train, scaling, mirror=0.5, seed=3, **args)[windows]
+    np.testing.assert_array_equal(again["x"].numpy(), half["x"].numpy())
 
 
 # gather_inputs and future_targets on hand-made arrays
 
 
-def identity_scaling(features: list[str], hs: int = 2) -> Scaling:
-    n = len(step_features(features))
-    return Scaling(features=features, step_mean=[0.0] * n, step_scale=[1.0] * n,
-                   rel_scale=[1.0, 1.0, 1.0], target_mean=[0.0] * (3 * hs),
-                   target_scale=[1.0] * (3 * hs))
+def identity_scaling(features: list[str], frame: str = "enu", hs: int = 2) -> Scaling:
+    return Scaling(features=features, channels=kin.channels_for(features, frame), frame=frame,
+                   feature_mean=[0.0] * len(features), feature_scale=[1.0] * len(features),
+                   target_mean=[0.0] * (3 * hs), target_scale=[1.0] * (3 * hs))
 
 
-def hand_arrays(n: int = 12) -> dict[str, np.ndarray]:
+def hand_arrays(n: int = 12, steps: np.ndarray | None = None) -> dict[str, np.ndarray]:
     t = np.arange(n, dtype=float)
     pos = np.column_stack([2.0 * t, -1.0 * t, 0.5 * t ** 2])
     vel = np.column_stack([np.full(n, 20.0), np.full(n, -10.0), 10.0 * t])
-    return {"pos": pos, "vel": vel}
+    return {"pos": pos, "vel": vel, "yaw": 0.3 * t - 1.0,
+            "steps": np.zeros((n, 0), np.float32) if steps is None else steps}
 
 
 def test_gather_inputs_puts_relative_position_zero_at_the_last_step():
     features = ["ve", "rel_e", "rel_n", "rel_u"]
-    a = hand_arrays()
     steps = np.random.default_rng(0).normal(size=(12, 1)).astype(np.float32)
-    x = gather_inputs(steps, a["pos"], np.array([4, 9]), 4, identity_scaling(features))
+    a = hand_arrays(steps=steps)
+    x = gather_inputs(a, np.array([4, 9]), 4, identity_scaling(features))
     assert x.shape == (2, 4, 4)
     assert x.dtype == np.float32
     np.testing.assert_array_equal(x[:, -1, 1:], 0.0)
     # One step before the end, rel = pos[end - 1] - pos[end].
     np.testing.assert_allclose(x[1, -2, 1:], a["pos"][8] - a["pos"][9])
+    np.testing.assert_allclose(x[1, :, 0], steps[6:10, 0])
 
 
 def test_gather_inputs_returns_features_in_the_configured_order():
     features = ["vu", "rel_n", "height", "rel_e", "ve", "rel_u"]
-    a = hand_arrays()
     n = 12
-    # Step columns in step_features order: vu, height, ve.
+    # Step columns in channels_for order: vu, height, ve.
+    assert kin.channels_for(features, "enu") == ["vu", "height", "ve"]
     steps = np.column_stack([np.full(n, 1.0), np.full(n, 2.0), np.full(n, 3.0)]).astype(
         np.float32)
-    x = gather_inputs(steps, a["pos"], np.array([5]), 3, identity_scaling(features))
+    a = hand_arrays(steps=steps)
+    x = gather_inputs(a, np.array([5]), 3, identity_scaling(features))
     window = a["pos"][3:6] - a["pos"][5]
     np.testing.assert_allclose(x[0, :, 0], 1.0)
     np.testing.assert_allclose(x[0, :, 1], window[:, 1])
@@ -219,13 +335,20 @@ def test_gather_inputs_returns_features_in_the_configured_order():
     np.testing.assert_allclose(x[0, :, 5], window[:, 2])
 
 
-def test_gather_inputs_divides_relative_positions_by_rel_scale():
-    features = list(RELATIVE_FEATURES)
-    scaling = Scaling(features=features, step_mean=[], step_scale=[], rel_scale=[2.0, 4.0, 8.0],
-                      target_mean=[], target_scale=[])
-    a = hand_arrays()
-    x = gather_inputs(np.zeros((12, 0), np.float32), a["pos"], np.array([6]), 2, scaling)
-    np.testing.assert_allclose(x[0, 0], (a["pos"][5] - a["pos"][6]) / [2.0, 4.0, 8.0])
+def test_gather_inputs_turns_positions_into_the_heading_frame_and_scales():
+    features = ["rel_x", "rel_y", "rel_z", "yaw_rel_cos"]
+    a = hand_arrays(steps=(0.3 * np.arange(12) - 1.0)[:, None].astype(np.float32))
+    scaling = Scaling(features=features, channels=kin.channels_for(features, "heading"),
+                      frame="heading", feature_mean=[1.0, -2.0, 0.5, 0.25],
+                      feature_scale=[2.0, 4.0, 8.0, 0.5], target_mean=[], target_scale=[])
+    assert scaling.channels == ["yaw"]
+    x = gather_inputs(a, np.array([6]), 2, scaling)
+    rel = kin.to_heading((a["pos"][5] - a["pos"][6])[None], a["yaw"][[6]])[0]
+    want = (np.r_[rel, np.cos(-0.3)] - [1.0, -2.0, 0.5, 0.25]) / [2.0, 4.0, 8.0, 0.5]
+    np.testing.assert_allclose(x[0, 0], want, rtol=1e-5)
+    # at t: positions relative to t are zero, the yaw relative to t too
+    np.testing.assert_allclose(x[0, 1], ([0.0, 0.0, 0.0, 1.0] - np.array([1.0, -2.0, 0.5, 0.25]))
+                               / [2.0, 4.0, 8.0, 0.5], rtol=1e-6)
 
 
 def test_future_targets_displacement_is_relative_to_the_last_input():
@@ -236,10 +359,22 @@ def test_future_targets_displacement_is_relative_to_the_last_input():
     np.testing.assert_allclose(y[1], a["pos"][[8, 9]] - a["pos"][7])
 
 
+def test_future_targets_in_the_heading_frame_turn_by_the_yaw_at_t():
+    a = hand_arrays()
+    y = future_targets(a, np.array([3, 7]), 2, HZ, "displacement", "heading")
+    for i, end in enumerate((3, 7)):
+        want = kin.rotate_xy((a["pos"][[end + 1, end + 2]] - a["pos"][end])[None],
+                             -a["yaw"][[end]])[0]
+        np.testing.assert_allclose(y[i], want)
+    assert np.abs(y - future_targets(a, np.array([3, 7]), 2, HZ, "displacement")).max() > 0.1
+
+
 def test_future_targets_absolute_is_the_enu_position():
     a = hand_arrays()
     y = future_targets(a, np.array([3, 7]), 2, HZ, "absolute")
     np.testing.assert_allclose(y[1], a["pos"][[8, 9]])
+    with pytest.raises(ValueError, match="frame=enu"):
+        future_targets(a, np.array([3, 7]), 2, HZ, "absolute", "heading")
 
 
 def test_future_targets_cv_residual_subtracts_constant_velocity():
@@ -249,12 +384,13 @@ def test_future_targets_cv_residual_subtracts_constant_velocity():
     np.testing.assert_allclose(y[0], a["pos"][[4, 5]] - a["pos"][3] - cv)
 
 
-@pytest.mark.parametrize("target", TARGETS)
-def test_to_displacement_inverts_future_targets(target):
+@pytest.mark.parametrize(("target", "frame"), [(t, f) for t in kin.TARGETS for f in kin.FRAMES
+                                               if (t, f) != ("absolute", "heading")])
+def test_to_displacement_inverts_future_targets(target, frame):
     a = hand_arrays()
     ends = np.array([2, 5, 8])
-    y = future_targets(a, ends, 3, HZ, target)
-    np.testing.assert_allclose(to_displacement(y, a, ends, HZ, target),
+    y = future_targets(a, ends, 3, HZ, target, frame)
+    np.testing.assert_allclose(to_displacement(y, a, ends, HZ, target, frame),
                                future_targets(a, ends, 3, HZ, "displacement"), atol=1e-12)
 
 

@@ -16,7 +16,6 @@ Markdown table.
 from __future__ import annotations
 
 import argparse
-import copy
 import gc
 import io
 import os
@@ -35,31 +34,29 @@ from scipy.spatial.transform import Rotation
 
 from mlfst import atomic
 from mlfst.export import ModelMeta, export_net_onnx
+from mlfst.kinematics import channels_for
 from mlfst.model import MLFSTModule
 from mlfst.monitor import Monitor, Predictor, StreamRun, onnx_predictor, torch_predictor
 from mlfst.paths import resolve
 from mlfst.schema import FLIGHT_COLUMNS
-from mlfst.windows import Scaling, step_features
+from mlfst.windows import Scaling
 
 ORIGIN = (40.4590233, -79.7827988, 267.9)
 HEADER = ["drone", *FLIGHT_COLUMNS]
 
 
 def default_module() -> MLFSTModule:
-    """An untrained MLF-ST module of the configured (paper) size, with a neutral scaler."""
+    """An untrained MLF-ST module of the configured model and size, with a neutral scaler."""
     from mlfst.config import as_dict, compose_config
 
     cfg = as_dict(compose_config())
-    w, m, hz = cfg["windows"], cfg["model"], float(cfg["data"]["resample_hz"])
-    ws, hs, features = int(w["ws"]), int(w["hs"]), list(w["features"])
-    n = len(step_features(features))
-    scaling = Scaling(features, [0.0] * n, [1.0] * n, [5.0] * 3, [0.0] * 3 * hs, [1.0] * 3 * hs)
+    w = cfg["windows"]
+    hs, features, frame = int(w["hs"]), list(w["features"]), str(w.get("frame", "enu"))
+    n = len(features)
+    scaling = Scaling(features, channels_for(features, frame), frame, [0.0] * n, [1.0] * n,
+                      [0.0] * 3 * hs, [1.0] * 3 * hs)
     torch.manual_seed(0)
-    return MLFSTModule(n_features=len(features), ws=ws, hs=hs, hz=hz,
-                       target_mean=scaling.target_mean, target_scale=scaling.target_scale,
-                       lstm1=m["lstm1"], lstm2=m["lstm2"], head_hidden=m["head_hidden"],
-                       traj_head=m["traj_head"], target=w["target"], scaling=scaling.to_dict(),
-                       config=copy.deepcopy(cfg)).eval()
+    return MLFSTModule.from_config(cfg, scaling).eval()
 
 
 def load_module(model: str | None) -> tuple[MLFSTModule, str]:
@@ -251,8 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     hp = module.hparams
     result: dict[str, Any] = {
         "machine": machine(), "model": source,
-        "size": {"ws": hp.ws, "hs": hp.hs, "lstm1": hp.lstm1, "lstm2": hp.lstm2,
-                 "features": hp.n_features},
+        "size": {"ws": hp.ws, "hs": hp.hs, "features": hp.n_features, "net": dict(hp.net)},
         "drones": args.drones, "rows": []}
     print(f"model: {source}", file=sys.stderr)
     gc.freeze()  # as `mlfst monitor` does once its model is loaded
@@ -268,8 +264,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         reduced = [b for b in args.backends if b.endswith(("int8", "bf16"))]
         result["deviation_from_torch_fp32"] = deviation(module, reduced, Path(tmp))
     atomic.write_json(resolve(args.out), result)
-    print(f"\nMachine: {result['machine']}\nModel: {source}, ws {hp.ws}, lstm "
-          f"{hp.lstm1}/{hp.lstm2}\n")
+    net = ", ".join(f"{k} {v}" for k, v in dict(hp.net).items())
+    print(f"\nMachine: {result['machine']}\nModel: {source}, ws {hp.ws}, {net}\n")
     print(markdown(result))
     for name, d in result["deviation_from_torch_fp32"].items():
         print(f"\n{name}: outputs within {d['max_abs_prob']} in probability and "
