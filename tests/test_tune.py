@@ -31,8 +31,8 @@ from synthetic import write_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 MLFLOW_PARENT = "mlflow.parentRunId"
-# A tiny model and short trials; two window sizes, one below HS (the flat head) and one not.
-TINY = ["model.lstm1=16", "model.lstm2=8", "model.head_hidden=8", "train.max_epochs=2",
+# A tiny model and short trials; two window sizes, one below HS and one not.
+TINY = ["model.hidden=16", "model.head_hidden=8", "model.state_hidden=8", "train.max_epochs=2",
         "train.batch_size=64", "train.num_threads=1", "tune.trial.train.max_epochs=2",
         "tune.trial.windows.stride_train=8", "tune.trial.windows.stride_val=4",
         "tune.space.ws.choices=[10,30]", "tune.sampler.n_startup_trials=2",
@@ -140,10 +140,10 @@ def test_a_bad_space_entry_names_itself(spec: dict, message: str) -> None:
 
 
 def test_trial_values_are_merged_typed_and_must_be_config_keys() -> None:
-    cfg = compose([], {"train.lr": 0.002, "windows.ws": 10, "model.traj_head": "flat"},
+    cfg = compose([], {"train.lr": 0.002, "windows.ws": 10, "model.hidden": 32},
                   {"train": {"limit_train_batches": 0.5}})
-    assert (cfg["train"]["lr"], cfg["windows"]["ws"], cfg["model"]["traj_head"]) == (
-        0.002, 10, "flat")
+    assert (cfg["train"]["lr"], cfg["windows"]["ws"], cfg["model"]["hidden"]) == (
+        0.002, 10, 32)
     assert cfg["train"]["limit_train_batches"] == 0.5
     assert cfg["split"]["seed"] == cfg["seed"]  # interpolations resolved after the merge
     with pytest.raises(Exception, match="weighting"):
@@ -202,7 +202,7 @@ def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert cfg["train"]["lr"] == pytest.approx(best.params["lr"])
     assert cfg["train"]["w_traj"] / cfg["train"]["w_cls"] == pytest.approx(
         best.params["loss_ratio"])
-    assert cfg["model"]["lstm1"] == 16
+    assert cfg["model"]["hidden"] == 16
     from mlfst import train, windows
 
     windows.run(cfg)

@@ -108,7 +108,7 @@ def config_values(params: Sequence[SearchParam], chosen: Mapping[str, Any],
             values.update(p.config_values(chosen[p.name], base))
     ws = int(values.get("windows.ws", base["windows"]["ws"]))
     hs = int(values.get("windows.hs", base["windows"]["hs"]))
-    head = values.get("model.traj_head", base["model"]["traj_head"])
+    head = values.get("model.traj_head", base["model"].get("traj_head"))
     if ws < hs and head == PAPER_HEAD:
         values["model.traj_head"] = FLAT_HEAD
     return values
