@@ -66,9 +66,9 @@ stages:
       - data/splits
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
-      - src/mlfst/baselines.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
+      - src/mlfst/kinematics.py
       - src/mlfst/labels.py
       - src/mlfst/paths.py
       - src/mlfst/schema.py
@@ -85,10 +85,10 @@ stages:
       - data/windows
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
-      - src/mlfst/baselines.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
       - src/mlfst/data.py
+      - src/mlfst/kinematics.py
       - src/mlfst/labels.py
       - src/mlfst/model.py
       - src/mlfst/paths.py
@@ -108,12 +108,58 @@ stages:
       - checkpoints:
           persist: true
           cache: false
+  lco:
+    # leave-configuration-out: the default model trained and evaluated, with every baseline, on a
+    # split where no test flight's plan (speed x payload x altitude) is flown in training
+    cmd: mlfst lco
+    deps:
+      - data/labelled
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
+      - src/mlfst/baseline_suite.py
+      - src/mlfst/baselines.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
+      - src/mlfst/data.py
+      - src/mlfst/evaluate.py
+      - src/mlfst/export.py
+      - src/mlfst/generalise.py
+      - src/mlfst/kinematics.py
+      - src/mlfst/labels.py
+      - src/mlfst/lco.py
+      - src/mlfst/metrics.py
+      - src/mlfst/model.py
+      - src/mlfst/paths.py
+      - src/mlfst/prepare.py
+      - src/mlfst/report.py
+      - src/mlfst/schema.py
+      - src/mlfst/split.py
+      - src/mlfst/tracking.py
+      - src/mlfst/train.py
+      - src/mlfst/uncertainty.py
+      - src/mlfst/validate.py
+      - src/mlfst/windows.py
+    params:
+      - seed
+      - split
+      - windows
+      - model
+      - train
+      - labels
+      - evaluate
+    outs:
+      - models_lco
+    metrics:
+      - reports/lco/metrics.json:
+          cache: false
   evaluate:
     cmd: mlfst evaluate
     deps:
       - models
       - data/windows
+      - data/splits  # the test flights, turned and mirrored
       - data/labelled  # each flight's planned speed, altitude, payload for the breakdowns
+      - reports/lco/metrics.json  # leave-configuration-out, gathered into the report
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
       - src/mlfst/baseline_suite.py
@@ -122,6 +168,8 @@ stages:
       - src/mlfst/config.py
       - src/mlfst/evaluate.py
       - src/mlfst/export.py
+      - src/mlfst/generalise.py
+      - src/mlfst/kinematics.py
       - src/mlfst/labels.py
       - src/mlfst/metrics.py
       - src/mlfst/model.py

@@ -14,10 +14,10 @@ stages:
         - data/windows
         - src/mlfst/__init__.py
         - src/mlfst/atomic.py
-        - src/mlfst/baselines.py
         - src/mlfst/cli.py
         - src/mlfst/config.py
         - src/mlfst/data.py
+        - src/mlfst/kinematics.py
         - src/mlfst/labels.py
         - src/mlfst/model.py
         - src/mlfst/paths.py
@@ -43,10 +43,10 @@ stages:
         - data/labelled
         - src/mlfst/__init__.py
         - src/mlfst/atomic.py
-        - src/mlfst/baselines.py
         - src/mlfst/cli.py
         - src/mlfst/config.py
         - src/mlfst/data.py
+        - src/mlfst/kinematics.py
         - src/mlfst/labels.py
         - src/mlfst/model.py
         - src/mlfst/paths.py
@@ -82,6 +82,8 @@ stages:
       - src/mlfst/data.py
       - src/mlfst/evaluate.py
       - src/mlfst/export.py
+      - src/mlfst/generalise.py
+      - src/mlfst/kinematics.py
       - src/mlfst/labels.py
       - src/mlfst/metrics.py
       - src/mlfst/model.py

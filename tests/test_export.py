@@ -13,8 +13,8 @@ import torch
 from mlflow.tracking import MlflowClient
 
 from mlfst.cli import main
-from mlfst.model import load_model
 from mlfst.export import META_FORMAT, export_onnx, log_model, registered_model_name, sidecar_path
+from mlfst.model import load_model
 from mlfst.monitor import Monitor, load_predictor
 from test_monitor import (  # noqa: F401  (fixtures)
     _restore_threads,

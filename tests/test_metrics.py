@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from mlfst import STATES
-from mlfst.baselines import constant_velocity
+from mlfst.kinematics import constant_velocity, horizon_steps
 from mlfst.metrics import (
     breakdown,
-    horizon_steps,
     label_set_names,
     state_metrics,
     trajectory_errors,

@@ -141,7 +141,7 @@ class BaselineSuite:
         hs, hz = self.hs, self.hz
         return {
             "hold": bl.hold_position(len(w.past_pos), hs),
-            "constant_velocity": bl.constant_velocity(w.past_vel[:, -1], hs, hz),
+            "constant_velocity": kin.constant_velocity(w.past_vel[:, -1], hs, hz),
             "finite_difference": bl.finite_difference_velocity(w.past_pos, hs, hz),
             "constant_acceleration": bl.constant_acceleration(w.past_pos, hs, hz),
             "kalman": bl.kalman_cv(w.past_pos, hs, hz, self.kalman_ratio),

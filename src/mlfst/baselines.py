@@ -26,8 +26,6 @@ from mlfst import STATES
 from mlfst.kinematics import constant_velocity
 from mlfst.labels import states_from_signals
 
-__all__ = ["constant_velocity"]  # the kinematic prior, a baseline too
-
 
 def _horizons(hs: int, hz: float) -> np.ndarray:
     """Seconds ahead of t of the future steps 1..HS."""

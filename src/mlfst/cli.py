@@ -22,6 +22,7 @@ STAGE_MODULES: dict[str, str] = {
     "split": "mlfst.split",
     "windows": "mlfst.windows",
     "train": "mlfst.train",
+    "lco": "mlfst.lco",
     "evaluate": "mlfst.evaluate",
 }
 STAGES = tuple(STAGE_MODULES)

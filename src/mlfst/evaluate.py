@@ -1,8 +1,11 @@
-"""Stage `evaluate`: the model and its baselines on the test flights, in metres.
+"""Stage `evaluate`: the model and every baseline on the test flights, in metres.
 
-`evaluate_windows` is the core: given step arrays and window ends it runs the model, the
-constant-velocity baseline and (when given) a ridge model, and returns every figure. The stage
-applies it to the test split; `evaluate_folder` to any folder of CMU-format flights.
+`evaluate_windows` is the core: given step arrays and window ends it runs the model and the
+baselines of a fitted `BaselineSuite` (or constant velocity alone, without one) on exactly the
+same windows, and returns every figure with flight-bootstrap intervals. The stage applies it to
+the test split and to the turned and mirrored test flights (`generalise`), and gathers the
+leave-configuration-out stage's figures into the same report; `evaluate_folder` applies it to
+any folder of CMU-format flights.
 """
 
 from __future__ import annotations
@@ -22,13 +25,12 @@ import pyarrow.parquet as pq
 import torch
 from tqdm import tqdm
 
-from mlfst import STATES, atomic, report, tracking
+from mlfst import STATES, atomic, generalise, report, tracking
 from mlfst.baseline_suite import BaselineSuite
-from mlfst.kinematics import constant_velocity
+from mlfst.kinematics import constant_velocity, horizon_steps
 from mlfst.labels import label_steps
 from mlfst.metrics import (
     breakdown,
-    horizon_steps,
     label_set_names,
     state_metrics,
     trajectory_errors,
@@ -102,9 +104,10 @@ def window_groups(arrays: Mapping[str, np.ndarray], ends: np.ndarray,
 
 
 def trajectory_intervals(boot: FlightBootstrap, errors_3d: Mapping[str, np.ndarray],
-                         steps: Mapping[str, int]) -> dict[str, Any]:
-    """Mean, p90 and p95 of every predictor with intervals, and the model minus each baseline."""
-    out: dict[str, Any] = {"predictors": {}, "model_minus": {}}
+                         steps: Mapping[str, int], airborne: np.ndarray) -> dict[str, Any]:
+    """Mean, p90 and p95 of every predictor with intervals, and the model minus each baseline
+    (all windows, and airborne windows only)."""
+    out: dict[str, Any] = {"predictors": {}, "model_minus": {}, "model_minus_airborne": {}}
     for name, e in errors_3d.items():
         out["predictors"][name] = {
             h: {"mean": boot.mean(e[:, k]).to_dict(),
@@ -116,6 +119,9 @@ def trajectory_intervals(boot: FlightBootstrap, errors_3d: Mapping[str, np.ndarr
         if name != "model":
             out["model_minus"][name] = {h: boot.mean(model[:, k] - e[:, k]).to_dict()
                                         for h, k in steps.items()}
+            out["model_minus_airborne"][name] = {
+                h: boot.mean(model[:, k] - e[:, k], where=airborne).to_dict()
+                for h, k in steps.items()}
     return out
 
 
@@ -181,6 +187,7 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
     return {
         "windows": len(ends),
         "flights": len(np.unique(flights)),
+        "threshold": threshold,
         "trajectory": trajectory,
         "best_baseline": best,
         "states": state_metrics(labels, prob, threshold),
@@ -188,7 +195,7 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
                             for name, p in state_probs.items() if name != "model"},
         "intervals": {"level": boot.level, "resamples": len(boot.weights),
                       "unit": "test flight",
-                      "trajectory": trajectory_intervals(boot, errors_3d, steps),
+                      "trajectory": trajectory_intervals(boot, errors_3d, steps, airborne),
                       "states": state_intervals(boot, labels, predicted)},
         "breakdowns": {name: breakdown(errors[name], steps, groups)
                        for name in dict.fromkeys(["model", best[list(steps)[-1]]])},
@@ -215,6 +222,8 @@ def headline(results: Mapping[str, Any]) -> dict[str, float]:
         for h, s in tm["airborne"]["3d"].items():
             out[f"{prefix}/fde_{h}_airborne_m"] = s["mean"]
         out[f"{prefix}/ade_m"] = tm["all"]["ade_3d_mean"]
+    for protocol, s in results.get("protocols", {}).items():
+        out.update(generalise.headline(protocol, s))
     st = results["states"]
     out["test/f1_macro"] = st["macro"]["f1"]
     macro = results["intervals"]["states"]["predictors"]["model"]["macro"]
@@ -247,8 +256,9 @@ def write_outputs(results: Mapping[str, Any], out_dir: Path, title: str) -> list
     plots = out_dir / "plots"
     atomic.write_with(plots / "error_quantiles.csv",
                       lambda p: pd.DataFrame(quant).round(4).to_csv(p, index=False))
+    threshold = float(results["threshold"])
     states = pd.DataFrame({"actual": label_set_names(arr["labels"]),
-                           "predicted": label_set_names((arr["prob"] >= 0.5).astype(int))})
+                           "predicted": label_set_names((arr["prob"] >= threshold).astype(int))})
     atomic.write_with(plots / "states.csv", lambda p: states.to_csv(p, index=False))
     figures = report.figures(results, out_dir / "figures")
     atomic.write_text(out_dir / "report.md", report.markdown(results, title))
@@ -267,18 +277,49 @@ def log_to_mlflow(results: Mapping[str, Any], files: list[Path], module: MLFSTMo
     export.log_model(module, sample_x, export.registered_model_name(module))
 
 
+def fit_suite(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndarray]],
+              cfg: Mapping[str, Any]) -> BaselineSuite:
+    """Every baseline, fitted on a split's training windows (kNN's k on its validation ones)."""
+    hp = module.hparams
+    return BaselineSuite.fit(splits["train"], splits["val"], Scaling.from_dict(hp.scaling),
+                             hp.ws, hp.hs, hp.hz, cfg, int(cfg["seed"]))
+
+
 def evaluate_test(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndarray]],
                   cfg: Mapping[str, Any], params: pd.DataFrame | None = None,
-                  progress: bool = True) -> dict[str, Any]:
+                  progress: bool = True, suite: BaselineSuite | None = None) -> dict[str, Any]:
     """The model and every baseline (fitted on train, k on val) on a split's test windows."""
-    hp = module.hparams
-    scaling = Scaling.from_dict(hp.scaling)
-    seed = int(cfg["seed"])
-    suite = BaselineSuite.fit(splits["train"], splits["val"], scaling, hp.ws, hp.hs, hp.hz, cfg,
-                              seed)
+    suite = suite or fit_suite(module, splits, cfg)
     test = splits["test"]
-    return evaluate_windows(module, test, np.asarray(test["ends"]), scaling, cfg["evaluate"],
-                            suite, params, seed=seed, progress=progress)
+    return evaluate_windows(module, test, np.asarray(test["ends"]), suite.scaling,
+                            cfg["evaluate"], suite, params, seed=int(cfg["seed"]),
+                            progress=progress)
+
+
+def evaluate_transformed(module: MLFSTModule, suite: BaselineSuite, test_flights: list[int],
+                         cfg: Mapping[str, Any], params: pd.DataFrame | None = None,
+                         ) -> dict[str, Any]:
+    """The model and every baseline on the test flights turned about their take-off points by
+    seeded random headings, half of them mirrored (`generalise.transformed_flights`)."""
+    hp = module.hparams
+    steps = pd.read_parquet(resolve("data/labelled/steps.parquet"),
+                            filters=[("flight", "in", list(test_flights))])
+    turned, done = generalise.transformed_flights(steps, int(cfg["seed"]))
+    arrays = generalise.windowed(turned, suite.scaling.channels, hp.ws, hp.hs)
+    results = evaluate_windows(module, arrays, arrays["ends"], suite.scaling, cfg["evaluate"],
+                               suite, params, seed=int(cfg["seed"]), progress=False)
+    return {**generalise.summary(results), "flights_transformed": done}
+
+
+def protocols(default: Mapping[str, Any], transformed: Mapping[str, Any]) -> dict[str, Any]:
+    """The generalisation protocols side by side; leave-configuration-out from its own stage."""
+    out = {"default": generalise.summary(default), "transformed": dict(transformed)}
+    lco = resolve("reports/lco/metrics.json")
+    if lco.exists():
+        out["lco"] = json.loads(lco.read_text())
+    else:
+        log.warning("no reports/lco/metrics.json: run the lco stage for leave-configuration-out")
+    return out
 
 
 def labelled_parameters() -> pd.DataFrame | None:
@@ -294,7 +335,13 @@ def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     module = load_model(resolve("models/model.ckpt"))
     windows = resolve("data/windows")
     splits = {name: load_split(windows / name) for name in ("train", "val", "test")}
-    results = evaluate_test(module, splits, cfg, labelled_parameters())
+    params = labelled_parameters()
+    suite = fit_suite(module, splits, cfg)
+    results = evaluate_test(module, splits, cfg, params, suite=suite)
+    test_flights = json.loads(resolve("data/splits/splits.json").read_text())["test"]
+    log.info("the test flights turned and mirrored")
+    results["protocols"] = protocols(
+        results, evaluate_transformed(module, suite, test_flights, cfg, params))
     files = write_outputs(results, resolve("reports"), "test flights of the default split")
     train_info = json.loads(resolve("models/train.json").read_text())
     test = splits["test"]
@@ -315,6 +362,30 @@ def _project_config(module: MLFSTModule) -> dict[str, Any]:
     with contextlib.suppress(FileNotFoundError, RuntimeError, KeyError):
         cfg["evaluate"] = as_dict(load_params())["evaluate"]
     return cfg
+
+
+def flight_fingerprints(steps: pd.DataFrame) -> pd.DataFrame:
+    """Per flight: its first fix (lat, lon, alt), rounded, and its duration: what identifies a
+    flight whatever its file is called."""
+    g = steps.sort_values(["flight", "t"]).groupby("flight")
+    first = g[["lat", "lon", "alt"]].first().round({"lat": 7, "lon": 7, "alt": 2})
+    first["duration_s"] = (g["t"].last() - g["t"].first()).round(1)
+    return first
+
+
+def training_twins(steps: pd.DataFrame) -> dict[int, int]:
+    """The flights of `steps` that are training flights of the pipeline (same first fix and
+    duration), as {flight of steps: training flight}; empty when the pipeline has no split."""
+    labelled, splits = resolve("data/labelled/steps.parquet"), resolve("data/splits/splits.json")
+    if not (labelled.exists() and splits.exists()):
+        return {}
+    train = json.loads(splits.read_text())["train"]
+    known = flight_fingerprints(pd.read_parquet(
+        labelled, columns=["flight", "t", "lat", "lon", "alt"], filters=[("flight", "in", train)]))
+    mine = flight_fingerprints(steps)
+    index = {tuple(r): f for f, r in zip(known.index, known.to_numpy(), strict=True)}
+    return {int(f): int(index[tuple(r)]) for f, r in zip(mine.index, mine.to_numpy(),
+                                                         strict=True) if tuple(r) in index}
 
 
 def pipeline_suite(module: MLFSTModule, cfg: Mapping[str, Any]) -> BaselineSuite | None:
@@ -350,6 +421,9 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
     for d in dropped:
         log.warning("flight %s left out: %s", d["flight"], d["reason"])
     labelled = label_steps(steps, float(cfg["data"]["resample_hz"]), cfg["labels"])
+    for mine, known in training_twins(labelled).items():
+        log.warning("flight %s of %s is training flight %s of the pipeline: its figures are not "
+                    "those of an unseen flight", mine, folder, known)
     flights = sorted(labelled["flight"].unique())
     arrays = split_arrays(labelled, flights, scaling.channels)
     ends = window_ends(arrays.pop("segment_key"), ws, hs, 1)

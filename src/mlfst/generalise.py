@@ -10,29 +10,20 @@ training. Two protocols take that away, and every baseline is scored on the same
   predictor that memorised the route shows it. The default model's heading-frame inputs make it
   exactly invariant to the turn; to the mirror it is invariant only as far as its training
   (mirrored windows) made it.
-- leave-configuration-out (stage `lco`): a model trained and evaluated on a split where no test
-  flight's plan is flown in training (`split.split_configurations`).
+- leave-configuration-out (stage `lco`, `mlfst.lco`): a model trained and evaluated on a split
+  where no test flight's plan is flown in training (`split.split_configurations`).
 """
 
 from __future__ import annotations
 
-import logging
-import tempfile
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
-import mlflow
 import numpy as np
 import pandas as pd
 
-from mlfst import atomic, tracking
 from mlfst.kinematics import turn_flight
-from mlfst.paths import resolve
-from mlfst.split import SPLITS, split_configurations
-from mlfst.windows import build_windows, load_split, save_windows, split_arrays, window_ends
-
-log = logging.getLogger(__name__)
+from mlfst.windows import split_arrays, window_ends
 
 PROTOCOLS = {
     "default": "R1 test flights, split by flight",
@@ -94,45 +85,3 @@ def headline(protocol: str, s: Mapping[str, Any]) -> dict[str, float]:
                 out[f"{protocol}/{name}/fde_{h}{suffix}_m"] = float(v)
     out[f"{protocol}/model/f1_macro"] = float(s["f1_macro"]["model"])
     return out
-
-
-# --------------------------------------------------------------------------------------------
-# Stage `lco`
-# --------------------------------------------------------------------------------------------
-
-
-def lco_splits(labelled: pd.DataFrame, cfg: Mapping[str, Any]) -> dict[str, list[int]]:
-    plans = labelled.drop_duplicates("flight")
-    return split_configurations(plans, cfg["split"], int(cfg["split"]["seed"]))
-
-
-def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """Train the default model on a leave-configuration-out split and evaluate it, with every
-    baseline, on its test flights: models/lco/, reports/lco/metrics.json."""
-    # imported here: evaluate imports this module for the transformed protocol
-    from mlfst.evaluate import evaluate_test, labelled_parameters
-    from mlfst.model import load_model
-    from mlfst.train import train_best
-
-    labelled = pd.read_parquet(resolve("data/labelled/steps.parquet"))
-    splits = lco_splits(labelled, cfg)
-    log.info("leave-configuration-out: %s flights", {s: len(v) for s, v in splits.items()})
-    out_dir = resolve("models_lco")
-    with tempfile.TemporaryDirectory(prefix="lco-") as tmp:
-        windows_dir, ckpt = Path(tmp) / "windows", Path(tmp) / "checkpoints"
-        per_split, scaling = build_windows(labelled, splits, cfg["windows"],
-                                           float(cfg["data"]["resample_hz"]))
-        save_windows(windows_dir, per_split, scaling, splits, cfg)
-        del per_split, labelled
-        with tracking.mlflow_run("lco", config=cfg, run_name="leave-configuration-out") as run_:
-            mlflow.set_tag("protocol", "lco")
-            train_best(cfg, windows_dir, ckpt, out_dir, run_.info.run_id)
-            module = load_model(out_dir / "model.ckpt")
-            arrays = {s: load_split(windows_dir / s) for s in SPLITS}
-            results = evaluate_test(module, arrays, cfg, labelled_parameters())
-            s = summary(results)
-            mlflow.log_metrics(headline("lco", s))
-    atomic.write_json(out_dir / "splits.json", splits)
-    atomic.write_json(resolve("reports/lco/metrics.json"), {"splits": {
-        k: len(v) for k, v in splits.items()}, **s})
-    return s

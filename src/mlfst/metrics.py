@@ -15,10 +15,6 @@ from sklearn.metrics import (
 )
 
 from mlfst import STATES
-from mlfst.kinematics import horizon_steps
-
-__all__ = ["horizon_steps"]  # used with the metrics; defined with the kinematics
-
 
 ERROR_KINDS = ("3d", "horizontal", "vertical")
 

@@ -15,8 +15,9 @@ per drone, never across drones):
   sign-continuous, renormalised quaternion, yaw unwrapped within the segment;
 - the windows of every drone that advanced become the model's features
   (`kinematics.window_features`, the windows stage's own function), are scaled with the
-  checkpoint's scaler and run in one forward pass; predictions go back to latitude, longitude and altitude, and each is scored
-  against where the drone is when its time comes (1, 2, 3 s later).
+  checkpoint's scaler and run in one forward pass; predictions go back to latitude, longitude
+  and altitude, and each is scored against where the drone is when its time comes (1, 2, 3 s
+  later).
 
 Thin I/O: `run_stream` (`StreamRun`) reads CSV (a flight file or stdin with a drone id column),
 paces a replay, reports bad rows on stderr and writes JSON lines.

@@ -18,6 +18,7 @@ import numpy as np
 
 from mlfst import STATES, atomic
 from mlfst.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
+from mlfst.generalise import PROTOCOLS
 
 # Palamas et al., Dataset-1: Table II (mean Euclidean error, m), Table III, Table IV.
 PAPER_TABLE2 = {"1s": 2.5521, "2s": 2.6637, "3s": 3.4412}
@@ -253,6 +254,8 @@ def summary(results: Mapping[str, Any]) -> str:
                 + " with intervals apart.")
         else:
             parts.append(f"At {_h(h)} the model beats every baseline with intervals apart.")
+    parts += [protocol_verdict(k, s) for k, s in results.get("protocols", {}).items()
+              if k != "default"]
     sivs = results["intervals"]["states"]
     macro, turn = sivs["predictors"]["model"]["macro"], sivs["predictors"]["model"]["TURN"]
     met = macro["estimate"] >= TARGET_F1["macro"] and turn["estimate"] >= TARGET_F1["TURN"]
@@ -288,6 +291,68 @@ def _trajectory_table(results: Mapping[str, Any]) -> list[str]:
         f"{PAPER_TABLE2.get(h, float('nan')):.2f} | {PAPER_P90.get(h, float('nan')):.2f} / –"
         for h in horizons) + " |")
     return lines
+
+
+def _side_by_side(fde: Mapping[str, Mapping[str, Mapping[str, float]]]) -> list[str]:
+    """Rows of mean 3-D error, all windows then airborne windows, per predictor."""
+    horizons = list(fde["model"]["all"])
+    lines = ["| predictor | " + " | ".join(f"all, t+{_h(h)}" for h in horizons) + " | "
+             + " | ".join(f"airborne, t+{_h(h)}" for h in horizons) + " |",
+             "|---|" + "---|" * 2 * len(horizons)]
+    for key, subsets in fde.items():
+        label = f"**{name(key)}**" if key == "model" else name(key)
+        lines.append(f"| {label} | " + " | ".join(
+            f"{subsets[s][h]:.3f}" for s in ("all", "airborne") for h in horizons) + " |")
+    return lines
+
+
+def _versus_best(s: Mapping[str, Any]) -> list[str]:
+    """Per horizon, the model minus the best baseline there (all and airborne windows)."""
+    fde = s["fde_m"]
+    horizons = list(fde["model"]["all"])
+    out = []
+    for subset, key in (("all", "model_minus"), ("airborne", "model_minus_airborne")):
+        if not s.get(key):
+            continue
+        cells = []
+        for h in horizons:
+            best = min((b for b in fde if b != "model"), key=lambda b: fde[b][subset][h])
+            d = s[key][best][h]
+            cells.append(f"t+{_h(h)}: {name(best)}, {d['estimate']:+.3f} [{d['low']:+.3f}, "
+                         f"{d['high']:+.3f}] {verdict(d)}")
+        out.append(f"- model − best baseline, {subset} windows: " + "; ".join(cells))
+    return out
+
+
+def _protocol_sections(results: Mapping[str, Any]) -> list[str]:
+    lines: list[str] = []
+    for key, s in results.get("protocols", {}).items():
+        lines += [f"### {PROTOCOLS.get(key, key)}", "",
+                  f"{s['windows']:,} windows of {s['flights']} flights; mean 3-D error (m).", "",
+                  *_side_by_side(s["fde_m"]), "", *_versus_best(s), "",
+                  f"State macro F1: model {s['f1_macro']['model']:.3f}; " + ", ".join(
+                      f"{name(k)} {v:.3f}" for k, v in s["f1_macro"].items() if k != "model")
+                  + ".", ""]
+        if "flights_transformed" in s:
+            turned = s["flights_transformed"]
+            lines += [f"Each test flight was turned about its take-off point by a seeded random "
+                      f"heading; {sum(t['mirrored'] for t in turned)} of {len(turned)} were "
+                      "mirrored first (east -> -east, with the body's x axis).", ""]
+    return lines
+
+
+def protocol_verdict(key: str, s: Mapping[str, Any]) -> str:
+    """One sentence: the model's error under a protocol, and the baselines it is not ahead of
+    (paired interval not entirely below zero) at some horizon."""
+    fde = s["fde_m"]["model"]["all"]
+    behind = sorted({b for b, per_h in s["model_minus"].items() for d in per_h.values()
+                     if verdict(d) != "better"})
+    head = (f"{PROTOCOLS.get(key, key).capitalize()}: the model's mean error is "
+            + " / ".join(f"{v:.2f}" for v in fde.values()) + " m")
+    if not behind:
+        return head + ", ahead of every baseline at every horizon (paired intervals below 0)."
+    return head + "; it is not ahead of " + ", ".join(name(b) for b in behind) + \
+        " at every horizon with the paired interval below 0."
 
 
 def _difference_table(results: Mapping[str, Any]) -> list[str]:
@@ -389,6 +454,24 @@ def markdown(results: Mapping[str, Any], title: str) -> str:
         "excludes zero; otherwise the two are within noise. The paper's figures are on its own "
         "split, targets and unpublished labels, so they are context, not a like-for-like match.",
         "",
+        "## Headline: mean 3-D error, all windows and airborne windows (m)",
+        "",
+        "About a quarter of the windows are on the ground, where every predictor is nearly "
+        "perfect: the airborne columns are the harder test.",
+        "",
+        *_side_by_side({k: {s: {h: v["mean"] for h, v in tm[s]["3d"].items()}
+                            for s in ("all", "airborne")}
+                        for k, tm in results["trajectory"].items()}),
+        "",
+        "## Generalisation: routes, headings and plans the model did not see",
+        "",
+        "R1 is one triangle flown from one site, and most of its plans are flown three times, "
+        "so the default split rewards memory of the route. The turned and mirrored test "
+        "flights move the route on the ground; leave-configuration-out keeps every test "
+        "flight's plan (speed x payload x altitude) out of training. Every baseline is scored "
+        "on the same windows of each protocol.",
+        "",
+        *_protocol_sections(results),
         "## Trajectory: every predictor, all windows (paper Table II)",
         "",
         *_trajectory_table(results),
@@ -438,7 +521,8 @@ def markdown(results: Mapping[str, Any], title: str) -> str:
         "Hold, constant velocity (the measured ENU velocity at t), the finite-difference "
         "velocity over the last second and the constant-acceleration quadratic fit over the "
         "last 2 s need no fitting. The Kalman filter's process-to-measurement noise ratio, "
-        "ridge and the random forest are fitted on a seeded sample of training windows; kNN "
+        "ridge (on the model's own inputs, learning the model's target in the model's frame) "
+        "and the random forest are fitted on a seeded sample of training windows; kNN "
         "remembers training windows and its k is chosen on validation windows. The labelling "
         "rule on the window is the rule that made the labels, with trailing instead of centred "
         "smoothing, so that it sees only the input window."
@@ -468,6 +552,10 @@ def console_table(results: Mapping[str, Any]) -> str:
         out.append(f"{name(key):<{width}}" + "".join(
             f"{ivs[key][h]['mean']['estimate']:>8.3f} [{ivs[key][h]['mean']['low']:5.2f},"
             f"{ivs[key][h]['mean']['high']:5.2f}]" for h in hs))
+    air = results["trajectory"]["model"]["airborne"]["3d"]
+    out.append("\nAirborne windows only, mean 3-D error (m): " + ", ".join(
+        f"{name(k)} " + " / ".join(f"{tm['airborne']['3d'][h]['mean']:.3f}" for h in air)
+        for k, tm in results["trajectory"].items()))
     st = results["states"]
     out.append("\nState identification: " + ", ".join(
         f"{s} F1 {st['per_class'][s]['f1']:.3f}" for s in STATES))

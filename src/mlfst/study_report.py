@@ -29,7 +29,8 @@ from mlfst.evaluate import (
     flight_parameters,
     predict,
 )
-from mlfst.metrics import horizon_steps, state_metrics, trajectory_errors
+from mlfst.kinematics import horizon_steps
+from mlfst.metrics import state_metrics, trajectory_errors
 from mlfst.model import load_model
 from mlfst.paths import resolve
 from mlfst.report import ci, name, verdict

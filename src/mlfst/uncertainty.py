@@ -61,16 +61,22 @@ class FlightBootstrap:
         low, high = np.percentile(finite, [tail, 100 - tail])
         return Interval(float(estimate), float(low), float(high))
 
-    def mean_replicates(self, values: np.ndarray) -> np.ndarray:
-        """The mean of `values` (n,) or (n, k) in every replicate: (B,) or (B, k)."""
-        sums = self.weights @ self._per_flight(values)
-        counts = self.weights @ self._per_flight(np.ones(len(self.codes)))
+    def mean_replicates(self, values: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
+        """The mean of `values` (n,) or (n, k) in every replicate: (B,) or (B, k); over the
+        windows `where` is true only, when given (the flights are resampled all the same)."""
+        values = np.asarray(values, dtype=np.float64)
+        keep = np.ones(len(self.codes)) if where is None else np.asarray(where, np.float64)
+        weighted = values * (keep if values.ndim == 1 else keep[:, None])
+        sums = self.weights @ self._per_flight(weighted)
+        counts = self.weights @ self._per_flight(keep)
         with np.errstate(invalid="ignore", divide="ignore"):
             return sums / (counts if sums.ndim == 1 else counts[:, None])
 
-    def mean(self, values: np.ndarray) -> Interval:
+    def mean(self, values: np.ndarray, where: np.ndarray | None = None) -> Interval:
         values = np.asarray(values, dtype=np.float64)
-        return self.interval(float(values.mean()), self.mean_replicates(values))
+        chosen = values if where is None else values[np.asarray(where, bool)]
+        estimate = float(chosen.mean()) if len(chosen) else float("nan")
+        return self.interval(estimate, self.mean_replicates(values, where))
 
     def quantile_replicates(self, values: np.ndarray, q: float, chunk: int = 100) -> np.ndarray:
         """The q-quantile (0..1, inverted CDF) of `values` (n,) in every replicate: (B,)."""

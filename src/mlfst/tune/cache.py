@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from mlfst import atomic
-from mlfst.baselines import constant_velocity
+from mlfst.kinematics import constant_velocity
 from mlfst.paths import resolve
 from mlfst.tune.context import INPUTS
 from mlfst.windows import build_windows, future_targets, load_split, save_windows

@@ -16,7 +16,7 @@ from omegaconf import OmegaConf, open_dict
 
 from mlfst import tracking
 from mlfst.config import as_dict
-from mlfst.metrics import horizon_steps
+from mlfst.kinematics import horizon_steps
 from mlfst.paths import repo_root, resolve
 from mlfst.schema import DataError
 from mlfst.tune.retry import with_retry
