@@ -327,9 +327,11 @@ def _versus_best(s: Mapping[str, Any]) -> list[str]:
 def _protocol_sections(results: Mapping[str, Any]) -> list[str]:
     lines: list[str] = []
     for key, s in results.get("protocols", {}).items():
+        # the default split's table is the headline above
+        table = [] if key == "default" else [*_side_by_side(s["fde_m"]), ""]
         lines += [f"### {PROTOCOLS.get(key, key)}", "",
                   f"{s['windows']:,} windows of {s['flights']} flights; mean 3-D error (m).", "",
-                  *_side_by_side(s["fde_m"]), "", *_versus_best(s), "",
+                  *table, *_versus_best(s), "",
                   f"State macro F1: model {s['f1_macro']['model']:.3f}; " + ", ".join(
                       f"{name(k)} {v:.3f}" for k, v in s["f1_macro"].items() if k != "model")
                   + ".", ""]
