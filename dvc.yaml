@@ -9,6 +9,7 @@ stages:
       - src/mlfst/atomic.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
+      - src/mlfst/kinematics.py
       - src/mlfst/paths.py
       - src/mlfst/prepare.py
       - src/mlfst/schema.py

@@ -15,7 +15,8 @@ from mlflow.tracking import MlflowClient
 from mlfst.cli import main
 from mlfst.export import META_FORMAT, export_onnx, log_model, registered_model_name, sidecar_path
 from mlfst.model import load_model
-from mlfst.monitor import Monitor, load_predictor
+from mlfst.monitor.backends import load_predictor
+from mlfst.monitor.fleet import Monitor
 from test_monitor import (  # noqa: F401  (fixtures)
     _restore_threads,
     ckpt,

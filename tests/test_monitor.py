@@ -24,30 +24,18 @@ from mlfst import kinematics as kin
 from mlfst.cli import main
 from mlfst.evaluate import predict
 from mlfst.export import ModelMeta
+from mlfst.kinematics import unwrap_steps
 from mlfst.labels import label_steps
 from mlfst.model import MLFSTModule, load_model
-from mlfst.monitor import (
-    FleetBuffers,
-    Monitor,
-    Pacer,
-    Predictor,
-    RecordFormat,
-    Row,
-    RowBatch,
-    RowParser,
-    Steps,
-    as_index,
-    grid_ranges,
-    load_predictor,
-    occurrence,
-    round6,
-    rounds,
-    run_stream,
-    unwrap_steps,
-)
-from mlfst.prepare import prepare_flight, prepare_folder, uniform_grid
+from mlfst.monitor.backends import Predictor, load_predictor
+from mlfst.monitor.buffers import FleetBuffers, as_index, occurrence, rounds
+from mlfst.monitor.fleet import Monitor
+from mlfst.monitor.records import RecordFormat, Steps
+from mlfst.monitor.rows import Row, RowBatch, RowParser
+from mlfst.monitor.stream import Pacer, run_stream
+from mlfst.prepare import prepare_flight, prepare_folder
 from mlfst.schema import FLIGHT_COLUMNS
-from mlfst.validate import read_flight
+from mlfst.validate import grid_ranges, read_flight, round6, uniform_grid
 from mlfst.windows import (
     Scaling,
     build_windows,

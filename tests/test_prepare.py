@@ -11,15 +11,14 @@ import pymap3d
 import pytest
 from scipy.spatial.transform import Rotation
 
+from mlfst.kinematics import rotate_body_to_enu, sign_continuous
 from mlfst.prepare import (
     mark_airborne,
     prepare_checked,
     prepare_flight,
     prepare_folder,
-    rotate_body_to_enu,
     run,
     segment_bounds,
-    sign_continuous,
     uniform_grid,
 )
 from mlfst.schema import FLIGHT_COLUMNS, DataError

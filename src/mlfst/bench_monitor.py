@@ -4,9 +4,9 @@ Per-step latency (p50, p99) for one drone, and throughput for 10, 100 and 1000 d
 (all drones' windows in one forward pass per step), for the torch and onnxruntime backends in
 fp32, torch in bfloat16 and onnxruntime with int8 weights, at 1 and 2 inference threads. A
 step is the whole path of one 10 Hz telemetry row per drone, the code `mlfst monitor -` runs
-(`monitor.StreamRun.feed`): CSV parsing, resampling, ENU, scaling, the forward pass, conversion
-back to lat/lon and the JSON lines, written to a stream that drops them. A fleet "keeps up"
-when it is processed faster than 10 windows per drone per second.
+(`monitor.stream.StreamRun.feed`): CSV parsing, resampling, ENU, scaling, the forward pass,
+conversion back to lat/lon and the JSON lines, written to a stream that drops them. A fleet
+"keeps up" when it is processed faster than 10 windows per drone per second.
 
 The model is models/model.ckpt when present, else an untrained one of the default size (speed
 does not depend on training). Results go to reports/bench_monitor.json and are printed as a
@@ -36,7 +36,9 @@ from mlfst import atomic
 from mlfst.export import ModelMeta, export_net_onnx
 from mlfst.kinematics import channels_for
 from mlfst.model import MLFSTModule
-from mlfst.monitor import Monitor, Predictor, StreamRun, onnx_predictor, torch_predictor
+from mlfst.monitor.backends import Predictor, onnx_predictor, torch_predictor
+from mlfst.monitor.fleet import Monitor
+from mlfst.monitor.stream import StreamRun
 from mlfst.paths import resolve
 from mlfst.schema import FLIGHT_COLUMNS
 from mlfst.windows import Scaling

@@ -121,7 +121,7 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _monitor(args: argparse.Namespace) -> int:
-    from mlfst.monitor import monitor_main
+    from mlfst.monitor.stream import monitor_main
 
     return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
                         args.id_column, args.threads, args.bf16)

@@ -1,9 +1,11 @@
-"""How a drone moves, written once: horizons, the constant-velocity prior, the heading frame and
-the model's per-window input features.
+"""How a drone moves, written once: horizons, the constant-velocity prior, the heading frame, the
+per-step physics of every resampled step and the model's per-window input features.
 
-Everything here is a pure function of arrays. The windows stage, training, evaluation, the
-baselines and the monitor all call it, so the features a model sees offline and in a live stream
-are the same arithmetic by construction.
+Everything here is a pure function of arrays. Prepare, the windows stage, training, evaluation,
+the baselines and the monitor all call it, so the steps and features a model sees offline and in
+a live stream are the same arithmetic by construction. Where the monitor advances a fleet one
+step at a time, the streaming variant of a rule (`sign_steps`, `unwrap_steps`) sits beside the
+whole-segment one (`sign_continuous`, np.unwrap).
 
 The heading frame of a window is the ENU frame turned about the up axis by the drone's yaw at
 the window's last step t: x along the body's x axis projected on the ground, y to its left, z up.
@@ -14,10 +16,13 @@ translating it leaves every feature relative to t unchanged.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
+import pymap3d
 from scipy.spatial.transform import Rotation
 
 # --------------------------------------------------------------------------------------------
@@ -82,10 +87,109 @@ def roll_pitch(quat_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --------------------------------------------------------------------------------------------
-# Per-window input features
+# Per-step physics: what prepare (a whole segment) and the monitor (a step at a time, for a
+# fleet) compute for every 10 Hz step
 # --------------------------------------------------------------------------------------------
 
 QUAT = ("orientation_x", "orientation_y", "orientation_z", "orientation_w")
+BODY_VEL = ("velocity_x", "velocity_y", "velocity_z")
+# Channels interpolated linearly onto the grid as they are.
+LINEAR_CHANNELS = (
+    "wind_speed", "battery_voltage", "battery_current",
+    "velocity_x", "velocity_y", "velocity_z", "angular_x", "angular_y", "angular_z",
+    "linear_acceleration_x", "linear_acceleration_y", "linear_acceleration_z",
+)
+# What is interpolated onto the grid: the fix, the linear channels, the sign-continuous
+# quaternion and the wind angle as its sine and cosine (so that it interpolates across north).
+RESAMPLED = ("lat", "lon", "alt", *LINEAR_CHANNELS, *QUAT, "wind_sin", "wind_cos")
+# The step columns `step_channels` makes of them, in the order prepare writes them.
+STEP_CHANNELS = (
+    "lat", "lon", "alt", *LINEAR_CHANNELS, *QUAT, "wind_angle", "wind_angle_sin",
+    "wind_angle_cos", "e", "n", "u", "height", "ve", "vn", "vu", "yaw", "yaw_sin", "yaw_cos",
+)
+
+
+def wind_components(angle_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The logged wind angle (degrees) as the sine and cosine that are resampled."""
+    wind = np.deg2rad(angle_deg)
+    return np.sin(wind), np.cos(wind)
+
+
+def hemisphere_flips(q: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
+    """(N,) bool: quaternions (rows x, y, z, w) in the other hemisphere from the previous ones.
+
+    q and -q are one rotation; interpolating across a sign flip would pass through zero.
+    """
+    return np.einsum("ij,ij->i", q, q_prev) < 0
+
+
+def sign_continuous(q: np.ndarray) -> np.ndarray:
+    """Flip quaternions (rows x, y, z, w) so consecutive ones lie in the same hemisphere."""
+    q = np.asarray(q, dtype=float).copy()
+    sign = np.cumprod(np.where(hemisphere_flips(q[1:], q[:-1]), -1.0, 1.0))
+    q[1:] *= sign[:, None]
+    return q
+
+
+def sign_steps(q: np.ndarray, q_prev: np.ndarray, sign_prev: np.ndarray) -> np.ndarray:
+    """`sign_continuous` one row on, for many chains at once: the sign (+-1) of each new row,
+    from the previous row as logged and the sign the chain gave it."""
+    return np.where(hemisphere_flips(q, q_prev), -sign_prev, sign_prev)
+
+
+def rotate_body_to_enu(quat_xyzw: np.ndarray, body: np.ndarray) -> np.ndarray:
+    """Body-frame vectors to ENU with the orientation quaternion (body to world)."""
+    return Rotation.from_quat(quat_xyzw).apply(body)
+
+
+def raw_yaw(quat_xyzw: np.ndarray) -> np.ndarray:
+    """Rotation about the up axis (rad) in (-pi, pi]."""
+    return Rotation.from_quat(quat_xyzw).as_euler("ZYX")[:, 0]
+
+
+def yaw_enu(quat_xyzw: np.ndarray) -> np.ndarray:
+    """Rotation about the up axis (rad), unwrapped so that yaw rate is a plain difference."""
+    return np.unwrap(raw_yaw(quat_xyzw))
+
+
+def unwrap_steps(prev_raw: np.ndarray, raw: np.ndarray, correction: np.ndarray) -> np.ndarray:
+    """np.unwrap one sample on, for many chains at once: the running corrections to add."""
+    dd = raw - prev_raw
+    ddmod = np.mod(dd + math.pi, 2 * math.pi) - math.pi
+    ddmod = np.where((ddmod == -math.pi) & (dd > 0), math.pi, ddmod)
+    return np.where(np.abs(dd) < math.pi, correction, correction + ddmod - dd)
+
+
+def step_channels(grid: Mapping[str, np.ndarray], origin: Sequence[Any],
+                  unwrap: Callable[[np.ndarray], np.ndarray] = np.unwrap,
+                  ) -> dict[str, np.ndarray]:
+    """The STEP_CHANNELS of resampled steps (`grid`: the RESAMPLED channels on the grid).
+
+    The quaternion is renormalised; ENU (e, n, u; height = u) is relative to `origin` (lat, lon,
+    alt: scalars, or one per step); the body velocity is rotated to ENU; `unwrap` makes the
+    yaw continuous: np.unwrap over a whole segment (prepare), or each drone's chain carried on
+    (the monitor).
+    """
+    out = {c: grid[c] for c in ("lat", "lon", "alt", *LINEAR_CHANNELS)}
+    q = np.column_stack([grid[c] for c in QUAT])
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    out.update(dict(zip(QUAT, q.T, strict=True)))
+    wind = np.arctan2(grid["wind_sin"], grid["wind_cos"])
+    out["wind_angle"] = np.rad2deg(wind) % 360.0
+    out["wind_angle_sin"], out["wind_angle_cos"] = np.sin(wind), np.cos(wind)
+    lat0, lon0, alt0 = origin
+    e, n, u = pymap3d.geodetic2enu(out["lat"], out["lon"], out["alt"], lat0, lon0, alt0)
+    out["e"], out["n"], out["u"], out["height"] = e, n, u, u
+    vel = rotate_body_to_enu(q, np.column_stack([out[c] for c in BODY_VEL]))
+    out["ve"], out["vn"], out["vu"] = vel.T
+    yaw = unwrap(raw_yaw(q))
+    out["yaw"], out["yaw_sin"], out["yaw_cos"] = yaw, np.sin(yaw), np.cos(yaw)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Per-window input features
+# --------------------------------------------------------------------------------------------
 
 # Features computed per window: the per-step columns (channels) each one is made of. The
 # positions (e, n, u) travel beside the channels, in float64. A feature not named here is a

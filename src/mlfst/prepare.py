@@ -14,12 +14,18 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import pymap3d
 from scipy.ndimage import median_filter
-from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from mlfst import atomic
+from mlfst.kinematics import (
+    LINEAR_CHANNELS,
+    QUAT,
+    RESAMPLED,
+    sign_continuous,
+    step_channels,
+    wind_components,
+)
 from mlfst.paths import repo_root, resolve
 from mlfst.schema import DataError
 
@@ -35,37 +41,6 @@ from mlfst.validate import (
 )
 
 log = logging.getLogger(__name__)
-
-QUAT = ["orientation_x", "orientation_y", "orientation_z", "orientation_w"]
-BODY_VEL = ["velocity_x", "velocity_y", "velocity_z"]
-# Channels interpolated linearly onto the grid as they are.
-LINEAR_CHANNELS = [
-    "wind_speed", "battery_voltage", "battery_current",
-    "velocity_x", "velocity_y", "velocity_z", "angular_x", "angular_y", "angular_z",
-    "linear_acceleration_x", "linear_acceleration_y", "linear_acceleration_z",
-]
-
-
-def sign_continuous(q: np.ndarray) -> np.ndarray:
-    """Flip quaternions (rows x, y, z, w) so consecutive ones lie in the same hemisphere.
-
-    q and -q are one rotation; interpolating across a sign flip would pass through zero.
-    """
-    q = np.asarray(q, dtype=float).copy()
-    flips = np.einsum("ij,ij->i", q[1:], q[:-1]) < 0
-    sign = np.cumprod(np.where(flips, -1.0, 1.0))
-    q[1:] *= sign[:, None]
-    return q
-
-
-def rotate_body_to_enu(quat_xyzw: np.ndarray, body: np.ndarray) -> np.ndarray:
-    """Body-frame vectors to ENU with the orientation quaternion (body to world)."""
-    return Rotation.from_quat(quat_xyzw).apply(body)
-
-
-def yaw_enu(quat_xyzw: np.ndarray) -> np.ndarray:
-    """Rotation about the up axis (rad), unwrapped so that yaw rate is a plain difference."""
-    return np.unwrap(Rotation.from_quat(quat_xyzw).as_euler("ZYX")[:, 0])
 
 
 def mark_airborne(current: np.ndarray, height: np.ndarray, airborne_cfg: Mapping[str, Any],
@@ -85,41 +60,22 @@ def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -
     hz = float(data_cfg["resample_hz"])
     t = df["time"].to_numpy()
     lat0, lon0, alt0 = (float(df[c].iloc[0]) for c in ("position_y", "position_x", "position_z"))
-    quat = sign_continuous(df[QUAT].to_numpy())
-    wind = np.deg2rad(df["wind_angle"].to_numpy())
+    quat = sign_continuous(df[list(QUAT)].to_numpy())
+    raw = {"lat": df["position_y"].to_numpy(), "lon": df["position_x"].to_numpy(),
+           "alt": df["position_z"].to_numpy(), **{c: df[c].to_numpy() for c in LINEAR_CHANNELS},
+           **dict(zip(QUAT, quat.T, strict=True))}
+    raw["wind_sin"], raw["wind_cos"] = wind_components(df["wind_angle"].to_numpy())
     parts = []
     for seg, (a, b) in enumerate(segment_bounds(t, float(data_cfg["max_gap_s"]))):
         grid = uniform_grid(t[a], t[b - 1], hz)
         if len(grid) < data_cfg["min_segment_s"] * hz:
             continue
-        ts = t[a:b]
-
-        def interp(values: np.ndarray, grid: np.ndarray = grid, ts: np.ndarray = ts, a: int = a,
-                   b: int = b) -> np.ndarray:
-            return np.interp(grid, ts, values[a:b])
-
         out = {"flight": np.full(len(grid), flight, dtype=np.int32),
                "segment": np.full(len(grid), seg, dtype=np.int16), "t": grid}
-        out["lat"] = interp(df["position_y"].to_numpy())
-        out["lon"] = interp(df["position_x"].to_numpy())
-        out["alt"] = interp(df["position_z"].to_numpy())
-        for col in LINEAR_CHANNELS:
-            out[col] = interp(df[col].to_numpy())
-        q = np.column_stack([interp(quat[:, i]) for i in range(4)])
-        q /= np.linalg.norm(q, axis=1, keepdims=True)
-        out.update(dict(zip(QUAT, q.T, strict=True)))
-        ws, wc = interp(np.sin(wind)), interp(np.cos(wind))
-        out["wind_angle"] = np.rad2deg(np.arctan2(ws, wc)) % 360.0
-        out["wind_angle_sin"], out["wind_angle_cos"] = np.sin(np.arctan2(ws, wc)), np.cos(
-            np.arctan2(ws, wc))
-        e, n, u = pymap3d.geodetic2enu(out["lat"], out["lon"], out["alt"], lat0, lon0, alt0)
-        out["e"], out["n"], out["u"] = e, n, u
-        out["height"] = u
-        v = rotate_body_to_enu(q, np.column_stack([out[c] for c in BODY_VEL]))
-        out["ve"], out["vn"], out["vu"] = v.T
-        yaw = yaw_enu(q)
-        out["yaw"], out["yaw_sin"], out["yaw_cos"] = yaw, np.sin(yaw), np.cos(yaw)
-        out["airborne"] = mark_airborne(out["battery_current"], u, data_cfg["airborne"], hz)
+        resampled = {c: np.interp(grid, t[a:b], raw[c][a:b]) for c in RESAMPLED}
+        out.update(step_channels(resampled, (lat0, lon0, alt0)))
+        out["airborne"] = mark_airborne(out["battery_current"], out["u"],
+                                        data_cfg["airborne"], hz)
         parts.append(pd.DataFrame(out))
     if not parts:
         return pd.DataFrame()

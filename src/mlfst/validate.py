@@ -118,10 +118,28 @@ def segment_bounds(t: np.ndarray, max_gap_s: float) -> list[tuple[int, int]]:
     return list(itertools.pairwise(edges))
 
 
+def round6(x: np.ndarray) -> np.ndarray:
+    """`round(x, 6)` elementwise: np.round where the two agree, round() where x * 1e6 lies
+    within rounding error of a half-way point (the only place where they can differ)."""
+    y = x * 1e6
+    out = np.rint(y) / 1e6
+    near = np.abs(y - np.floor(y) - 0.5) <= 4 * np.spacing(np.abs(y))
+    for i in np.flatnonzero(near).tolist():
+        out[i] = round(float(x[i]), 6)
+    return out
+
+
+def grid_ranges(t0: np.ndarray, t1: np.ndarray, hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """First and last k of the grid times k / hz inside [t0, t1], for arrays of intervals;
+    rounding to 6 decimals keeps the grid exact on the logged 0.01 s clock."""
+    return (np.ceil(round6(t0 * hz)).astype(np.int64),
+            np.floor(round6(t1 * hz)).astype(np.int64))
+
+
 def uniform_grid(t0: float, t1: float, hz: float) -> np.ndarray:
-    """Times k / hz inside [t0, t1]; rounding keeps the grid exact on the logged 0.01 s clock."""
-    k0, k1 = int(np.ceil(round(t0 * hz, 6))), int(np.floor(round(t1 * hz, 6)))
-    return np.arange(k0, k1 + 1) / hz
+    """Times k / hz inside [t0, t1] (`grid_ranges` of one interval)."""
+    k0, k1 = grid_ranges(np.array([t0], np.float64), np.array([t1], np.float64), hz)
+    return np.arange(int(k0[0]), int(k1[0]) + 1) / hz
 
 
 # --- reading text -------------------------------------------------------------------------------
@@ -256,19 +274,36 @@ def _in(values: np.ndarray, bounds: Sequence[float]) -> np.ndarray:
     return (values >= bounds[0]) & (values <= bounds[1])
 
 
+# The position rules, elementwise: a flight file here, each live row in the monitor.
+
+def bad_latitude(lat: np.ndarray) -> np.ndarray:
+    """Latitudes (position_y, degrees) outside [-90, 90]."""
+    return np.abs(lat) > 90
+
+
+def bad_longitude(lon: np.ndarray) -> np.ndarray:
+    """Longitudes (position_x, degrees) outside [-180, 180]."""
+    return np.abs(lon) > 180
+
+
+def no_fix(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+    """Positions without a GPS fix: latitude and longitude both 0."""
+    return (lat == 0) & (lon == 0)
+
+
 def _check_position(file: str, lon: np.ndarray, lat: np.ndarray, lines: np.ndarray,
                     site: Mapping[str, Sequence[float]] | None) -> list[Problem]:
     """position_x is longitude and position_y latitude (degrees)."""
-    if len(lat) and ((lat == 0) & (lon == 0)).all():
+    if len(lat) and no_fix(lat, lon).all():
         return [Problem(file, "no GPS fix: latitude and longitude are 0 in every row (a ground "
                               "test such as A1 to A3?): expected GPS positions")]
-    bad_lat = np.flatnonzero(np.abs(lat) > 90)
+    bad_lat = np.flatnonzero(bad_latitude(lat))
     out = _capped(file, lines[bad_lat].tolist(), "position_y",
                   lambda i, r: f"latitude {lat[bad_lat[i]]:g} is outside [-90, 90]"
                                + (f"; position_x = {lon[bad_lat[i]]:g} would be a latitude: "
                                   "latitude and longitude swapped? (position_y is latitude, "
                                   "position_x longitude)" if abs(lon[bad_lat[i]]) <= 90 else ""))
-    bad_lon = np.flatnonzero(np.abs(lon) > 180)
+    bad_lon = np.flatnonzero(bad_longitude(lon))
     out += _capped(file, lines[bad_lon].tolist(), "position_x",
                    lambda i, r: f"longitude {lon[bad_lon[i]]:g} is outside [-180, 180]")
     if site is None or out:

@@ -1,0 +1,154 @@
+"""The monitor's model backends: a network that maps scaled windows to state probabilities and
+trajectories, on torch (fp32 or bf16) or onnxruntime, loaded from the pipeline's checkpoint, an
+exported .onnx with its JSON sidecar, or an MLflow model (`load_predictor`)."""
+
+from __future__ import annotations
+
+import json
+import re
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mlfst.export import META_FILE, ModelMeta, in_eval_mode, sidecar_path
+
+
+@dataclass(frozen=True)
+class Predictor:
+    """A network mapping scaled windows (B, WS, F) float32 to (B, 5 + 3*HS), with its metadata."""
+
+    run: Callable[[np.ndarray], np.ndarray]
+    meta: ModelMeta
+    backend: str
+    source: str
+
+
+def torch_predictor(net: Any, meta: ModelMeta, source: str, threads: int | None = None,
+                    bf16: bool = False) -> Predictor:
+    """The network on torch; `bf16` runs it under bfloat16 autocast (AMX / AVX-512 BF16 CPUs
+    run the LSTMs 2-3x faster; probabilities move by up to ~0.01, positions by centimetres)."""
+    import torch
+
+    if threads:
+        torch.set_num_threads(threads)
+    net = in_eval_mode(net)
+
+    def run(x: np.ndarray) -> np.ndarray:
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            return net(torch.from_numpy(x)).float().numpy()
+
+    return Predictor(run, meta, "torch-bf16" if bf16 else "torch", source)
+
+
+def onnx_predictor(path: str | Path, threads: int | None = None,
+                   meta: ModelMeta | None = None) -> Predictor:
+    """An .onnx file run by onnxruntime; the metadata from its JSON sidecar unless given."""
+    import onnxruntime as ort
+
+    path = Path(path)
+    if meta is None:
+        side = sidecar_path(path)
+        if not side.exists():
+            raise FileNotFoundError(f"{side} is missing: export with `mlfst export --format onnx`"
+                                    ", which writes the model and its metadata side by side")
+        meta = ModelMeta.from_dict(json.loads(side.read_text()))
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads or 0
+    opts.inter_op_num_threads = 1
+    session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    name = session.get_inputs()[0].name
+
+    def run(x: np.ndarray) -> np.ndarray:
+        return session.run(None, {name: x})[0]
+
+    return Predictor(run, meta, "onnxruntime", str(path))
+
+
+@contextmanager
+def _mlflow_store(uri: str | None) -> Iterator[None]:
+    """The project's MLflow store (or `uri`) for tracking and registry, restored afterwards."""
+    import mlflow
+
+    from mlfst import tracking
+
+    before = mlflow.get_tracking_uri(), mlflow.get_registry_uri()
+    target = uri or tracking.tracking_uri()
+    mlflow.set_tracking_uri(target)
+    mlflow.set_registry_uri(target)
+    try:
+        yield
+    finally:
+        mlflow.set_tracking_uri(before[0])
+        mlflow.set_registry_uri(before[1])
+
+
+def mlflow_uri(source: str) -> str | None:
+    """models:/NAME/VERSION and runs:/ID/model as given; a bare run id as runs:/ID/model."""
+    if source.startswith(("models:/", "runs:/")):
+        return source
+    if re.fullmatch(r"[0-9a-f]{32}", source) and not Path(source).exists():
+        return f"runs:/{source}/model"
+    return None
+
+
+def load_mlflow_model(uri: str, tracking_uri: str | None = None) -> tuple[Any, ModelMeta]:
+    """The logged exportable network and its metadata (extra_files/mlfst_model.json)."""
+    import mlflow
+
+    with _mlflow_store(tracking_uri), tempfile.TemporaryDirectory() as tmp:
+        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
+        meta_file = local / "extra_files" / META_FILE
+        if not meta_file.exists():
+            raise FileNotFoundError(f"{uri} has no {META_FILE}: log it with the evaluate stage "
+                                    "of this version (export.log_model)")
+        meta = ModelMeta.from_dict(json.loads(meta_file.read_text()))
+        net = mlflow.pytorch.load_model(str(local), map_location="cpu")
+    return net, meta
+
+
+def load_predictor(source: str | None = None, backend: str = "auto", threads: int | None = None,
+                   tracking_uri: str | None = None, bf16: bool = False) -> Predictor:
+    """The model from the pipeline (default), a checkpoint, an .onnx, or MLflow.
+
+    backend "auto" runs .onnx files with onnxruntime and the rest with torch; "onnxruntime"
+    with a torch source exports it to a temporary ONNX file first. `bf16`: torch only.
+    """
+    if bf16 and (backend == "onnxruntime" or (source or "").endswith(".onnx")):
+        raise ValueError("bf16 is for the torch backend; onnxruntime runs fp32 or int8 models "
+                         "(`mlfst export --quantize`)")
+    from mlfst.paths import resolve
+
+    if backend not in ("auto", "torch", "onnxruntime"):
+        raise ValueError(f"backend must be auto, torch or onnxruntime, got {backend!r}")
+    source = source or str(resolve("models/model.ckpt"))
+    if source.endswith(".onnx"):
+        if backend == "torch":
+            raise ValueError("an .onnx model runs on the onnxruntime backend only")
+        return onnx_predictor(source, threads)
+    uri = mlflow_uri(source)
+    if uri is not None:
+        if backend == "onnxruntime":
+            # MLflow holds a torch.export program, which only the dynamo exporter (onnxscript)
+            # turns into ONNX
+            raise ValueError("an MLflow model runs on the torch backend; for onnxruntime, "
+                             "`mlfst export --format onnx --model CHECKPOINT` and monitor the "
+                             ".onnx")
+        net, meta = load_mlflow_model(uri, tracking_uri)
+    else:
+        from mlfst.model import load_model
+
+        module = load_model(source)
+        net, meta = module.exportable(), ModelMeta.from_module(module)
+    if backend != "onnxruntime":
+        return torch_predictor(net, meta, source, threads, bf16)
+    from mlfst.export import export_net_onnx
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path, _ = export_net_onnx(net, meta, Path(tmp) / "model.onnx")
+        predictor = onnx_predictor(path, threads, meta)
+    return Predictor(predictor.run, meta, predictor.backend, source)

@@ -1,0 +1,144 @@
+"""A fleet's state as rows of arrays, and the rounds that advance many drones at once.
+
+`FleetBuffers` holds, for every drone (a slot), its last WS steps, its predictions awaiting their
+time and the state of its resampler. A push of rows is handled in rounds (`occurrence`,
+`rounds`): every drone's first row at once, then every second, ...; within a round no drone is
+twice, so a round is a few array operations whatever the fleet's size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from mlfst.kinematics import RESAMPLED
+
+
+def occurrence(keys: np.ndarray) -> np.ndarray:
+    """(N,): for each entry, how many earlier entries have the same key (0 for the first)."""
+    n = len(keys)
+    if n < 2:
+        return np.zeros(n, np.int64)
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    starts = np.r_[True, sorted_keys[1:] != sorted_keys[:-1]]
+    first = np.maximum.accumulate(np.where(starts, np.arange(n), 0))
+    out = np.empty(n, np.int64)
+    out[order] = np.arange(n) - first
+    return out
+
+
+def rounds(occ: np.ndarray) -> list[np.ndarray]:
+    """Indices by `occurrence`: the first entry of every key, then the second, ...; each round
+    ascending and without a repeated key, so a round can be handled as one array operation."""
+    if not occ.any():  # the usual case: every key once
+        return [np.arange(len(occ))] if len(occ) else []
+    order = np.argsort(occ, kind="stable")
+    return np.split(order, np.cumsum(np.bincount(occ))[:-1])
+
+
+def as_index(positions: Sequence[int]) -> slice | list[int]:
+    """A slice where the positions are a contiguous run (indexing with it is a view, not a
+    gather), else the positions."""
+    p = list(positions)
+    if p and p == list(range(p[0], p[-1] + 1)):
+        return slice(p[0], p[-1] + 1)
+    return p
+
+
+class FleetBuffers:
+    """Every drone's last WS steps, its predictions awaiting their time and its resampler
+    state, as arrays (a slot per drone).
+
+    Steps go into a mirrored ring of 2*WS per drone (written at j and j + WS), so the last WS
+    steps are always one contiguous slice and a batch of windows is one fancy index. Pending
+    predictions: per drone and horizon, a ring indexed by target step. Arrays rather than Python
+    objects, so a whole fleet advances in a few array operations and costs the garbage
+    collector nothing.
+    """
+
+    def __init__(self, ws: int, n_step: int, horizon_steps: Sequence[int],
+                 n_chan: int = len(RESAMPLED)) -> None:
+        self.ws, self.n_step, self.n_chan = ws, n_step, n_chan
+        self.h = np.asarray(horizon_steps, dtype=np.int64)
+        self.ring = int(self.h.max(initial=0)) + 1
+        self.n = 0
+        self.steps: np.ndarray     # (drones, 2 WS, F) scaled steps, mirrored ring
+        self.pos: np.ndarray       # (drones, 2 WS, 3) ENU, likewise
+        self.origin: np.ndarray    # (drones, 3) first fix: lat, lon, alt
+        self.pend_k: np.ndarray    # (drones, H, ring) target step of a pending prediction
+        self.pend_pos: np.ndarray  # (drones, H, ring, 3) its ENU position
+        # the resampler, per drone: its last accepted row (time, channels with the quaternion
+        # sign-continuous, the quaternion as logged and the sign the chain gave it), the last
+        # grid step emitted, its segment; where its window run and yaw unwrapping stand
+        self.t: np.ndarray
+        self.v: np.ndarray
+        self.q_raw: np.ndarray
+        self.sign: np.ndarray
+        self.last_k: np.ndarray
+        self.segment: np.ndarray
+        self.buf_segment: np.ndarray
+        self.seg_steps: np.ndarray
+        self.yaw_segment: np.ndarray
+        self.yaw_raw: np.ndarray
+        self.yaw_fix: np.ndarray
+        self._grow(16)
+
+    def _grow(self, cap: int) -> None:
+        """Room for `cap` drones, keeping what is there."""
+        f64, i64 = np.float64, np.int64
+        # a new drone: no row yet (time -inf, so its first row starts segment 0)
+        layout = {"steps": ((2 * self.ws, self.n_step), np.float32, 0.0),
+                  "pos": ((2 * self.ws, 3), f64, 0.0), "origin": ((3,), f64, 0.0),
+                  "pend_k": ((len(self.h), self.ring), i64, -1),
+                  "pend_pos": ((len(self.h), self.ring, 3), f64, 0.0),
+                  "t": ((), f64, -np.inf), "v": ((self.n_chan,), f64, 0.0),
+                  "q_raw": ((4,), f64, 0.0), "sign": ((), f64, 1.0),
+                  "last_k": ((), i64, -(1 << 62)), "segment": ((), i64, -1),
+                  "buf_segment": ((), i64, -1), "seg_steps": ((), i64, 0),
+                  "yaw_segment": ((), i64, -1), "yaw_raw": ((), f64, 0.0),
+                  "yaw_fix": ((), f64, 0.0)}
+        for name, (shape, dtype, fill) in layout.items():
+            new = np.full((cap, *shape), fill, dtype=dtype)
+            old = getattr(self, name, None)
+            if old is not None:
+                new[:len(old)] = old
+            setattr(self, name, new)
+
+    def add(self, origin: Sequence[float], q_raw: Sequence[float] | None = None) -> int:
+        """A new drone's slot; its first fix is its ENU origin, its first quaternion (as
+        logged) where its sign chain starts."""
+        if self.n == len(self.steps):
+            self._grow(2 * self.n)
+        slot, self.n = self.n, self.n + 1
+        self.origin[slot] = origin
+        if q_raw is not None:
+            self.q_raw[slot] = q_raw
+        return slot
+
+    def write(self, slots: np.ndarray, p: np.ndarray, steps: np.ndarray, pos: np.ndarray) -> None:
+        """The p-th step of each drone's current window run (one step per drone)."""
+        j = p % self.ws
+        self.steps[slots, j] = self.steps[slots, j + self.ws] = steps
+        self.pos[slots, j] = self.pos[slots, j + self.ws] = pos
+
+    def windows(self, slots: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, WS, F) scaled steps and (B, WS, 3) ENU of the windows ending at step p."""
+        # rows of the buffers flattened to (drones * 2 WS, ...): np.take gathers them faster
+        # than a two-array fancy index
+        idx = (slots * 2 * self.ws + (p + 1) % self.ws)[:, None] + np.arange(self.ws)[None, :]
+        return (np.take(self.steps.reshape(-1, self.n_step), idx, axis=0),
+                np.take(self.pos.reshape(-1, 3), idx, axis=0))
+
+    def score(self, slots: np.ndarray, k: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """(B, H): distance from `pos` to what was predicted for step k (NaN: nothing was)."""
+        h, r = np.arange(len(self.h))[None, :], (k % self.ring)[:, None]
+        dist = np.linalg.norm(self.pend_pos[slots[:, None], h, r] - pos[:, None, :], axis=-1)
+        return np.where(self.pend_k[slots[:, None], h, r] == k[:, None], dist, np.nan)
+
+    def expect(self, slots: np.ndarray, k: np.ndarray, at: np.ndarray) -> None:
+        """Predicted ENU positions (B, H, 3) for the steps k + horizon steps."""
+        targets = k[:, None] + self.h[None, :]
+        where = (slots[:, None], np.arange(len(self.h))[None, :], targets % self.ring)
+        self.pend_k[where], self.pend_pos[where] = targets, at

@@ -1,0 +1,347 @@
+"""The monitor's core: a fleet's telemetry rows in, one record per drone and 10 Hz step out.
+
+`Monitor.push(rows)` takes raw CMU-format telemetry rows of any drones, in arrival order, and
+returns one record per grid step whose input window is full (`push_lines`: the same records as
+JSON lines). Per drone it does the offline preparation incrementally, calling the functions that
+`prepare.prepare_flight` and the windows stage call, so that streaming equals offline by
+construction. Every drone's state is a row of arrays (`FleetBuffers`), so a fleet's batch is
+handled in rounds of array operations: every drone's first row of the batch, then every second,
+... (the order-dependent steps are per drone, never across drones):
+
+- a rolling resampler: each raw row emits the grid steps since the previous one (validate's
+  `grid_ranges`), interpolated between the two rows as np.interp does; a gap over
+  data.max_gap_s starts a new segment and empties the drone's window (nothing is interpolated
+  across it);
+- the quaternion's sign chain carried on per drone (`kinematics.sign_steps`), then the step
+  channels of `kinematics.step_channels`: ENU with the origin at the drone's first fix, body
+  velocity rotated to ENU, yaw unwrapped within the segment (`kinematics.unwrap_steps`);
+- the windows of every drone that advanced become the model's features
+  (`kinematics.window_features`), are scaled with the checkpoint's scaler and run in one
+  forward pass; predictions go back to latitude, longitude and altitude, and each is scored
+  against where the drone is when its time comes (1, 2, 3 s later).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+import pymap3d
+
+from mlfst import STATES
+from mlfst.kinematics import (
+    LINEAR_CHANNELS,
+    QUAT,
+    RESAMPLED,
+    STEP_CHANNELS,
+    sign_steps,
+    step_channels,
+    unwrap_steps,
+    wind_components,
+    window_features,
+)
+from mlfst.monitor.backends import Predictor
+from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
+from mlfst.monitor.records import RecordFormat, Steps, drone_json
+from mlfst.monitor.rows import COL, Row, RowBatch
+from mlfst.validate import grid_ranges
+from mlfst.windows import scale_inputs, to_displacement
+
+_I = {c: i for i, c in enumerate(RESAMPLED)}
+_FROM_ROW = np.array([COL[c] for c in ("position_y", "position_x", "position_z",
+                                       *LINEAR_CHANNELS, *QUAT)])
+_QI = np.array([_I[c] for c in QUAT])
+# Step columns the streaming preparation computes; the airborne flag (a centred filter) and
+# per-flight parameters are not known live.
+STREAMABLE = frozenset(STEP_CHANNELS)
+
+
+def interp_channels(values: np.ndarray) -> np.ndarray:
+    """(N, 21) rows to their (N, len(RESAMPLED)) channels, the wind angle as sine and cosine."""
+    return np.column_stack([values[:, _FROM_ROW], *wind_components(values[:, COL["wind_angle"]])])
+
+
+def interpolate(g: np.ndarray, t0: np.ndarray, v0: np.ndarray, t1: np.ndarray,
+                v1: np.ndarray) -> np.ndarray:
+    """(S, C): sample s between rows (t0[s], v0[s]) and (t1[s], v1[s]), as np.interp does it:
+    its formula, and the end values exactly at and beyond the ends."""
+    slope = (v1 - v0) / (t1 - t0)[:, None]
+    out = slope * (g - t0)[:, None] + v0
+    out = np.where((g >= t1)[:, None], v1, out)
+    return np.where((g <= t0)[:, None], v0, out)
+
+
+
+@dataclass
+class Accepted:
+    """The rows one push accepts, in arrival order, with the interval each interpolates over."""
+
+    rows: np.ndarray         # (A,) index in the batch
+    slots: np.ndarray
+    segment: np.ndarray      # the drone's segment after the row
+    k0: np.ndarray           # the grid steps the row emits: k0..k1 (none when k1 < k0)
+    k1: np.ndarray
+    t0: np.ndarray           # the previous row (time, channels); for a first fix or the row
+    v0: np.ndarray           # after a gap, the row itself one second earlier (slope zero)
+    t1: np.ndarray
+    v1: np.ndarray
+
+    @classmethod
+    def joined(cls, parts: Sequence[Accepted]) -> Accepted:
+        """The rounds' rows back in arrival order."""
+        if len(parts) == 1:
+            return parts[0]
+        names = [f.name for f in fields(cls)]
+        cat = {f: np.concatenate([getattr(p, f) for p in parts]) for f in names}
+        order = np.argsort(cat["rows"], kind="stable")
+        return cls(**{f: v[order] for f, v in cat.items()})
+
+
+@dataclass
+class Samples:
+    """The grid steps that one push's rows emit, in arrival order."""
+
+    slots: np.ndarray        # (S,) the drone's slot
+    segment: np.ndarray      # (S,) the drone's segment when the step was emitted
+    k: np.ndarray            # (S,) grid index: the step's time is k / hz
+    values: np.ndarray       # (S, len(RESAMPLED)) interpolated channels
+
+    def __len__(self) -> int:
+        return len(self.k)
+
+
+@dataclass
+class Windows:
+    """The full windows of one push, in step order, with what their records need."""
+
+    slots: np.ndarray
+    occurrence: np.ndarray   # 0 for a drone's first step in the push, 1 for its second, ...
+    k: np.ndarray            # grid step index (t * hz)
+    t: np.ndarray
+    x: np.ndarray            # (B, WS, C) the windows' channels, unscaled
+    pos: np.ndarray          # (B, WS, 3) ENU
+    vel: np.ndarray          # (B, 3) ENU velocity at t, float32 as in the step arrays
+    yaw: np.ndarray          # (B,) yaw at t, the heading frame's angle
+    geo: np.ndarray          # (B, 3) lat, lon, alt at t
+
+    def __len__(self) -> int:
+        return len(self.k)
+
+class Monitor:
+    """Per-drone streaming preparation and batched prediction; see the module docstring."""
+
+    def __init__(self, model: Predictor, alert_m: float | None = None) -> None:
+        meta = model.meta
+        self.model, self.meta, self.alert_m = model, meta, alert_m
+        self.ws, self.hs, self.hz = meta.ws, meta.hs, meta.hz
+        self.scaling = meta.scaling
+        self.channels = list(self.scaling.channels)
+        unknown = [c for c in self.channels if c not in STREAMABLE]
+        if unknown:
+            raise ValueError(f"feature channel(s) {unknown} cannot be computed from live "
+                             f"telemetry; the monitor computes {sorted(STREAMABLE)}")
+        data = meta.config["data"]
+        self.max_gap_s = float(data["max_gap_s"])
+        horizons = meta.config.get("evaluate", {}).get("horizons_s", [1, 2, 3])
+        # (seconds ahead, as an int when whole; steps ahead), those the model predicts
+        self.horizons = [(int(h) if float(h).is_integer() else float(h), int(round(h * self.hz)))
+                         for h in horizons if 1 <= int(round(h * self.hz)) <= self.hs]
+        self.h_idx = np.array([s - 1 for _, s in self.horizons], dtype=int)
+        self.format = RecordFormat([h for h, _ in self.horizons], meta.threshold, alert_m)
+        self.drones: dict[str, int] = {}    # drone id -> slot
+        self.names: list[str] = []          # slot -> drone id
+        self._ids: list[bytes] = []         # slot -> drone id as JSON (ASCII)
+        # the buffers hold each step's channels, unscaled, as the windows stage stores them; the
+        # features, which depend on the window's last step, are computed per window
+        self.buffers = FleetBuffers(self.ws, len(self.channels), [s for _, s in self.horizons])
+
+    # the public steps
+
+    def push(self, rows: RowBatch | Sequence[Row]) -> tuple[list[dict[str, Any]],
+                                                            list[tuple[int, str]]]:
+        """Records for every step whose window filled, and (line, reason) of rows skipped."""
+        steps, bad = self.advance(rows)
+        return self.format.dicts(steps, [self.names[i] for i in steps.slots.tolist()]), bad
+
+    def push_lines(self, rows: RowBatch | Sequence[Row]) -> tuple[bytes, Steps,
+                                                                  list[tuple[int, str]]]:
+        """As `push`, the records as JSON lines (and as arrays, for counting)."""
+        steps, bad = self.advance(rows)
+        ids = self._ids
+        return self.format.lines(steps, [ids[i] for i in steps.slots.tolist()]), steps, bad
+
+    def advance(self, rows: RowBatch | Sequence[Row]) -> tuple[Steps, list[tuple[int, str]]]:
+        """The rows through resampling, the buffers and the model: the steps as arrays."""
+        batch = rows if isinstance(rows, RowBatch) else RowBatch.of(rows)
+        samples, bad = self._resample(batch)
+        windows = self._windows(samples) if len(samples) else None
+        if windows is None or not len(windows):
+            return Steps.empty(len(self.horizons)), bad
+        return self._predict(windows), bad
+
+    # resampling
+
+    def _slots(self, drones: Sequence[str], chans: np.ndarray) -> np.ndarray:
+        """Each row's drone slot; a drone seen for the first time gets one at its first row."""
+        get = self.drones.get
+        slots = [get(d, -1) for d in drones]
+        if -1 in slots:
+            for i, d in enumerate(drones):
+                if slots[i] < 0:
+                    slots[i] = self.drones[d] if d in self.drones else self._add(d, chans[i])
+        return np.array(slots, dtype=np.int64)
+
+    def _add(self, drone: str, chans: np.ndarray) -> int:
+        # the ENU origin is the drone's first fix; its sign chain starts at its first row
+        slot = self.buffers.add(chans[:3], chans[_QI])
+        self.drones[drone] = slot
+        self.names.append(drone)
+        self._ids.append(drone_json(drone))
+        return slot
+
+    def _resample(self, batch: RowBatch) -> tuple[Samples, list[tuple[int, str]]]:
+        """The grid steps the rows emit, per drone, as prepare_flight lays them.
+
+        The order-dependent part (times, gaps, grid indices, the quaternion's sign chain) runs
+        in rounds: every drone's first row in the batch at once, then every second, ...; the
+        interpolation of every step at once.
+        """
+        chans = interp_channels(batch.values)
+        slots = self._slots(batch.drones, chans)
+        times = batch.values[:, COL["time"]]
+        parts, late = [], []
+        for rows in rounds(occurrence(slots)):
+            part, skipped = self._accept(rows, slots[rows], times[rows], chans[rows])
+            parts.append(part)
+            late += skipped
+        bad = [(batch.lines[i], f"time {t} is not after drone {batch.drones[i]}'s previous row "
+                                f"({prev})") for i, t, prev in sorted(late)]
+        if not parts:
+            return Samples(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                           np.zeros((0, len(RESAMPLED)))), bad
+        a = Accepted.joined(parts)
+        counts = np.maximum(a.k1 - a.k0 + 1, 0)
+        which = np.repeat(np.arange(len(a.rows)), counts)
+        k = np.repeat(a.k0, counts) + (np.arange(len(which))
+                                       - np.repeat(np.cumsum(counts) - counts, counts))
+        values = interpolate(k / self.hz, a.t0[which], a.v0[which], a.t1[which], a.v1[which])
+        return Samples(a.slots[which], a.segment[which], k, values), bad
+
+    def _accept(self, rows: np.ndarray, slots: np.ndarray, t: np.ndarray, chans: np.ndarray,
+                ) -> tuple[Accepted, list[tuple[int, float, float]]]:
+        """One round (no drone twice): the rows whose time is after their drone's last, the
+        interval each interpolates over, and the drones' state moved on to them; (row, time,
+        previous time) of those that are not."""
+        b = self.buffers
+        prev_t = b.t[slots]
+        late = t <= prev_t
+        skipped = list(zip(rows[late].tolist(), t[late].tolist(), prev_t[late].tolist(),
+                           strict=True))
+        if late.any():
+            ok = ~late
+            rows, slots, t, chans, prev_t = rows[ok], slots[ok], t[ok], chans[ok], prev_t[ok]
+        # a first row (previous time -inf) or a gap: a new segment starts, nothing is
+        # interpolated across it
+        between = t - prev_t <= self.max_gap_s
+        k0, k1 = grid_ranges(np.where(between, prev_t, t), t, self.hz)
+        k0 = np.where(between, np.maximum(k0, b.last_k[slots] + 1), k0)
+        b.segment[slots] += ~between
+        # the quaternion's sign chain, one row on (`kinematics.sign_continuous`)
+        q = chans[:, _QI]
+        sign = sign_steps(q, b.q_raw[slots], b.sign[slots])
+        fixed = chans.copy()
+        fixed[:, _QI] *= sign[:, None]
+        out = Accepted(rows, slots, b.segment[slots], k0, k1,
+                       np.where(between, prev_t, t - 1.0),
+                       np.where(between[:, None], b.v[slots], fixed), t, fixed)
+        b.t[slots], b.v[slots], b.q_raw[slots], b.sign[slots] = t, fixed, q, sign
+        b.last_k[slots] = np.where(k1 >= k0, k1, b.last_k[slots])
+        return out, skipped
+
+    # the step channels, as prepare_flight computes them
+
+    def _columns(self, samples: Samples, by_round: list[np.ndarray]) -> dict[str, np.ndarray]:
+        cols = {name: samples.values[:, i] for i, name in enumerate(RESAMPLED)}
+        origin = self.buffers.origin[samples.slots]
+        cols.update(step_channels(cols, origin.T,
+                                  lambda raw: self._unwrapped_yaw(samples, by_round, raw)))
+        return cols
+
+    def _unwrapped_yaw(self, samples: Samples, by_round: list[np.ndarray],
+                       raw: np.ndarray) -> np.ndarray:
+        """Yaw unwrapped within each drone's segment, as yaw_enu does over a whole segment."""
+        b, out = self.buffers, raw.copy()
+        for m in by_round:
+            slots, seg, r = samples.slots[m], samples.segment[m], raw[m]
+            fix = np.where(seg == b.yaw_segment[slots],
+                           unwrap_steps(b.yaw_raw[slots], r, b.yaw_fix[slots]), 0.0)
+            b.yaw_segment[slots], b.yaw_raw[slots], b.yaw_fix[slots] = seg, r, fix
+            out[m] = np.where(fix != 0, r + fix, r)
+        return out
+
+    def _windows(self, samples: Samples) -> Windows:
+        """Write the samples into the buffers and gather the windows that are full."""
+        occ = occurrence(samples.slots)
+        by_round = rounds(occ)
+        cols = self._columns(samples, by_round)
+        steps = np.column_stack([cols[c] for c in self.channels]).astype(np.float32)
+        pos = np.column_stack([cols["e"], cols["n"], cols["u"]])
+        b = self.buffers
+        got, xs, ps = [], [], []
+        # a drone's second step in this push must not overwrite its first window before it
+        # is gathered: write and gather one step per drone at a time
+        for m in by_round:
+            slots, seg = samples.slots[m], samples.segment[m]
+            fresh = seg != b.buf_segment[slots]   # a gap: the window starts again
+            b.seg_steps[slots] = np.where(fresh, 0, b.seg_steps[slots])
+            b.buf_segment[slots] = seg
+            p = b.seg_steps[slots]
+            b.seg_steps[slots] = p + 1
+            b.write(slots, p, steps[m], pos[m])
+            full = p >= self.ws - 1
+            x, w_pos = b.windows(slots[full], p[full])
+            got.append(m[full])
+            xs.append(x)
+            ps.append(w_pos)
+        which = np.concatenate(got)
+        x, w_pos = (xs[0], ps[0]) if len(xs) == 1 else (np.concatenate(xs), np.concatenate(ps))
+        if len(xs) > 1:   # back in step order
+            order = np.argsort(which, kind="stable")
+            which, x, w_pos = which[order], x[order], w_pos[order]
+        k = samples.k[which]
+        return Windows(
+            slots=samples.slots[which], occurrence=occ[which], k=k, t=k / self.hz, x=x,
+            pos=w_pos,
+            vel=np.column_stack([cols["ve"], cols["vn"], cols["vu"]])[which].astype(np.float32),
+            yaw=cols["yaw"][which],
+            geo=np.column_stack([cols["lat"], cols["lon"], cols["alt"]])[which])
+
+    # prediction
+
+    def _inputs(self, w: Windows) -> np.ndarray:
+        """(B, WS, F) scaled model inputs: the windows stage's own arithmetic."""
+        return scale_inputs(window_features(w.x, w.pos, self.channels, self.scaling.features),
+                            self.scaling)
+
+    def _predict(self, w: Windows) -> Steps:
+        b = len(w)
+        out = np.asarray(self.model.run(self._inputs(w)))
+        probs = out[:, :len(STATES)]
+        traj = out[:, len(STATES):].reshape(b, self.hs, 3).astype(np.float64)
+        last = {"pos": w.pos[:, -1], "vel": w.vel, "yaw": w.yaw}
+        disp = to_displacement(traj, last, np.arange(b), self.hz, self.meta.target,
+                               self.scaling.frame)
+        at = last["pos"][:, None, :] + disp[:, self.h_idx, :]           # (B, H, 3) ENU
+        origin = self.buffers.origin[w.slots][:, None, :]
+        lat, lon, alt = pymap3d.enu2geodetic(at[..., 0], at[..., 1], at[..., 2], origin[..., 0],
+                                             origin[..., 1], origin[..., 2])
+        # a drone's later steps in this push are scored against predictions made in it: one
+        # step per drone at a time, in order
+        errors = np.empty((b, len(self.horizons)))
+        for m in rounds(w.occurrence):
+            errors[m] = self.buffers.score(w.slots[m], w.k[m], last["pos"][m])
+            self.buffers.expect(w.slots[m], w.k[m], at[m])
+        return Steps(w.slots, w.t, w.geo, probs, np.stack([lat, lon, alt], axis=-1), errors)
+

@@ -1,0 +1,174 @@
+"""Raw telemetry rows for the monitor: CSV fields to checked rows of the 21 FLIGHT_COLUMNS.
+
+`RowParser` reads a stream's header, then its rows one at a time (`parse`, which says what is
+wrong with a bad row), many at once (`parse_many`) or, for the usual batch of plain good rows,
+in one call of numpy's C parser (`parse_plain`). A row is usable when its numbers are finite, it
+passes validate's position rules (latitude, longitude, a GPS fix) and its quaternion is not zero.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from mlfst.kinematics import QUAT
+from mlfst.schema import FLIGHT_COLUMNS, DataError
+from mlfst.validate import bad_latitude, bad_longitude, no_fix
+
+COL = {c: i for i, c in enumerate(FLIGHT_COLUMNS)}
+_QUAT_COLS = [COL[c] for c in QUAT]
+MIN_QUAT_NORM = 1e-6  # a quaternion shorter than this gives no orientation
+
+
+class Row(NamedTuple):
+    """One raw telemetry row: the 21 FLIGHT_COLUMNS as float64, and where it came from."""
+
+    drone: str
+    values: np.ndarray
+    line: int = 0
+
+
+class BadRow(ValueError):
+    """A row the monitor skips; the message says why."""
+
+
+@dataclass
+class RowBatch:
+    """Rows of telemetry as one array (the 21 FLIGHT_COLUMNS per row) and the drone of each."""
+
+    drones: list[str]
+    values: np.ndarray          # (N, 21) float64
+    lines: list[int]
+
+    def __len__(self) -> int:
+        return len(self.drones)
+
+    def part(self, a: int, b: int) -> RowBatch:
+        return RowBatch(self.drones[a:b], self.values[a:b], self.lines[a:b])
+
+    @classmethod
+    def of(cls, rows: Sequence[Row]) -> RowBatch:
+        values = np.array([r.values for r in rows], dtype=np.float64)
+        return cls([r.drone for r in rows], values.reshape(len(rows), len(FLIGHT_COLUMNS)),
+                    [r.line for r in rows])
+
+
+class RowParser:
+    """CSV fields to rows, checked: numbers, finite, a GPS fix, a usable quaternion."""
+
+    def __init__(self, header: Sequence[str], source: str, id_column: str = "drone",
+                 default_id: str = "0") -> None:
+        names = [h.strip() for h in header]
+        missing = [c for c in FLIGHT_COLUMNS if c not in names]
+        if missing:
+            raise DataError(source, f"header lacks column(s) {', '.join(missing)}: expected the "
+                                    f"CMU per-flight columns ({', '.join(FLIGHT_COLUMNS)})"
+                                    f" and optionally '{id_column}'", row=1, column=missing[0])
+        self.names = names
+        self._idx = [names.index(c) for c in FLIGHT_COLUMNS]
+        self._take = operator.itemgetter(*self._idx)  # a row's numbers, picked in C
+        self._id = names.index(id_column) if id_column in names else None
+        self.default_id = default_id
+
+    def parse(self, fields: Sequence[str], line: int = 0) -> Row:
+        """One row, or BadRow saying what is wrong with it."""
+        if len(fields) != len(self.names):
+            raise BadRow(f"{len(fields)} field(s), expected {len(self.names)}")
+        drone = fields[self._id].strip() if self._id is not None else self.default_id
+        if not drone:
+            raise BadRow("empty drone id")
+        try:
+            values = np.array([float(fields[i]) for i in self._idx])
+        except ValueError:
+            values = np.full(len(FLIGHT_COLUMNS), np.nan)
+        if not np.isfinite(values).all():
+            for j, i in enumerate(self._idx):
+                if not _finite(fields[i]):
+                    raise BadRow(f"column '{FLIGHT_COLUMNS[j]}': {fields[i].strip()!r} is not "
+                                 "a finite number")
+        check_values(values)
+        return Row(drone, values, line)
+
+    def parse_many(self, rows: Sequence[Sequence[str]], lines: Sequence[int],
+                   ) -> tuple[RowBatch, list[tuple[int, str]]]:
+        """Many rows at once, and (line, reason) for those skipped.
+
+        The numbers are converted and checked as one array; a row that fails is read again
+        alone by `parse`, whose message says what is wrong.
+        """
+        width = len(self.names)
+        drones = [(f[self._id].strip() if self._id is not None else self.default_id)
+                  if len(f) == width else "" for f in rows]
+        try:
+            values = np.array([self._take(f) if len(f) == width else _NAN_FIELDS
+                               for f in rows], dtype=np.float64)
+            good = valid_rows(values.reshape(len(rows), len(FLIGHT_COLUMNS)))
+        except ValueError:  # a field that is not a number: row by row below
+            values, good = np.full((len(rows), len(FLIGHT_COLUMNS)), np.nan), np.zeros(
+                len(rows), dtype=bool)
+        good &= np.array([bool(d) for d in drones], dtype=bool)
+        bad = []
+        for i in np.flatnonzero(~good):
+            try:
+                values[i] = self.parse(rows[i], lines[i]).values
+                good[i] = True
+            except BadRow as exc:
+                bad.append((lines[i], str(exc)))
+        keep = np.flatnonzero(good).tolist()
+        return RowBatch([drones[i] for i in keep], values[keep], [lines[i] for i in keep]), bad
+
+    def parse_plain(self, lines: Sequence[str], first_line: int) -> RowBatch | None:
+        """Lines that are all good rows of plain fields (no quotes), read by numpy's C parser
+        in one call; None when any line needs the care of `parse_many` (a quote, a blank
+        line, a field count, a field that is not a number, a value that fails the checks),
+        which then reads the whole batch. Numbers are parsed as float() parses them."""
+        text = "\n".join(lines)
+        if not lines or '"' in text or "\r" in text or "\x00" in text:
+            return None
+        if {line.count(",") for line in lines} != {len(self.names) - 1}:
+            return None
+        try:
+            values = np.loadtxt(lines, delimiter=",", usecols=self._idx, dtype=np.float64,
+                                comments=None, ndmin=2)
+        except ValueError:
+            return None
+        if self._id is None:
+            drones = [self.default_id] * len(lines)
+        else:
+            drones = [line.split(",", self._id + 1)[self._id].strip() for line in lines]
+        if not all(drones) or not valid_rows(values).all():
+            return None
+        return RowBatch(drones, values, list(range(first_line, first_line + len(lines))))
+
+
+_NAN_FIELDS = ["nan"] * len(FLIGHT_COLUMNS)
+
+
+def _finite(text: str) -> bool:
+    try:
+        return math.isfinite(float(text))
+    except ValueError:
+        return False
+def check_values(values: np.ndarray) -> None:
+    """BadRow unless one row's numbers are usable (`valid_rows` for many)."""
+    lat, lon = values[COL["position_y"]], values[COL["position_x"]]
+    if bad_latitude(lat) or bad_longitude(lon):
+        raise BadRow(f"latitude {lat} / longitude {lon} out of range (position_y is latitude)")
+    if no_fix(lat, lon):
+        raise BadRow("no GPS fix (latitude and longitude are 0)")
+    if math.hypot(*values[_QUAT_COLS]) < MIN_QUAT_NORM:
+        raise BadRow("the orientation quaternion is zero")
+
+
+def valid_rows(values: np.ndarray) -> np.ndarray:
+    """(N,) bool: the checks of `check_values` (and finiteness) for every row at once."""
+    lat, lon = values[:, COL["position_y"]], values[:, COL["position_x"]]
+    with np.errstate(invalid="ignore"):
+        return (np.isfinite(values).all(axis=1) & ~bad_latitude(lat) & ~bad_longitude(lon)
+                & ~no_fix(lat, lon)
+                & (np.linalg.norm(values[:, _QUAT_COLS], axis=1) >= MIN_QUAT_NORM))

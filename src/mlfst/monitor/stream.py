@@ -1,0 +1,182 @@
+"""The monitor's thin I/O: a CSV stream through `Monitor`, and `mlfst monitor`.
+
+`run_stream` (`StreamRun`) reads CSV as its lines arrive (`line_batches`: a flight file, or stdin
+with a drone id column), paces a replay at the rows' own time (`Pacer`), reports bad rows on
+stderr and writes one JSON line per record; `monitor_main` is the CLI entry.
+"""
+
+from __future__ import annotations
+
+import csv
+import gc
+import itertools
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from mlfst.monitor.backends import load_predictor
+from mlfst.monitor.fleet import Monitor
+from mlfst.monitor.records import Steps
+from mlfst.monitor.rows import COL, RowBatch, RowParser
+from mlfst.schema import DataError
+
+
+def line_batches(stream: IO[bytes], size: int = 1 << 16) -> Iterator[list[str]]:
+    """Complete lines as they arrive: one read1 returns what is there, so a burst is one batch."""
+    rest = b""
+    while chunk := stream.read1(size):
+        *lines, rest = (rest + chunk).split(b"\n")
+        if lines:
+            yield [ln.decode("utf-8", "replace").rstrip("\r") for ln in lines]
+    if rest.strip():
+        yield [rest.decode("utf-8", "replace").rstrip("\r")]
+
+
+class Pacer:
+    """Rows handed on at their own pace: row time / speed after the first row (0: at once)."""
+
+    def __init__(self, speed: float, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.speed, self.clock, self.sleep = speed, clock, sleep
+        self._start: tuple[float, float] | None = None
+
+    def groups(self, batch: RowBatch) -> Iterator[RowBatch]:
+        """The batch at once (speed 0), or its rows of equal time each when they are due."""
+        if self.speed <= 0:
+            if len(batch):
+                yield batch
+            return
+        t = batch.values[:, COL["time"]]
+        cuts = [0, *(np.flatnonzero(t[1:] != t[:-1]) + 1).tolist(), len(t)]
+        for a, b in itertools.pairwise(cuts):
+            if self._start is None:
+                self._start = (self.clock(), float(t[a]))
+            due = self._start[0] + (float(t[a]) - self._start[1]) / self.speed
+            if due > self.clock():
+                self.sleep(due - self.clock())
+            yield batch.part(a, b)
+
+
+@dataclass
+class StreamSummary:
+    rows: int = 0
+    bad: int = 0
+    steps: int = 0
+    alerts: int = 0
+    drones: set[str] = field(default_factory=set)
+
+    def line(self) -> str:
+        return (f"monitor: {self.rows} row(s) from {len(self.drones)} drone(s), {self.steps} "
+                f"step(s) written, {self.bad} bad row(s) skipped, {self.alerts} alert(s)")
+
+
+class StreamRun:
+    """One CSV stream through the monitor, fed the lines as they arrive (`feed`): the first
+    non-blank line is the header; JSON lines go to `out`, bad rows to `err`."""
+
+    def __init__(self, monitor: Monitor, out: IO[str], err: IO[str], source: str,
+                 default_id: str = "0", id_column: str = "drone",
+                 pacer: Pacer | None = None) -> None:
+        self.monitor, self.out, self.err, self.source = monitor, out, err, source
+        self.default_id, self.id_column = default_id, id_column
+        self.pacer = pacer or Pacer(0.0)
+        self.parser: RowParser | None = None
+        self.line_no = 0
+        self.summary = StreamSummary()
+
+    def feed(self, lines: Sequence[str]) -> None:
+        parsed = self._parse(lines)
+        if parsed is None:
+            return
+        batch, bad = parsed
+        self.summary.rows += len(batch)
+        for group in self.pacer.groups(batch):
+            text, steps, skipped = self.monitor.push_lines(group)
+            bad += skipped
+            self._write(text, steps)
+        # in line order, whichever check found them
+        for line, why in sorted(bad):
+            print(f"{self.source}: line {line}: {why}; skipped", file=self.err, flush=True)
+        self.summary.bad += len(bad)
+
+    def _parse(self, lines: Sequence[str]) -> tuple[RowBatch, list[tuple[int, str]]] | None:
+        """The rows among the lines and (line, reason) of those skipped; None before the
+        header or when there are none."""
+        if self.parser is not None:
+            plain = self.parser.parse_plain(lines, self.line_no + 1)
+            if plain is not None:   # the usual batch: every line a good row
+                self.line_no += len(lines)
+                return plain, []
+        fields, numbers = [], []
+        for f in csv.reader(lines):
+            self.line_no += 1
+            if not f or not "".join(f).strip():
+                continue
+            if self.parser is None:
+                self.parser = RowParser(f, self.source, self.id_column, self.default_id)
+                continue
+            fields.append(f)
+            numbers.append(self.line_no)
+        if self.parser is None or not fields:
+            return None
+        return self.parser.parse_many(fields, numbers)
+
+    def _write(self, text: bytes, steps: Steps) -> None:
+        if not len(steps):
+            return
+        self.out.write(text.decode("ascii"))  # drone ids are JSON-escaped to ASCII
+        self.out.flush()
+        self.summary.steps += len(steps)
+        self.summary.alerts += int(self.monitor.format.alerting(steps).sum())
+
+    def finish(self) -> StreamSummary:
+        if self.parser is None:
+            raise DataError(self.source, "no header: expected a CSV header with the CMU "
+                                         "per-flight columns")
+        self.summary.drones = set(self.monitor.drones)
+        return self.summary
+
+
+def run_stream(stream: IO[bytes], out: IO[str], err: IO[str], monitor: Monitor, source: str,
+               default_id: str = "0", id_column: str = "drone", speed: float = 0.0,
+               pacer: Pacer | None = None) -> StreamSummary:
+    """Rows of a CSV stream through the monitor, one JSON line per record on `out`."""
+    run = StreamRun(monitor, out, err, source, default_id, id_column, pacer or Pacer(speed))
+    for lines in line_batches(stream):
+        run.feed(lines)
+    return run.finish()
+
+
+def monitor_main(source: str, model: str | None = None, backend: str = "auto",
+                 speed: float | None = None, alert_m: float | None = None,
+                 id_column: str = "drone", threads: int | None = 1, bf16: bool = False) -> int:
+    """`mlfst monitor FLIGHT.csv | -`: JSON lines on stdout, bad rows and a summary on stderr."""
+    predictor = load_predictor(model, backend, threads, bf16=bf16)
+    monitor = Monitor(predictor, alert_m)
+    # what is loaded by now (torch, mlflow, the model: ~500k objects) lives as long as the
+    # process; frozen, the collector stops rescanning it while a fleet's records come and go
+    gc.freeze()
+    print(f"monitor: model {predictor.source} ({predictor.backend}), window "
+          f"{predictor.meta.ws} steps at {predictor.meta.hz:g} Hz", file=sys.stderr, flush=True)
+    try:
+        if source == "-":
+            summary = run_stream(sys.stdin.buffer, sys.stdout, sys.stderr, monitor, "<stdin>",
+                                 "stdin", id_column, speed or 0.0)
+        else:
+            path = Path(source)
+            if not path.exists():
+                raise DataError(path, "file not found")
+            with open(path, "rb") as f:
+                summary = run_stream(f, sys.stdout, sys.stderr, monitor, str(path), path.stem,
+                                     id_column, 1.0 if speed is None else speed)
+    except BrokenPipeError:
+        # the reader went away (e.g. `| head`): stop quietly
+        sys.stderr.close()
+        return 0
+    print(summary.line(), file=sys.stderr)
+    return 0
