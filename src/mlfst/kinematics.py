@@ -30,11 +30,16 @@ from scipy.spatial.transform import Rotation
 # --------------------------------------------------------------------------------------------
 
 
+def horizon_step(horizon_s: float, hz: float) -> int:
+    """The future step (1-based: step k is k / hz s after t) that a horizon in seconds is."""
+    return int(round(horizon_s * hz))
+
+
 def horizon_steps(horizons_s: Sequence[float], hz: float, hs: int) -> dict[str, int]:
     """Index into the HS future steps for each horizon, e.g. {"1s": 9, "2s": 19, "3s": 29}."""
     out = {}
     for h in horizons_s:
-        k = int(round(h * hz))
+        k = horizon_step(h, hz)
         if not 1 <= k <= hs:
             raise ValueError(f"horizon {h} s is step {k}, outside the {hs} predicted steps")
         out[f"{h:g}s"] = k - 1

@@ -36,6 +36,7 @@ from mlfst.kinematics import (
     QUAT,
     RESAMPLED,
     STEP_CHANNELS,
+    horizon_step,
     sign_steps,
     step_channels,
     unwrap_steps,
@@ -146,8 +147,8 @@ class Monitor:
         self.max_gap_s = float(data["max_gap_s"])
         horizons = meta.config.get("evaluate", {}).get("horizons_s", [1, 2, 3])
         # (seconds ahead, as an int when whole; steps ahead), those the model predicts
-        self.horizons = [(int(h) if float(h).is_integer() else float(h), int(round(h * self.hz)))
-                         for h in horizons if 1 <= int(round(h * self.hz)) <= self.hs]
+        self.horizons = [(int(h) if float(h).is_integer() else float(h), horizon_step(h, self.hz))
+                         for h in horizons if 1 <= horizon_step(h, self.hz) <= self.hs]
         self.h_idx = np.array([s - 1 for _, s in self.horizons], dtype=int)
         self.format = RecordFormat([h for h, _ in self.horizons], meta.threshold, alert_m)
         self.drones: dict[str, int] = {}    # drone id -> slot
