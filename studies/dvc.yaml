@@ -81,6 +81,7 @@ stages:
       - src/mlfst/config.py
       - src/mlfst/data.py
       - src/mlfst/evaluate.py
+      - src/mlfst/evaluation.py
       - src/mlfst/export.py
       - src/mlfst/generalise.py
       - src/mlfst/kinematics.py

@@ -2,15 +2,16 @@
 
 `evaluate_windows` is the core: given step arrays and window ends it runs the model and the
 baselines of a fitted `BaselineSuite` (or constant velocity alone, without one) on exactly the
-same windows, and returns every figure with flight-bootstrap intervals. The stage applies it to
-the test split and to the turned and mirrored test flights (`generalise`), and gathers the
-leave-configuration-out stage's figures into the same report; `evaluate_folder` applies it to
-any folder of CMU-format flights.
+same windows, and returns every figure with flight-bootstrap intervals as an `Evaluation`
+(`mlfst.evaluation`). The stage applies it to the test split and to the turned and mirrored test
+flights (`generalise`), and gathers the leave-configuration-out stage's figures into the same
+report; `evaluate_folder` applies it to any folder of CMU-format flights.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import tempfile
@@ -25,8 +26,10 @@ import pyarrow.parquet as pq
 import torch
 from tqdm import tqdm
 
-from mlfst import STATES, atomic, generalise, report, tracking
+from mlfst import STATES, atomic, export, generalise, report, tracking
 from mlfst.baseline_suite import BaselineSuite
+from mlfst.config import as_dict, load_params
+from mlfst.evaluation import Evaluation, WindowArrays
 from mlfst.kinematics import constant_velocity, horizon_steps
 from mlfst.labels import label_steps
 from mlfst.metrics import (
@@ -154,7 +157,7 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
                      scaling: Scaling, eval_cfg: Mapping[str, Any],
                      suite: BaselineSuite | None = None,
                      params: pd.DataFrame | None = None, seed: int = 0,
-                     progress: bool = True) -> dict[str, Any]:
+                     progress: bool = True) -> Evaluation:
     """Every figure for the model and the baselines on the windows ending at `ends`.
 
     Without a fitted suite only constant velocity (which needs no fitting) is compared.
@@ -184,33 +187,33 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
     boot = FlightBootstrap(flights, int(eval_cfg["bootstrap"]), seed)
     predicted = {name: (p >= threshold).astype(int) for name, p in state_probs.items()}
     groups = window_groups(arrays, ends, params)
-    return {
-        "windows": len(ends),
-        "flights": len(np.unique(flights)),
-        "threshold": threshold,
-        "trajectory": trajectory,
-        "best_baseline": best,
-        "states": state_metrics(labels, prob, threshold),
-        "state_baselines": {name: state_metrics(labels, p, threshold)
-                            for name, p in state_probs.items() if name != "model"},
-        "intervals": {"level": boot.level, "resamples": len(boot.weights),
-                      "unit": "test flight",
-                      "trajectory": trajectory_intervals(boot, errors_3d, steps, airborne),
-                      "states": state_intervals(boot, labels, predicted)},
-        "breakdowns": {name: breakdown(errors[name], steps, groups)
-                       for name in dict.fromkeys(["model", best[list(steps)[-1]]])},
-        "baselines_fitted": suite.fitted() if suite is not None else {},
-        "_arrays": {"true": true, "airborne": airborne, "prob": prob, "labels": labels,
-                    "flights": flights, "ends": np.asarray(ends), "pos": arrays["pos"],
-                    "predictions": predictions, "steps": steps, "errors_3d": errors_3d},
-    }
+    return Evaluation(
+        horizon_steps=steps,
+        per_window=WindowArrays(true=true, airborne=airborne, prob=prob, labels=labels,
+                                flights=flights, ends=np.asarray(ends), pos=arrays["pos"],
+                                predictions=predictions, errors_3d=errors_3d),
+        windows=len(ends),
+        flights=len(np.unique(flights)),
+        threshold=threshold,
+        trajectory=trajectory,
+        best_baseline=best,
+        states=state_metrics(labels, prob, threshold),
+        state_baselines={name: state_metrics(labels, p, threshold)
+                         for name, p in state_probs.items() if name != "model"},
+        intervals={"level": boot.level, "resamples": len(boot.weights), "unit": "test flight",
+                   "trajectory": trajectory_intervals(boot, errors_3d, steps, airborne),
+                   "states": state_intervals(boot, labels, predicted)},
+        breakdowns={name: breakdown(errors[name], steps, groups)
+                    for name in dict.fromkeys(["model", best[list(steps)[-1]]])},
+        baselines_fitted=suite.fitted() if suite is not None else {},
+    )
 
 
-def headline(results: Mapping[str, Any]) -> dict[str, float]:
+def headline(results: Evaluation) -> dict[str, float]:
     """The flat test/... metrics logged to MLflow and DVC."""
     out: dict[str, float] = {}
-    intervals = results["intervals"]["trajectory"]["predictors"]
-    for name, tm in results["trajectory"].items():
+    intervals = results.trajectory_intervals["predictors"]
+    for name, tm in results.trajectory.items():
         prefix = "test" if name == "model" else f"test_{name}"
         for h, s in tm["all"]["3d"].items():
             out[f"{prefix}/fde_{h}_m"] = s["mean"]
@@ -222,53 +225,47 @@ def headline(results: Mapping[str, Any]) -> dict[str, float]:
         for h, s in tm["airborne"]["3d"].items():
             out[f"{prefix}/fde_{h}_airborne_m"] = s["mean"]
         out[f"{prefix}/ade_m"] = tm["all"]["ade_3d_mean"]
-    for protocol, s in results.get("protocols", {}).items():
+    for protocol, s in (results.protocols or {}).items():
         out.update(generalise.headline(protocol, s))
-    st = results["states"]
+    st = results.states
     out["test/f1_macro"] = st["macro"]["f1"]
-    macro = results["intervals"]["states"]["predictors"]["model"]["macro"]
+    macro = results.state_intervals["predictors"]["model"]["macro"]
     out["test/f1_macro_low"], out["test/f1_macro_high"] = macro["low"], macro["high"]
     out["test/f1_micro"] = st["micro"]["f1"]
     out["test/exact_match"] = st["exact_match"]
     for s, v in st["per_class"].items():
         out[f"test/f1_{s}"] = v["f1"]
-    for name, sb in results["state_baselines"].items():
+    for name, sb in results.state_baselines.items():
         out[f"test_{name}/f1_macro"] = sb["macro"]["f1"]
         out[f"test_{name}/f1_TURN"] = sb["per_class"]["TURN"]["f1"]
     return out
 
 
-def public(results: Mapping[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in results.items() if not k.startswith("_")}
-
-
-def write_outputs(results: Mapping[str, Any], out_dir: Path, title: str) -> list[Path]:
+def write_outputs(results: Evaluation, out_dir: Path, title: str) -> list[Path]:
     """metrics.json, DVC plot data, PNG figures and report.md under out_dir."""
-    metrics = {"headline": headline(results), **public(results)}
+    metrics = {"headline": headline(results), **results.to_json()}
     atomic.write_json(out_dir / "metrics.json", metrics)
-    arr = results["_arrays"]
+    per_window = results.per_window
     q = np.linspace(0, 1, 201)
     quant = {"quantile": q}
-    for key, err in arr["errors_3d"].items():
+    for key, err in per_window.errors_3d.items():
         short = {"constant_velocity": "cv"}.get(key, key)
-        for h, k in arr["steps"].items():
+        for h, k in results.horizon_steps.items():
             quant[f"{short}_{h}_m"] = np.quantile(err[:, k], q)
     plots = out_dir / "plots"
     atomic.write_with(plots / "error_quantiles.csv",
                       lambda p: pd.DataFrame(quant).round(4).to_csv(p, index=False))
-    threshold = float(results["threshold"])
-    states = pd.DataFrame({"actual": label_set_names(arr["labels"]),
-                           "predicted": label_set_names((arr["prob"] >= threshold).astype(int))})
+    predicted = (per_window.prob >= results.threshold).astype(int)
+    states = pd.DataFrame({"actual": label_set_names(per_window.labels),
+                           "predicted": label_set_names(predicted)})
     atomic.write_with(plots / "states.csv", lambda p: states.to_csv(p, index=False))
     figures = report.figures(results, out_dir / "figures")
     atomic.write_text(out_dir / "report.md", report.markdown(results, title))
     return [out_dir / "metrics.json", out_dir / "report.md", *figures]
 
 
-def log_to_mlflow(results: Mapping[str, Any], files: list[Path], module: MLFSTModule,
+def log_to_mlflow(results: Evaluation, files: list[Path], module: MLFSTModule,
                   sample_x: np.ndarray) -> None:
-    from mlfst import export
-
     mlflow.log_metrics({k: v for k, v in headline(results).items() if np.isfinite(v)})
     for f in files:
         mlflow.log_artifact(str(f), artifact_path="reports" if f.suffix != ".png" else "figures")
@@ -287,7 +284,7 @@ def fit_suite(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndarray]
 
 def evaluate_test(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndarray]],
                   cfg: Mapping[str, Any], params: pd.DataFrame | None = None,
-                  progress: bool = True, suite: BaselineSuite | None = None) -> dict[str, Any]:
+                  progress: bool = True, suite: BaselineSuite | None = None) -> Evaluation:
     """The model and every baseline (fitted on train, k on val) on a split's test windows."""
     suite = suite or fit_suite(module, splits, cfg)
     test = splits["test"]
@@ -311,7 +308,7 @@ def evaluate_transformed(module: MLFSTModule, suite: BaselineSuite, test_flights
     return {**generalise.summary(results), "flights_transformed": done}
 
 
-def protocols(default: Mapping[str, Any], transformed: Mapping[str, Any]) -> dict[str, Any]:
+def protocols(default: Evaluation, transformed: Mapping[str, Any]) -> dict[str, Any]:
     """The generalisation protocols side by side; leave-configuration-out from its own stage."""
     out = {"default": generalise.summary(default), "transformed": dict(transformed)}
     lco = resolve("reports/lco/metrics.json")
@@ -331,7 +328,7 @@ def labelled_parameters() -> pd.DataFrame | None:
     return flight_parameters(pd.read_parquet(path, columns=[c for c in cols if c in available]))
 
 
-def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
+def run(cfg: Mapping[str, Any]) -> Evaluation:
     module = load_model(resolve("models/model.ckpt"))
     windows = resolve("data/windows")
     splits = {name: load_split(windows / name) for name in ("train", "val", "test")}
@@ -340,8 +337,8 @@ def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     results = evaluate_test(module, splits, cfg, params, suite=suite)
     test_flights = json.loads(resolve("data/splits/splits.json").read_text())["test"]
     log.info("the test flights turned and mirrored")
-    results["protocols"] = protocols(
-        results, evaluate_transformed(module, suite, test_flights, cfg, params))
+    results = dataclasses.replace(results, protocols=protocols(
+        results, evaluate_transformed(module, suite, test_flights, cfg, params)))
     files = write_outputs(results, resolve("reports"), "test flights of the default split")
     train_info = json.loads(resolve("models/train.json").read_text())
     test = splits["test"]
@@ -350,14 +347,12 @@ def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     with tracking.mlflow_run("evaluate", run_id=train_info["mlflow_run_id"]):
         log_to_mlflow(results, files, module, sample)
     print(report.console_table(results))
-    return public(results)
+    return results
 
 
 def _project_config(module: MLFSTModule) -> dict[str, Any]:
     """The model's own configuration, with this project's evaluation settings when it has any
     (a model trained by an older version may lack newer evaluation keys)."""
-    from mlfst.config import as_dict, load_params
-
     cfg = dict(module.hparams.config)
     with contextlib.suppress(FileNotFoundError, RuntimeError, KeyError):
         cfg["evaluate"] = as_dict(load_params())["evaluate"]
@@ -406,7 +401,7 @@ def pipeline_suite(module: MLFSTModule, cfg: Mapping[str, Any]) -> BaselineSuite
 
 
 def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
-                    log_mlflow: bool = True) -> dict[str, Any]:
+                    log_mlflow: bool = True) -> Evaluation:
     """A trained model and the baselines on any folder of CMU-format flights; prints the table.
 
     Preparation and labelling use the configuration the model was trained with (stored in its
@@ -445,4 +440,4 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
             mlflow.log_metrics({k: v for k, v in headline(results).items() if np.isfinite(v)})
             for f in files:
                 mlflow.log_artifact(str(f))
-    return public(results)
+    return results

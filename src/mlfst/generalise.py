@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mlfst.evaluation import Evaluation
 from mlfst.kinematics import turn_flight
 from mlfst.windows import split_arrays, window_ends
 
@@ -58,21 +59,20 @@ def windowed(steps: pd.DataFrame, channels: list[str], ws: int, hs: int,
     return arrays
 
 
-def summary(results: Mapping[str, Any]) -> dict[str, Any]:
+def summary(results: Evaluation) -> dict[str, Any]:
     """What a protocol reports: windows and flights, every predictor's mean error (all and
     airborne windows), the model minus each baseline with its interval, and the state F1s."""
-    traj = results["trajectory"]
-    out: dict[str, Any] = {
-        "windows": results["windows"], "flights": results["flights"],
+    intervals = results.trajectory_intervals
+    return {
+        "windows": results.windows, "flights": results.flights,
         "fde_m": {name: {subset: {h: s["mean"] for h, s in tm[subset]["3d"].items()}
-                         for subset in ("all", "airborne")} for name, tm in traj.items()},
-        "model_minus": results["intervals"]["trajectory"]["model_minus"],
-        "model_minus_airborne": results["intervals"]["trajectory"].get("model_minus_airborne",
-                                                                         {}),
-        "f1_macro": {"model": results["states"]["macro"]["f1"],
-                     **{k: v["macro"]["f1"] for k, v in results["state_baselines"].items()}},
+                         for subset in ("all", "airborne")}
+                  for name, tm in results.trajectory.items()},
+        "model_minus": intervals["model_minus"],
+        "model_minus_airborne": intervals["model_minus_airborne"],
+        "f1_macro": {"model": results.states["macro"]["f1"],
+                     **{k: v["macro"]["f1"] for k, v in results.state_baselines.items()}},
     }
-    return out
 
 
 def headline(protocol: str, s: Mapping[str, Any]) -> dict[str, float]:

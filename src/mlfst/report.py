@@ -1,7 +1,7 @@
 """The human-readable side of an evaluation: figures, report.md and the console table.
 
-Everything here reads the results of `mlfst.evaluate.evaluate_windows`; nothing is recomputed
-except what a figure draws.
+Everything here reads an `Evaluation` (made by `mlfst.evaluate.evaluate_windows`); nothing is
+recomputed except what a figure draws.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 
 from mlfst import STATES, atomic
 from mlfst.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
+from mlfst.evaluation import Evaluation
 from mlfst.generalise import PROTOCOLS
 
 # Palamas et al., Dataset-1: Table II (mean Euclidean error, m), Table III, Table IV.
@@ -81,9 +82,8 @@ def _styles(keys: list[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def error_cdf_figure(results: Mapping[str, Any], path: Path) -> Path:
-    arr = results["_arrays"]
-    steps, errors = arr["steps"], arr["errors_3d"]
+def error_cdf_figure(results: Evaluation, path: Path) -> Path:
+    steps, errors = results.horizon_steps, results.per_window.errors_3d
     styles = _styles(list(errors))
     fig, axes = plt.subplots(1, len(steps), figsize=(4.6 * len(steps), 4.0), sharey=True)
     axes = np.atleast_1d(axes)
@@ -105,11 +105,11 @@ def error_cdf_figure(results: Mapping[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
-def intervals_figure(results: Mapping[str, Any], path: Path) -> Path:
+def intervals_figure(results: Evaluation, path: Path) -> Path:
     """Mean 3-D error with its 95 % flight-bootstrap interval, per predictor and horizon."""
-    ivs = results["intervals"]["trajectory"]["predictors"]
+    ivs = results.trajectory_intervals["predictors"]
     keys = list(ivs)
-    horizons = list(ivs["model"])
+    horizons = results.horizons
     styles = _styles(keys)
     fig, axes = plt.subplots(1, len(horizons), figsize=(4.2 * len(horizons), 0.45 * len(keys)
                                                         + 1.2), sharey=True)
@@ -134,10 +134,10 @@ def intervals_figure(results: Mapping[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
-def confusion_figure(results: Mapping[str, Any], path: Path) -> Path:
+def confusion_figure(results: Evaluation, path: Path) -> Path:
     fig, axes = plt.subplots(1, len(STATES), figsize=(3.0 * len(STATES), 3.0))
     for ax, s in zip(axes, STATES, strict=True):
-        cm = np.asarray(results["states"]["per_class"][s]["confusion"])
+        cm = np.asarray(results.states["per_class"][s]["confusion"])
         ax.imshow(cm, cmap="Blues")
         for (i, j), v in np.ndenumerate(cm):
             ax.text(j, i, f"{v}", ha="center", va="center",
@@ -145,35 +145,35 @@ def confusion_figure(results: Mapping[str, Any], path: Path) -> Path:
         ax.set_xticks([0, 1], ["off", "on"])
         ax.set_yticks([0, 1], ["off", "on"])
         ax.set_xlabel("predicted")
-        ax.set_title(f"{s}\nF1 {results['states']['per_class'][s]['f1']:.3f}")
+        ax.set_title(f"{s}\nF1 {results.states['per_class'][s]['f1']:.3f}")
     axes[0].set_ylabel("actual")
     fig.suptitle("Multilabel confusion matrices of MLF-ST (test windows)", y=1.06)
     return _save(fig, path)
 
 
-def typical_flight(results: Mapping[str, Any]) -> int:
+def typical_flight(results: Evaluation) -> int:
     """The test flight whose mean 3-s model error is the median over flights (a typical one)."""
-    arr = results["_arrays"]
-    k = list(arr["steps"].values())[-1]
-    flights = arr["flights"]
+    k = results.horizon_steps[results.horizons[-1]]
+    flights, errors = results.per_window.flights, results.per_window.errors_3d["model"]
     ids = np.unique(flights)
-    per_flight = np.array([arr["errors_3d"]["model"][flights == f, k].mean() for f in ids])
+    per_flight = np.array([errors[flights == f, k].mean() for f in ids])
     return int(ids[np.argsort(per_flight)[len(ids) // 2]])
 
 
-def flight_figure(results: Mapping[str, Any], path: Path, every: int = 10) -> Path:
+def flight_figure(results: Evaluation, path: Path, every: int = 10) -> Path:
     """3-D and top-down views of one test flight with the model's predicted 3-s positions."""
-    arr = results["_arrays"]
-    h, k = list(arr["steps"].items())[-1]
+    per_window = results.per_window
+    h = results.horizons[-1]
+    k = results.horizon_steps[h]
     flight = typical_flight(results)
-    sel = np.flatnonzero(arr["flights"] == flight)
-    ends = arr["ends"][sel]
-    pos = np.asarray(arr["pos"])
+    sel = np.flatnonzero(per_window.flights == flight)
+    ends = per_window.ends[sel]
+    pos = np.asarray(per_window.pos)
     flown = pos[ends[0]:ends[-1] + k + 2]
     shown = sel[::every]
-    origin = pos[arr["ends"][shown]]
-    predicted = origin + arr["predictions"]["model"][shown, k]
-    actual = origin + arr["true"][shown, k]
+    origin = pos[per_window.ends[shown]]
+    predicted = origin + per_window.predictions["model"][shown, k]
+    actual = origin + per_window.true[shown, k]
     err = np.linalg.norm(predicted - actual, axis=1)
 
     fig = plt.figure(figsize=(14, 5.6))
@@ -202,11 +202,11 @@ def flight_figure(results: Mapping[str, Any], path: Path, every: int = 10) -> Pa
     return _save(fig, path)
 
 
-def figures(results: Mapping[str, Any], out_dir: Path) -> list[Path]:
+def figures(results: Evaluation, out_dir: Path) -> list[Path]:
     paths = [error_cdf_figure(results, out_dir / "error_cdf.png"),
              intervals_figure(results, out_dir / "intervals.png"),
              confusion_figure(results, out_dir / "confusion.png")]
-    if len(results["_arrays"]["ends"]):
+    if len(results.per_window.ends):
         paths.append(flight_figure(results, out_dir / "flight.png"))
     return paths
 
@@ -219,14 +219,14 @@ def _overlap(a: Mapping[str, float], b: Mapping[str, float]) -> bool:
     return not (a["high"] < b["low"] or b["high"] < a["low"])
 
 
-def summary(results: Mapping[str, Any]) -> str:
+def summary(results: Evaluation) -> str:
     """The plain-language paragraph: what beats what, with the intervals' verdicts."""
-    traj, ivs = results["trajectory"], results["intervals"]["trajectory"]
-    horizons = list(traj["model"]["all"]["3d"])
-    best = results["best_baseline"]
-    flights = results["flights"]
+    traj, ivs = results.trajectory, results.trajectory_intervals
+    horizons = results.horizons
+    best = results.best_baseline
+    flights = results.flights
     parts = [
-        f"On {flights} test flight{'s' if flights != 1 else ''} ({results['windows']:,} "
+        f"On {flights} test flight{'s' if flights != 1 else ''} ({results.windows:,} "
         "windows), the model's mean 3-D position error is "
         + " / ".join(f"{traj['model']['all']['3d'][h]['mean']:.2f}" for h in horizons)
         + " m at " + " / ".join(_h(h) for h in horizons) + "."
@@ -254,16 +254,16 @@ def summary(results: Mapping[str, Any]) -> str:
                 + " with intervals apart.")
         else:
             parts.append(f"At {_h(h)} the model beats every baseline with intervals apart.")
-    parts += [protocol_verdict(k, s) for k, s in results.get("protocols", {}).items()
+    parts += [protocol_verdict(k, s) for k, s in (results.protocols or {}).items()
               if k != "default"]
-    sivs = results["intervals"]["states"]
+    sivs = results.state_intervals
     macro, turn = sivs["predictors"]["model"]["macro"], sivs["predictors"]["model"]["TURN"]
     met = macro["estimate"] >= TARGET_F1["macro"] and turn["estimate"] >= TARGET_F1["TURN"]
     parts.append(
         f"State identification: macro F1 {ci(macro, '.3f')} and TURN F1 {ci(turn, '.3f')}, "
         f"{'meeting' if met else 'short of'} the targets of {TARGET_F1['macro']} and "
         f"{TARGET_F1['TURN']}.")
-    for key, sb in results["state_baselines"].items():
+    for key, sb in results.state_baselines.items():
         d = sivs["model_minus"][key]["macro"]
         v = verdict(d, lower_is_better=False)
         how = {"better": "better than it", "worse": "worse than it"}.get(v, "within noise of it")
@@ -274,10 +274,10 @@ def summary(results: Mapping[str, Any]) -> str:
     return " ".join(parts)
 
 
-def _trajectory_table(results: Mapping[str, Any]) -> list[str]:
-    ivs = results["intervals"]["trajectory"]["predictors"]
-    horizons = list(ivs["model"])
-    best = set(results["best_baseline"].values())
+def _trajectory_table(results: Evaluation) -> list[str]:
+    ivs = results.trajectory_intervals["predictors"]
+    horizons = results.horizons
+    best = set(results.best_baseline.values())
     head = ("| predictor | " + " | ".join(f"t+{_h(h)} mean [95 % CI] | t+{_h(h)} p90 / p95"
                                           for h in horizons) + " |")
     lines = [head, "|---|" + "---|---|" * len(horizons)]
@@ -293,9 +293,9 @@ def _trajectory_table(results: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def _side_by_side(fde: Mapping[str, Mapping[str, Mapping[str, float]]]) -> list[str]:
+def _side_by_side(fde: Mapping[str, Mapping[str, Mapping[str, float]]],
+                  horizons: list[str]) -> list[str]:
     """Rows of mean 3-D error, all windows then airborne windows, per predictor."""
-    horizons = list(fde["model"]["all"])
     lines = ["| predictor | " + " | ".join(f"all, t+{_h(h)}" for h in horizons) + " | "
              + " | ".join(f"airborne, t+{_h(h)}" for h in horizons) + " |",
              "|---|" + "---|" * 2 * len(horizons)]
@@ -324,11 +324,13 @@ def _versus_best(s: Mapping[str, Any]) -> list[str]:
     return out
 
 
-def _protocol_sections(results: Mapping[str, Any]) -> list[str]:
+def _protocol_sections(results: Evaluation) -> list[str]:
     lines: list[str] = []
-    for key, s in results.get("protocols", {}).items():
-        # the default split's table is the headline above
-        table = [] if key == "default" else [*_side_by_side(s["fde_m"]), ""]
+    for key, s in (results.protocols or {}).items():
+        # the default split's table is the headline above. A protocol's figures are JSON
+        # (leave-configuration-out's come from its own stage), so their keys are the horizons.
+        fde = s["fde_m"]
+        table = [] if key == "default" else [*_side_by_side(fde, list(fde["model"]["all"])), ""]
         lines += [f"### {PROTOCOLS.get(key, key)}", "",
                   f"{s['windows']:,} windows of {s['flights']} flights; mean 3-D error (m).", "",
                   *table, *_versus_best(s), "",
@@ -357,9 +359,9 @@ def protocol_verdict(key: str, s: Mapping[str, Any]) -> str:
         " at every horizon with the paired interval below 0."
 
 
-def _difference_table(results: Mapping[str, Any]) -> list[str]:
-    diffs = results["intervals"]["trajectory"]["model_minus"]
-    horizons = list(results["intervals"]["trajectory"]["predictors"]["model"])
+def _difference_table(results: Evaluation) -> list[str]:
+    diffs = results.trajectory_intervals["model_minus"]
+    horizons = results.horizons
     lines = ["| baseline | " + " | ".join(f"t+{_h(h)}: model − baseline (m)" for h in horizons)
              + " |", "|---|" + "---|" * len(horizons)]
     for key, per_h in diffs.items():
@@ -369,22 +371,22 @@ def _difference_table(results: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def _kind_table(results: Mapping[str, Any], subset: str, kind: str) -> list[str]:
-    horizons = list(results["trajectory"]["model"]["all"]["3d"])
+def _kind_table(results: Evaluation, subset: str, kind: str) -> list[str]:
+    horizons = results.horizons
     lines = ["| predictor | " + " | ".join(f"t+{_h(h)} mean / p90 / p95" for h in horizons) + " |",
              "|---|" + "---|" * len(horizons)]
-    for key, tm in results["trajectory"].items():
+    for key, tm in results.trajectory.items():
         lines.append(f"| {name(key)} | " + " | ".join(
             f"{s['mean']:.2f} / {s['p90']:.2f} / {s['p95']:.2f}"
             for s in tm[subset][kind].values()) + " |")
     return lines
 
 
-def _breakdown_table(results: Mapping[str, Any]) -> list[str]:
-    bd = results["breakdowns"]
-    horizons = list(results["trajectory"]["model"]["all"]["3d"])
+def _breakdown_table(results: Evaluation) -> list[str]:
+    bd = results.breakdowns
+    horizons = results.horizons
     last = horizons[-1]
-    best = results["best_baseline"][last]
+    best = results.best_baseline[last]
     lines = ["| group | windows | " + " | ".join(f"t+{_h(h)} mean" for h in horizons)
              + f" | t+{_h(last)} p90 / p95 | t+{_h(last)} horizontal / vertical mean | "
              f"{name(best)} t+{_h(last)} mean |",
@@ -403,26 +405,27 @@ def _breakdown_table(results: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def _state_tables(results: Mapping[str, Any]) -> list[str]:
-    st = results["states"]
-    sivs = results["intervals"]["states"]["predictors"]
+def _state_tables(results: Evaluation) -> list[str]:
+    st = results.states
+    baselines = results.state_baselines
+    sivs = results.state_intervals["predictors"]
     lines = ["| class | precision | recall | F1 [95 % CI] | support | paper P / R / F1 | "
-             + " | ".join(f"{name(k)} F1" for k in results["state_baselines"]) + " |",
-             "|---|---|---|---|---|---|" + "---|" * len(results["state_baselines"])]
+             + " | ".join(f"{name(k)} F1" for k in baselines) + " |",
+             "|---|---|---|---|---|---|" + "---|" * len(baselines)]
     for s in STATES:
         c = st["per_class"][s]
         pp = PAPER_TABLE3[s]
         lines.append(
             f"| {s} | {c['precision']:.3f} | {c['recall']:.3f} | {ci(sivs['model'][s], '.3f')} | "
             f"{c['support']} | {pp[0]:.3f} / {pp[1]:.3f} / {pp[2]:.3f} | "
-            + " | ".join(f"{sb['per_class'][s]['f1']:.3f}"
-                         for sb in results["state_baselines"].values()) + " |")
+            + " | ".join(f"{sb['per_class'][s]['f1']:.3f}" for sb in baselines.values())
+            + " |")
     lines += ["", "Averages (paper Table IV):", "",
               "| predictor | micro P / R / F1 | macro P / R / F1 | macro F1 [95 % CI] | "
               "model − it, macro F1 | model − it, TURN F1 |",
               "|---|---|---|---|---|---|"]
-    diffs = results["intervals"]["states"]["model_minus"]
-    rows = [("model", st), *results["state_baselines"].items()]
+    diffs = results.state_intervals["model_minus"]
+    rows = [("model", st), *baselines.items()]
     for key, m in rows:
         d = diffs.get(key)
         dcells = ("– | –" if d is None else
@@ -438,9 +441,9 @@ def _state_tables(results: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def markdown(results: Mapping[str, Any], title: str) -> str:
-    iv = results["intervals"]
-    fitted = results.get("baselines_fitted") or {}
+def markdown(results: Evaluation, title: str) -> str:
+    iv = results.intervals
+    fitted = results.baselines_fitted
     lines = [
         f"# MLF-ST evaluation: {title}",
         "",
@@ -448,7 +451,7 @@ def markdown(results: Mapping[str, Any], title: str) -> str:
         "",
         summary(results),
         "",
-        f"Every predictor is scored on exactly the same {results['windows']:,} windows. Errors "
+        f"Every predictor is scored on exactly the same {results.windows:,} windows. Errors "
         "are Euclidean distances in metres between the predicted and the flown position. "
         f"Intervals are {iv['level']:.0%} percentile intervals from {iv['resamples']} bootstrap "
         "resamples of the test flights (not of windows: windows of one flight are strongly "
@@ -463,7 +466,7 @@ def markdown(results: Mapping[str, Any], title: str) -> str:
         "",
         *_side_by_side({k: {s: {h: v["mean"] for h, v in tm[s]["3d"].items()}
                             for s in ("all", "airborne")}
-                        for k, tm in results["trajectory"].items()}),
+                        for k, tm in results.trajectory.items()}, results.horizons),
         "",
         "## Generalisation: routes, headings and plans the model did not see",
         "",
@@ -514,7 +517,7 @@ def markdown(results: Mapping[str, Any], title: str) -> str:
         *_state_tables(results),
         "",
         f"Exact-match accuracy of the model (every state right): "
-        f"{results['states']['exact_match']:.3f}.",
+        f"{results.states['exact_match']:.3f}.",
         "",
         "![confusion matrices](figures/confusion.png)",
         "",
@@ -543,27 +546,26 @@ def markdown(results: Mapping[str, Any], title: str) -> str:
     return "\n".join(lines)
 
 
-def console_table(results: Mapping[str, Any]) -> str:
-    hs = list(results["trajectory"]["model"]["all"]["3d"])
+def console_table(results: Evaluation) -> str:
+    hs = results.horizons
     width = 34
-    ivs = results["intervals"]["trajectory"]["predictors"]
-    out = [f"\nTest: {results['windows']} windows, {results['flights']} flights; mean 3-D error "
+    ivs = results.trajectory_intervals["predictors"]
+    out = [f"\nTest: {results.windows} windows, {results.flights} flights; mean 3-D error "
            "(m) [95 % interval, flights resampled]",
            f"{'predictor':<{width}}" + "".join(f"{'t+' + h:>22}" for h in hs)]
-    for key in results["trajectory"]:
+    for key in results.trajectory:
         out.append(f"{name(key):<{width}}" + "".join(
             f"{ivs[key][h]['mean']['estimate']:>8.3f} [{ivs[key][h]['mean']['low']:5.2f},"
             f"{ivs[key][h]['mean']['high']:5.2f}]" for h in hs))
-    air = results["trajectory"]["model"]["airborne"]["3d"]
     out.append("\nAirborne windows only, mean 3-D error (m): " + ", ".join(
-        f"{name(k)} " + " / ".join(f"{tm['airborne']['3d'][h]['mean']:.3f}" for h in air)
-        for k, tm in results["trajectory"].items()))
-    st = results["states"]
+        f"{name(k)} " + " / ".join(f"{tm['airborne']['3d'][h]['mean']:.3f}" for h in hs)
+        for k, tm in results.trajectory.items()))
+    st = results.states
     out.append("\nState identification: " + ", ".join(
         f"{s} F1 {st['per_class'][s]['f1']:.3f}" for s in STATES))
     out.append(f"macro F1 {st['macro']['f1']:.3f}, micro F1 {st['micro']['f1']:.3f}, "
                f"exact match {st['exact_match']:.3f}")
-    for key, sb in results["state_baselines"].items():
+    for key, sb in results.state_baselines.items():
         out.append(f"  {name(key)}: macro F1 {sb['macro']['f1']:.3f}, TURN F1 "
                    f"{sb['per_class']['TURN']['f1']:.3f}")
     return "\n".join(out)

@@ -24,14 +24,11 @@ import numpy as np
 import pandas as pd
 
 from mlfst import STATES, atomic, tracking
-from mlfst.evaluate import (
-    evaluate_test,
-    flight_parameters,
-    predict,
-)
+from mlfst.evaluate import evaluate_test, flight_parameters, predict
+from mlfst.evaluation import Evaluation
 from mlfst.kinematics import horizon_steps
 from mlfst.metrics import state_metrics, trajectory_errors
-from mlfst.model import load_model
+from mlfst.model import MLFSTModule, load_model
 from mlfst.paths import resolve
 from mlfst.report import ci, name, verdict
 from mlfst.studies import EXPERIMENT, seed_config, seed_dir, single_task_dir
@@ -43,12 +40,13 @@ log = logging.getLogger(__name__)
 DEFAULT_SEED_NOTE = "the pipeline's own split"
 
 
-def multitask(joint: Any, trajectory_only: Any, state_only: Any,
-              test: Mapping[str, np.ndarray], cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """Joint minus single-task, per task, on the same test windows (paired intervals)."""
+def multitask(joint: MLFSTModule, trajectory_only: MLFSTModule, state_only: MLFSTModule,
+              test: Mapping[str, np.ndarray], steps: Mapping[str, int],
+              cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """Joint minus single-task, per task, on the same test windows (paired intervals); `steps`
+    are the reported horizons' step indices."""
     ends = np.asarray(test["ends"])
     hp = joint.hparams
-    steps = horizon_steps(cfg["evaluate"]["horizons_s"], hp.hz, hp.hs)
     threshold = float(cfg["evaluate"]["threshold"])
     true = future_targets(test, ends, hp.hs, hp.hz, "displacement")
     labels = np.asarray(test["labels"][ends])
@@ -79,22 +77,21 @@ def multitask(joint: Any, trajectory_only: Any, state_only: Any,
     return out
 
 
-def seed_summary(results: Mapping[str, Any]) -> dict[str, Any]:
+def seed_summary(results: Evaluation) -> dict[str, Any]:
     """The figures of one seed's evaluation that the spread is taken over."""
-    traj = results["trajectory"]
-    horizons = list(traj["model"]["all"]["3d"])
+    traj, horizons = results.trajectory, results.horizons
+    model_minus = results.trajectory_intervals["model_minus"]
     return {
-        "test_flights": results["flights"], "test_windows": results["windows"],
+        "test_flights": results.flights, "test_windows": results.windows,
         "model": {h: traj["model"]["all"]["3d"][h]["mean"] for h in horizons},
         "baselines": {b: {h: traj[b]["all"]["3d"][h]["mean"] for h in horizons}
                       for b in traj if b != "model"},
-        "best_baseline": dict(results["best_baseline"]),
-        "model_minus_best": {h: results["intervals"]["trajectory"]["model_minus"][b][h]
-                             for h, b in results["best_baseline"].items()},
-        "macro_f1": results["states"]["macro"]["f1"],
-        "TURN_f1": results["states"]["per_class"]["TURN"]["f1"],
+        "best_baseline": dict(results.best_baseline),
+        "model_minus_best": {h: model_minus[b][h] for h, b in results.best_baseline.items()},
+        "macro_f1": results.states["macro"]["f1"],
+        "TURN_f1": results.states["per_class"]["TURN"]["f1"],
         "state_baselines_macro_f1": {k: v["macro"]["f1"]
-                                     for k, v in results["state_baselines"].items()},
+                                     for k, v in results.state_baselines.items()},
     }
 
 
@@ -104,9 +101,9 @@ def spread(values: Sequence[float]) -> dict[str, float]:
             "min": float(v.min()), "max": float(v.max())}
 
 
-def seeds_spread(per_seed: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
+def seeds_spread(per_seed: Mapping[int, Mapping[str, Any]], horizons: Sequence[str],
+                 ) -> dict[str, Any]:
     first = next(iter(per_seed.values()))
-    horizons = list(first["model"])
     out: dict[str, Any] = {"model": {h: spread([s["model"][h] for s in per_seed.values()])
                                      for h in horizons}}
     out["baselines"] = {b: {h: spread([s["baselines"][b][h] for s in per_seed.values()])
@@ -116,9 +113,8 @@ def seeds_spread(per_seed: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _seed_figure(per_seed: Mapping[int, Mapping[str, Any]], path: Path) -> Path:
-    first = next(iter(per_seed.values()))
-    horizons = list(first["model"])
+def _seed_figure(per_seed: Mapping[int, Mapping[str, Any]], horizons: Sequence[str],
+                 path: Path) -> Path:
     keys = ["model", *sorted({b for s in per_seed.values() for b in s["best_baseline"].values()}),
             "constant_velocity"]
     keys = list(dict.fromkeys(keys))
@@ -143,8 +139,7 @@ def _seed_figure(per_seed: Mapping[int, Mapping[str, Any]], path: Path) -> Path:
 
 def markdown(mt: Mapping[str, Any], per_seed: Mapping[int, Mapping[str, Any]],
              seeds: Mapping[str, Any], trained: Mapping[str, Mapping[str, Any]],
-             default_seed: int) -> str:
-    horizons = list(mt["trajectory"]["joint"])
+             default_seed: int, horizons: Sequence[str]) -> str:
     tv = {h: verdict(mt["trajectory"]["joint_minus_single"][h]) for h in horizons}
     sv = {k: verdict(mt["states"]["joint_minus_single"][k], lower_is_better=False)
           for k in ("macro_f1", "TURN_f1")}
@@ -221,8 +216,10 @@ def report(cfg: Mapping[str, Any]) -> dict[str, Any]:
     singles = {task: load_model(single_task_dir(task) / "model.ckpt")
                for task in ("trajectory", "state")}
     test = load_split(resolve("data/windows/test"))
+    steps = horizon_steps(cfg["evaluate"]["horizons_s"], joint.hparams.hz, joint.hparams.hs)
+    horizons = list(steps)
     log.info("multi-task comparison on %d test windows", len(test["ends"]))
-    mt = multitask(joint, singles["trajectory"], singles["state"], test, cfg)
+    mt = multitask(joint, singles["trajectory"], singles["state"], test, steps, cfg)
     trained = {"joint": json.loads(resolve("models/train.json").read_text()),
                **{f"{t} only": json.loads((single_task_dir(t) / "train.json").read_text())
                   for t in singles}}
@@ -246,12 +243,12 @@ def report(cfg: Mapping[str, Any]) -> dict[str, Any]:
                                                     progress=False))
         if seed != default_seed:
             trained[f"seed {seed}"] = json.loads((seed_dir(seed) / "train.json").read_text())
-    seeds = seeds_spread(per_seed)
+    seeds = seeds_spread(per_seed, horizons)
     metrics = {"multitask": mt, "seeds": {str(k): v for k, v in per_seed.items()},
                "seed_spread": seeds, "trained": trained}
     atomic.write_json(out_dir / "metrics.json", metrics)
-    fig = _seed_figure(per_seed, out_dir / "figures" / "seeds.png")
-    text = markdown(mt, per_seed, seeds, trained, default_seed)
+    fig = _seed_figure(per_seed, horizons, out_dir / "figures" / "seeds.png")
+    text = markdown(mt, per_seed, seeds, trained, default_seed, horizons)
     atomic.write_text(out_dir / "report.md", text)
     with tracking.mlflow_run("study-report", run_name="studies report", experiment=EXPERIMENT):
         mlflow.set_tag("study", "report")
