@@ -9,11 +9,12 @@ stages:
       - src/mlfst/atomic.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/prepare.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/validate.py
       - src/mlfst/kinematics.py
       - src/mlfst/paths.py
-      - src/mlfst/prepare.py
-      - src/mlfst/schema.py
-      - src/mlfst/validate.py
     params:
       - data
       - windows.ws
@@ -34,9 +35,10 @@ stages:
       - src/mlfst/atomic.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
-      - src/mlfst/labels.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/labels.py
+      - src/mlfst/data/schema.py
       - src/mlfst/paths.py
-      - src/mlfst/schema.py
     params:
       - data.resample_hz
       - labels
@@ -53,9 +55,10 @@ stages:
       - src/mlfst/atomic.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/split.py
       - src/mlfst/paths.py
-      - src/mlfst/schema.py
-      - src/mlfst/split.py
     params:
       - split
     outs:
@@ -69,12 +72,13 @@ stages:
       - src/mlfst/atomic.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/labels.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/split.py
+      - src/mlfst/data/windows.py
       - src/mlfst/kinematics.py
-      - src/mlfst/labels.py
       - src/mlfst/paths.py
-      - src/mlfst/schema.py
-      - src/mlfst/split.py
-      - src/mlfst/windows.py
     params:
       - data.resample_hz
       - windows
@@ -88,16 +92,19 @@ stages:
       - src/mlfst/atomic.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
-      - src/mlfst/data.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/batches.py
+      - src/mlfst/data/labels.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/split.py
+      - src/mlfst/data/windows.py
       - src/mlfst/kinematics.py
-      - src/mlfst/labels.py
-      - src/mlfst/model.py
+      - src/mlfst/model/__init__.py
+      - src/mlfst/model/module.py
+      - src/mlfst/model/networks.py
+      - src/mlfst/model/train.py
       - src/mlfst/paths.py
-      - src/mlfst/schema.py
-      - src/mlfst/split.py
       - src/mlfst/tracking.py
-      - src/mlfst/train.py
-      - src/mlfst/windows.py
       - reports/data_quality.json  # logged to the run
     params:
       - seed
@@ -117,30 +124,34 @@ stages:
       - data/labelled
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
-      - src/mlfst/baseline_suite.py
-      - src/mlfst/baselines.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
-      - src/mlfst/data.py
-      - src/mlfst/evaluate.py
-      - src/mlfst/evaluation.py
-      - src/mlfst/export.py
-      - src/mlfst/generalise.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/batches.py
+      - src/mlfst/data/labels.py
+      - src/mlfst/data/prepare.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/split.py
+      - src/mlfst/data/validate.py
+      - src/mlfst/data/windows.py
+      - src/mlfst/evaluation/__init__.py
+      - src/mlfst/evaluation/baseline_suite.py
+      - src/mlfst/evaluation/baselines.py
+      - src/mlfst/evaluation/evaluate.py
+      - src/mlfst/evaluation/generalise.py
+      - src/mlfst/evaluation/lco.py
+      - src/mlfst/evaluation/metrics.py
+      - src/mlfst/evaluation/report.py
+      - src/mlfst/evaluation/result.py
+      - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
-      - src/mlfst/labels.py
-      - src/mlfst/lco.py
-      - src/mlfst/metrics.py
-      - src/mlfst/model.py
+      - src/mlfst/model/__init__.py
+      - src/mlfst/model/export.py
+      - src/mlfst/model/module.py
+      - src/mlfst/model/networks.py
+      - src/mlfst/model/train.py
       - src/mlfst/paths.py
-      - src/mlfst/prepare.py
-      - src/mlfst/report.py
-      - src/mlfst/schema.py
-      - src/mlfst/split.py
       - src/mlfst/tracking.py
-      - src/mlfst/train.py
-      - src/mlfst/uncertainty.py
-      - src/mlfst/validate.py
-      - src/mlfst/windows.py
     params:
       - seed
       - split
@@ -164,27 +175,31 @@ stages:
       - reports/lco/metrics.json  # leave-configuration-out, gathered into the report
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
-      - src/mlfst/baseline_suite.py
-      - src/mlfst/baselines.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
-      - src/mlfst/evaluate.py
-      - src/mlfst/evaluation.py
-      - src/mlfst/export.py
-      - src/mlfst/generalise.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/labels.py
+      - src/mlfst/data/prepare.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/split.py
+      - src/mlfst/data/validate.py
+      - src/mlfst/data/windows.py
+      - src/mlfst/evaluation/__init__.py
+      - src/mlfst/evaluation/baseline_suite.py
+      - src/mlfst/evaluation/baselines.py
+      - src/mlfst/evaluation/evaluate.py
+      - src/mlfst/evaluation/generalise.py
+      - src/mlfst/evaluation/metrics.py
+      - src/mlfst/evaluation/report.py
+      - src/mlfst/evaluation/result.py
+      - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
-      - src/mlfst/labels.py
-      - src/mlfst/metrics.py
-      - src/mlfst/model.py
+      - src/mlfst/model/__init__.py
+      - src/mlfst/model/export.py
+      - src/mlfst/model/module.py
+      - src/mlfst/model/networks.py
       - src/mlfst/paths.py
-      - src/mlfst/prepare.py
-      - src/mlfst/report.py
-      - src/mlfst/schema.py
-      - src/mlfst/split.py
       - src/mlfst/tracking.py
-      - src/mlfst/uncertainty.py
-      - src/mlfst/validate.py
-      - src/mlfst/windows.py
     params:
       - seed
       - labels  # the labelling rule is also a state baseline

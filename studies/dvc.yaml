@@ -16,17 +16,21 @@ stages:
         - src/mlfst/atomic.py
         - src/mlfst/cli.py
         - src/mlfst/config.py
-        - src/mlfst/data.py
+        - src/mlfst/data/__init__.py
+        - src/mlfst/data/batches.py
+        - src/mlfst/data/labels.py
+        - src/mlfst/data/schema.py
+        - src/mlfst/data/split.py
+        - src/mlfst/data/windows.py
+        - src/mlfst/evaluation/__init__.py
+        - src/mlfst/evaluation/studies.py
         - src/mlfst/kinematics.py
-        - src/mlfst/labels.py
-        - src/mlfst/model.py
+        - src/mlfst/model/__init__.py
+        - src/mlfst/model/module.py
+        - src/mlfst/model/networks.py
+        - src/mlfst/model/train.py
         - src/mlfst/paths.py
-        - src/mlfst/schema.py
-        - src/mlfst/split.py
-        - src/mlfst/studies.py
         - src/mlfst/tracking.py
-        - src/mlfst/train.py
-        - src/mlfst/windows.py
       params:
         - seed
         - model
@@ -45,17 +49,21 @@ stages:
         - src/mlfst/atomic.py
         - src/mlfst/cli.py
         - src/mlfst/config.py
-        - src/mlfst/data.py
+        - src/mlfst/data/__init__.py
+        - src/mlfst/data/batches.py
+        - src/mlfst/data/labels.py
+        - src/mlfst/data/schema.py
+        - src/mlfst/data/split.py
+        - src/mlfst/data/windows.py
+        - src/mlfst/evaluation/__init__.py
+        - src/mlfst/evaluation/studies.py
         - src/mlfst/kinematics.py
-        - src/mlfst/labels.py
-        - src/mlfst/model.py
+        - src/mlfst/model/__init__.py
+        - src/mlfst/model/module.py
+        - src/mlfst/model/networks.py
+        - src/mlfst/model/train.py
         - src/mlfst/paths.py
-        - src/mlfst/schema.py
-        - src/mlfst/split.py
-        - src/mlfst/studies.py
         - src/mlfst/tracking.py
-        - src/mlfst/train.py
-        - src/mlfst/windows.py
       params:
         - split
         - windows
@@ -75,31 +83,35 @@ stages:
       - studies/seeds
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
-      - src/mlfst/baseline_suite.py
-      - src/mlfst/baselines.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
-      - src/mlfst/data.py
-      - src/mlfst/evaluate.py
-      - src/mlfst/evaluation.py
-      - src/mlfst/export.py
-      - src/mlfst/generalise.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/batches.py
+      - src/mlfst/data/labels.py
+      - src/mlfst/data/prepare.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/split.py
+      - src/mlfst/data/validate.py
+      - src/mlfst/data/windows.py
+      - src/mlfst/evaluation/__init__.py
+      - src/mlfst/evaluation/baseline_suite.py
+      - src/mlfst/evaluation/baselines.py
+      - src/mlfst/evaluation/evaluate.py
+      - src/mlfst/evaluation/generalise.py
+      - src/mlfst/evaluation/metrics.py
+      - src/mlfst/evaluation/report.py
+      - src/mlfst/evaluation/result.py
+      - src/mlfst/evaluation/studies.py
+      - src/mlfst/evaluation/study_report.py
+      - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
-      - src/mlfst/labels.py
-      - src/mlfst/metrics.py
-      - src/mlfst/model.py
+      - src/mlfst/model/__init__.py
+      - src/mlfst/model/export.py
+      - src/mlfst/model/module.py
+      - src/mlfst/model/networks.py
+      - src/mlfst/model/train.py
       - src/mlfst/paths.py
-      - src/mlfst/prepare.py
-      - src/mlfst/report.py
-      - src/mlfst/schema.py
-      - src/mlfst/split.py
-      - src/mlfst/studies.py
-      - src/mlfst/study_report.py
       - src/mlfst/tracking.py
-      - src/mlfst/train.py
-      - src/mlfst/uncertainty.py
-      - src/mlfst/validate.py
-      - src/mlfst/windows.py
     params:
       - seed
       - data.resample_hz

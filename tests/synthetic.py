@@ -15,7 +15,7 @@ import pandas as pd
 import pymap3d
 from scipy.spatial.transform import Rotation
 
-from mlfst.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS
+from mlfst.data.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS
 
 ORIGIN = (40.4590233, -79.7827988, 267.9)  # lat, lon, alt of the CMU take-off site
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from mlfst import STATES
-from mlfst.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES, BaselineSuite
-from mlfst.labels import label_steps
-from mlfst.prepare import prepare_folder
-from mlfst.windows import build_windows
+from mlfst.data.labels import label_steps
+from mlfst.data.prepare import prepare_folder
+from mlfst.data.windows import build_windows
+from mlfst.evaluation.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES, BaselineSuite
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@ from scipy.linalg import solve_discrete_are
 from sklearn.neighbors import KNeighborsRegressor
 
 from mlfst import STATES
-from mlfst.baselines import (
+from mlfst.evaluation.baselines import (
     KALMAN_RATIOS,
     causal_rule_states,
     constant_acceleration,

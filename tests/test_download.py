@@ -1,4 +1,4 @@
-"""mlfst.download: unpacking and checking on small zips built here; the network is faked."""
+"""mlfst.data.download: unpacking and checking on small zips built here; the network is faked."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ from typing import Any
 
 import pytest
 
-from mlfst import download as dl
-from mlfst.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError
+from mlfst.data import download as dl
+from mlfst.data.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError
 
 PARAMETERS = ",".join(PARAMETER_COLUMNS) + "\n1,4.0,0.0,25,2019-05-06,15:56,R1\n" \
              "2,6.0,250.0,50,2019-05-06,16:08,R1\n"

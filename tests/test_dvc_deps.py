@@ -226,7 +226,8 @@ def test_the_closure_follows_function_relative_and_package_imports(tmp_path: Pat
 
 def test_a_stage_command_maps_to_its_module_through_the_cli_table() -> None:
     modules = command_modules("mlfst windows")
-    assert {"mlfst.cli", "mlfst.windows", "mlfst.kinematics", "mlfst.config", "mlfst"} <= modules
+    assert {"mlfst.cli", "mlfst.data.windows", "mlfst.kinematics", "mlfst.config",
+            "mlfst", "mlfst.data"} <= modules
     assert "mlfst.tune" not in modules and "mlfst.monitor" not in modules
-    assert "mlfst.study_report" in command_modules("mlfst study report")
+    assert "mlfst.evaluation.study_report" in command_modules("mlfst study report")
     assert isinstance(cli.build_parser().parse_args(["windows"]), argparse.Namespace)

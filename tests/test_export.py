@@ -13,8 +13,14 @@ import torch
 from mlflow.tracking import MlflowClient
 
 from mlfst.cli import main
-from mlfst.export import META_FORMAT, export_onnx, log_model, registered_model_name, sidecar_path
-from mlfst.model import load_model
+from mlfst.model.export import (
+    META_FORMAT,
+    export_onnx,
+    log_model,
+    registered_model_name,
+    sidecar_path,
+)
+from mlfst.model.module import load_model
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
 from test_monitor import (  # noqa: F401  (fixtures)

@@ -7,11 +7,11 @@ import pandas as pd
 import pytest
 
 from mlfst import kinematics as kin
-from mlfst.generalise import transformed_flights, windowed
-from mlfst.labels import LABEL_COLUMNS, label_steps
-from mlfst.prepare import prepare_folder
-from mlfst.split import CONFIGURATION, SPLITS, split_configurations
-from mlfst.windows import future_targets
+from mlfst.data.labels import LABEL_COLUMNS, label_steps
+from mlfst.data.prepare import prepare_folder
+from mlfst.data.split import CONFIGURATION, SPLITS, split_configurations
+from mlfst.data.windows import future_targets
+from mlfst.evaluation.generalise import transformed_flights, windowed
 
 FRACTIONS = {"train": 0.7, "val": 0.15, "test": 0.15}
 

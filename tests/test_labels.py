@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from mlfst import STATES
-from mlfst.labels import (
+from mlfst.data.labels import (
     LABEL_COLUMNS,
     centred_mean,
     label_segment,
@@ -15,7 +15,7 @@ from mlfst.labels import (
     prevalence,
     states_from_signals,
 )
-from mlfst.prepare import prepare_flight
+from mlfst.data.prepare import prepare_flight
 from synthetic import make_flight
 
 HZ = 10.0

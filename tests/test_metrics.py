@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from mlfst import STATES
-from mlfst.kinematics import constant_velocity, horizon_steps
-from mlfst.metrics import (
+from mlfst.evaluation.metrics import (
     breakdown,
     label_set_names,
     state_metrics,
     trajectory_errors,
     trajectory_metrics,
 )
+from mlfst.kinematics import constant_velocity, horizon_steps
 
 HZ, HS = 10.0, 30
 STEPS = {"1s": 9, "2s": 19, "3s": 29}

@@ -15,17 +15,12 @@ from pytorch_lightning.callbacks import ModelCheckpoint
 from mlfst import STATES
 from mlfst import kinematics as kin
 from mlfst.config import as_dict, compose_config
-from mlfst.data import WindowBatches, batch_loader
-from mlfst.labels import label_steps
-from mlfst.model import (
-    MLFSTModule,
-    PaperMLFST,
-    WindowMLFST,
-    build_net,
-    load_model,
-)
-from mlfst.prepare import prepare_folder
-from mlfst.windows import build_windows, fit_scaling, gather_inputs, to_displacement
+from mlfst.data.batches import WindowBatches, batch_loader
+from mlfst.data.labels import label_steps
+from mlfst.data.prepare import prepare_folder
+from mlfst.data.windows import build_windows, fit_scaling, gather_inputs, to_displacement
+from mlfst.model.module import MLFSTModule, load_model
+from mlfst.model.networks import PaperMLFST, WindowMLFST, build_net
 from synthetic import random_world, rotate_world, translate_world, world_arrays
 
 WS, HS, HZ, F = 10, 10, 10.0, 6
@@ -264,7 +259,7 @@ def test_training_step_gives_gradients_to_both_heads(net, names):
 
 
 def test_from_config_builds_the_configured_module(cfg):
-    from mlfst.windows import Scaling
+    from mlfst.data.windows import Scaling
 
     features = list(cfg["windows"]["features"])
     hs = int(cfg["windows"]["hs"])

@@ -22,21 +22,11 @@ import torch
 from mlfst import STATES
 from mlfst import kinematics as kin
 from mlfst.cli import main
-from mlfst.evaluate import predict
-from mlfst.export import ModelMeta
-from mlfst.kinematics import unwrap_steps
-from mlfst.labels import label_steps
-from mlfst.model import MLFSTModule, load_model
-from mlfst.monitor.backends import Predictor, load_predictor
-from mlfst.monitor.buffers import FleetBuffers, as_index, occurrence, rounds
-from mlfst.monitor.fleet import Monitor
-from mlfst.monitor.records import RecordFormat, Steps
-from mlfst.monitor.rows import Row, RowBatch, RowParser
-from mlfst.monitor.stream import Pacer, run_stream
-from mlfst.prepare import prepare_flight, prepare_folder
-from mlfst.schema import FLIGHT_COLUMNS
-from mlfst.validate import grid_ranges, read_flight, round6, uniform_grid
-from mlfst.windows import (
+from mlfst.data.labels import label_steps
+from mlfst.data.prepare import prepare_flight, prepare_folder
+from mlfst.data.schema import FLIGHT_COLUMNS
+from mlfst.data.validate import grid_ranges, read_flight, round6, uniform_grid
+from mlfst.data.windows import (
     Scaling,
     build_windows,
     fit_scaling,
@@ -45,6 +35,16 @@ from mlfst.windows import (
     mirror_probability,
     split_arrays,
 )
+from mlfst.evaluation.evaluate import predict
+from mlfst.kinematics import unwrap_steps
+from mlfst.model.export import ModelMeta
+from mlfst.model.module import MLFSTModule, load_model
+from mlfst.monitor.backends import Predictor, load_predictor
+from mlfst.monitor.buffers import FleetBuffers, as_index, occurrence, rounds
+from mlfst.monitor.fleet import Monitor
+from mlfst.monitor.records import RecordFormat, Steps
+from mlfst.monitor.rows import Row, RowBatch, RowParser
+from mlfst.monitor.stream import Pacer, run_stream
 from synthetic import make_flight, write_dataset
 
 WS, HS, HZ = 30, 30, 10.0
@@ -66,7 +66,7 @@ def tiny_checkpoint(cfg: dict[str, Any], root: Path) -> Path:
                                        cfg["windows"], HZ)
     torch.manual_seed(0)
     module = MLFSTModule.from_config(cfg, scaling)
-    from mlfst.data import WindowBatches, batch_loader
+    from mlfst.data.batches import WindowBatches, batch_loader
 
     args = {"scaling": scaling, "ws": WS, "hs": HS, "hz": HZ, "target": cfg["windows"]["target"]}
     mirror = mirror_probability(cfg["windows"])

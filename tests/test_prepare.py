@@ -11,8 +11,7 @@ import pymap3d
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mlfst.kinematics import rotate_body_to_enu, sign_continuous
-from mlfst.prepare import (
+from mlfst.data.prepare import (
     mark_airborne,
     prepare_checked,
     prepare_flight,
@@ -21,8 +20,9 @@ from mlfst.prepare import (
     segment_bounds,
     uniform_grid,
 )
-from mlfst.schema import FLIGHT_COLUMNS, DataError
-from mlfst.validate import FlightRules
+from mlfst.data.schema import FLIGHT_COLUMNS, DataError
+from mlfst.data.validate import FlightRules
+from mlfst.kinematics import rotate_body_to_enu, sign_continuous
 from synthetic import ORIGIN, make_flight, write_dataset
 
 

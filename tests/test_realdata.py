@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 
 from mlfst import STATES
-from mlfst.labels import LABEL_COLUMNS, label_steps
-from mlfst.prepare import prepare_folder
+from mlfst.data.labels import LABEL_COLUMNS, label_steps
+from mlfst.data.prepare import prepare_folder
 
 RAW = Path(__file__).resolve().parents[1] / "data" / "raw"
 FLIGHTS = (10, 109, 200)  # 109 has a logging gap over 1 s in the air

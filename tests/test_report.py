@@ -6,8 +6,8 @@ import numpy as np
 import pandas as pd
 
 from mlfst import STATES
-from mlfst.evaluate import best_baselines, flight_parameters, window_groups
-from mlfst.report import verdict
+from mlfst.evaluation.evaluate import best_baselines, flight_parameters, window_groups
+from mlfst.evaluation.report import verdict
 
 
 def test_verdict_reads_the_interval_of_the_difference() -> None:

@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mlfst.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError
-from mlfst.validate import read_flight, read_parameters
+from mlfst.data.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError
+from mlfst.data.validate import read_flight, read_parameters
 from synthetic import make_flight
 
 # Row 4 of the table is line 6 of the file: the header is line 1.

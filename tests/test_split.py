@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from mlfst.split import SPLITS, split_flights
+from mlfst.data.split import SPLITS, split_flights
 
 FRACTIONS = {"train": 0.70, "val": 0.15, "test": 0.15}
 FLIGHTS = list(range(1, 101))

@@ -42,7 +42,7 @@ TINY = ["model.hidden=16", "model.head_hidden=8", "model.state_hidden=8", "train
 @pytest.fixture(scope="module")
 def root(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """A project root with conf/ and the prepare, label and split outputs of synthetic flights."""
-    from mlfst import labels, prepare, split
+    from mlfst.data import labels, prepare, split
 
     root = tmp_path_factory.mktemp("tune_root")
     shutil.copytree(REPO / "conf", root / "conf", ignore=shutil.ignore_patterns("tuned.yaml"))
@@ -203,7 +203,8 @@ def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert cfg["train"]["w_traj"] / cfg["train"]["w_cls"] == pytest.approx(
         best.params["loss_ratio"])
     assert cfg["model"]["hidden"] == 16
-    from mlfst import train, windows
+    from mlfst.data import windows
+    from mlfst.model import train
 
     windows.run(cfg)
     out = train.run(cfg)

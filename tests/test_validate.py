@@ -13,8 +13,8 @@ import pandas as pd
 import pytest
 
 from mlfst.cli import main
-from mlfst.schema import PARAMETER_COLUMNS, DataError
-from mlfst.validate import (
+from mlfst.data.schema import PARAMETER_COLUMNS, DataError
+from mlfst.data.validate import (
     MAX_ROWS_PER_CHECK,
     FlightRules,
     Problem,

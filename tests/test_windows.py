@@ -9,10 +9,10 @@ import pandas as pd
 import pytest
 
 from mlfst import kinematics as kin
-from mlfst.data import WindowBatches
-from mlfst.labels import LABEL_COLUMNS, label_steps
-from mlfst.prepare import prepare_folder
-from mlfst.windows import (
+from mlfst.data.batches import WindowBatches
+from mlfst.data.labels import LABEL_COLUMNS, label_steps
+from mlfst.data.prepare import prepare_folder
+from mlfst.data.windows import (
     ARRAY_NAMES,
     Scaling,
     build_windows,

@@ -33,15 +33,15 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from mlfst import atomic
-from mlfst.export import ModelMeta, export_net_onnx
+from mlfst.data.schema import FLIGHT_COLUMNS
+from mlfst.data.windows import Scaling
 from mlfst.kinematics import channels_for
-from mlfst.model import MLFSTModule
+from mlfst.model.export import ModelMeta, export_net_onnx
+from mlfst.model.module import MLFSTModule
 from mlfst.monitor.backends import Predictor, onnx_predictor, torch_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.stream import StreamRun
 from mlfst.paths import resolve
-from mlfst.schema import FLIGHT_COLUMNS
-from mlfst.windows import Scaling
 
 ORIGIN = (40.4590233, -79.7827988, 267.9)
 HEADER = ["drone", *FLIGHT_COLUMNS]
@@ -62,7 +62,7 @@ def default_module() -> MLFSTModule:
 
 
 def load_module(model: str | None) -> tuple[MLFSTModule, str]:
-    from mlfst.model import load_model
+    from mlfst.model.module import load_model
 
     path = Path(model) if model else resolve("models/model.ckpt")
     if path.exists():

@@ -13,17 +13,17 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from mlfst.schema import DataError
+from mlfst.data.schema import DataError
 
 # Pipeline stage -> the module whose `run(cfg)` it is, in pipeline order.
 STAGE_MODULES: dict[str, str] = {
-    "prepare": "mlfst.prepare",
-    "label": "mlfst.labels",
-    "split": "mlfst.split",
-    "windows": "mlfst.windows",
-    "train": "mlfst.train",
-    "lco": "mlfst.lco",
-    "evaluate": "mlfst.evaluate",
+    "prepare": "mlfst.data.prepare",
+    "label": "mlfst.data.labels",
+    "split": "mlfst.data.split",
+    "windows": "mlfst.data.windows",
+    "train": "mlfst.model.train",
+    "lco": "mlfst.evaluation.lco",
+    "evaluate": "mlfst.evaluation.evaluate",
 }
 STAGES = tuple(STAGE_MODULES)
 
@@ -78,7 +78,7 @@ def _params(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     if args.flights is None:
         return run_stage(args)
-    from mlfst.evaluate import evaluate_folder
+    from mlfst.evaluation.evaluate import evaluate_folder
 
     evaluate_folder(args.flights, args.model, log_mlflow=not args.no_mlflow)
     return 0
@@ -91,7 +91,7 @@ def _study_config() -> dict:
 
 
 def _study_single_task(args: argparse.Namespace) -> int:
-    from mlfst.studies import train_single_task
+    from mlfst.evaluation.studies import train_single_task
 
     print("== study single-task ==", flush=True)
     train_single_task(_study_config(), args.task)
@@ -99,7 +99,7 @@ def _study_single_task(args: argparse.Namespace) -> int:
 
 
 def _study_seed(args: argparse.Namespace) -> int:
-    from mlfst.studies import train_seed
+    from mlfst.evaluation.studies import train_seed
 
     print("== study seed ==", flush=True)
     train_seed(_study_config(), args.seed)
@@ -107,7 +107,7 @@ def _study_seed(args: argparse.Namespace) -> int:
 
 
 def _study_report(args: argparse.Namespace) -> int:
-    from mlfst.study_report import report
+    from mlfst.evaluation.study_report import report
 
     print("== study report ==", flush=True)
     report(_study_config())
@@ -128,7 +128,7 @@ def _monitor(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from mlfst.export import run_export
+    from mlfst.model.export import run_export
 
     onnx, side = run_export(args.model, args.format, args.out, args.quantize)
     print(f"wrote {onnx} and {side}")
@@ -136,14 +136,14 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _data_download(args: argparse.Namespace) -> int:
-    from mlfst.download import download
+    from mlfst.data.download import download
 
     download(args.dest)
     return 0
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from mlfst.validate import FlightRules, format_report, validate_paths
+    from mlfst.data.validate import FlightRules, format_report, validate_paths
 
     rules, source = FlightRules(), "defaults (no params.yaml found)"
     try:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from mlfst.export import META_FILE, ModelMeta, in_eval_mode, sidecar_path
+from mlfst.model.export import META_FILE, ModelMeta, in_eval_mode, sidecar_path
 
 
 @dataclass(frozen=True)
@@ -140,13 +140,13 @@ def load_predictor(source: str | None = None, backend: str = "auto", threads: in
                              ".onnx")
         net, meta = load_mlflow_model(uri, tracking_uri)
     else:
-        from mlfst.model import load_model
+        from mlfst.model.module import load_model
 
         module = load_model(source)
         net, meta = module.exportable(), ModelMeta.from_module(module)
     if backend != "onnxruntime":
         return torch_predictor(net, meta, source, threads, bf16)
-    from mlfst.export import export_net_onnx
+    from mlfst.model.export import export_net_onnx
 
     with tempfile.TemporaryDirectory() as tmp:
         path, _ = export_net_onnx(net, meta, Path(tmp) / "model.onnx")

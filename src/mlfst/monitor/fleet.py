@@ -31,6 +31,8 @@ import numpy as np
 import pymap3d
 
 from mlfst import STATES
+from mlfst.data.validate import grid_ranges
+from mlfst.data.windows import scale_inputs, to_displacement
 from mlfst.kinematics import (
     LINEAR_CHANNELS,
     QUAT,
@@ -47,8 +49,6 @@ from mlfst.monitor.backends import Predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.records import RecordFormat, Steps, drone_json
 from mlfst.monitor.rows import COL, Row, RowBatch
-from mlfst.validate import grid_ranges
-from mlfst.windows import scale_inputs, to_displacement
 
 _I = {c: i for i, c in enumerate(RESAMPLED)}
 _FROM_ROW = np.array([COL[c] for c in ("position_y", "position_x", "position_z",

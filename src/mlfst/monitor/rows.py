@@ -16,9 +16,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mlfst.data.schema import FLIGHT_COLUMNS, DataError
+from mlfst.data.validate import bad_latitude, bad_longitude, no_fix
 from mlfst.kinematics import QUAT
-from mlfst.schema import FLIGHT_COLUMNS, DataError
-from mlfst.validate import bad_latitude, bad_longitude, no_fix
 
 COL = {c: i for i, c in enumerate(FLIGHT_COLUMNS)}
 _QUAT_COLS = [COL[c] for c in QUAT]

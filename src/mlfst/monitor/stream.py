@@ -19,11 +19,11 @@ from typing import IO
 
 import numpy as np
 
+from mlfst.data.schema import DataError
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.records import Steps
 from mlfst.monitor.rows import COL, RowBatch, RowParser
-from mlfst.schema import DataError
 
 
 def line_batches(stream: IO[bytes], size: int = 1 << 16) -> Iterator[list[str]]:

@@ -21,10 +21,10 @@ import numpy as np
 import pandas as pd
 
 from mlfst import atomic
+from mlfst.data.windows import build_windows, future_targets, load_split, save_windows
 from mlfst.kinematics import constant_velocity
 from mlfst.paths import resolve
 from mlfst.tune.context import INPUTS
-from mlfst.windows import build_windows, future_targets, load_split, save_windows
 
 CACHED_SPLITS = ("train", "val")   # trials never touch the test flights
 FINGERPRINT = "fingerprint.json"

@@ -16,9 +16,9 @@ from omegaconf import OmegaConf, open_dict
 
 from mlfst import tracking
 from mlfst.config import as_dict
+from mlfst.data.schema import DataError
 from mlfst.kinematics import horizon_steps
 from mlfst.paths import repo_root, resolve
-from mlfst.schema import DataError
 from mlfst.tune.retry import with_retry
 from mlfst.tune.space import SearchParam, parse_space
 

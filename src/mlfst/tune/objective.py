@@ -27,8 +27,8 @@ from pytorch_lightning.callbacks import Callback
 
 from mlfst import tracking
 from mlfst.config import flatten
+from mlfst.model.train import fit
 from mlfst.paths import resolve
-from mlfst.train import fit
 from mlfst.tune.cache import cached_windows, cv_fde
 from mlfst.tune.context import Context, objective_step, trial_config
 from mlfst.tune.retry import with_retry

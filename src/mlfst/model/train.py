@@ -16,10 +16,10 @@ from pytorch_lightning.callbacks import Callback, EarlyStopping, ModelCheckpoint
 from pytorch_lightning.loggers import MLFlowLogger
 
 from mlfst import atomic, tracking
-from mlfst.data import WindowDataModule
-from mlfst.model import MLFSTModule
+from mlfst.data.batches import WindowDataModule
+from mlfst.data.windows import mirror_probability
+from mlfst.model.module import MLFSTModule
 from mlfst.paths import resolve
-from mlfst.windows import mirror_probability
 
 log = logging.getLogger(__name__)
 

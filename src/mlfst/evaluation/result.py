@@ -1,4 +1,4 @@
-"""What an evaluation is: `mlfst.evaluate.evaluate_windows` makes one, the report reads it.
+"""What an evaluation is: `evaluate.evaluate_windows` makes one, the report reads it.
 
 Its own module, importing nothing of the project, so that the report, the generalisation
 protocols and the studies can take an `Evaluation` without importing the evaluate stage (which

@@ -18,6 +18,18 @@ from scipy.ndimage import median_filter
 from tqdm import tqdm
 
 from mlfst import atomic
+from mlfst.data.schema import DataError
+
+# segment_bounds and uniform_grid live in validate: its length check lays the same grid as the
+# resampling here.
+from mlfst.data.validate import (
+    FlightRules,
+    Problem,
+    check_flight,
+    plan_folder,
+    segment_bounds,
+    uniform_grid,
+)
 from mlfst.kinematics import (
     LINEAR_CHANNELS,
     QUAT,
@@ -27,18 +39,6 @@ from mlfst.kinematics import (
     wind_components,
 )
 from mlfst.paths import repo_root, resolve
-from mlfst.schema import DataError
-
-# segment_bounds and uniform_grid live in validate: its length check lays the same grid as the
-# resampling here.
-from mlfst.validate import (
-    FlightRules,
-    Problem,
-    check_flight,
-    plan_folder,
-    segment_bounds,
-    uniform_grid,
-)
 
 log = logging.getLogger(__name__)
 

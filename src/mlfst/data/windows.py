@@ -21,9 +21,9 @@ from sklearn.preprocessing import StandardScaler
 
 from mlfst import STATES, atomic
 from mlfst import kinematics as kin
-from mlfst.labels import LABEL_COLUMNS
+from mlfst.data.labels import LABEL_COLUMNS
+from mlfst.data.split import SPLITS
 from mlfst.paths import resolve
-from mlfst.split import SPLITS
 
 log = logging.getLogger(__name__)
 

@@ -18,13 +18,14 @@ from typing import Any
 import mlflow
 import pandas as pd
 
-from mlfst import atomic, generalise, tracking
-from mlfst.evaluate import evaluate_test, labelled_parameters
-from mlfst.model import load_model
+from mlfst import atomic, tracking
+from mlfst.data.split import SPLITS, split_configurations
+from mlfst.data.windows import build_windows, load_split, save_windows
+from mlfst.evaluation import generalise
+from mlfst.evaluation.evaluate import evaluate_test, labelled_parameters
+from mlfst.model.module import load_model
+from mlfst.model.train import train_best
 from mlfst.paths import resolve
-from mlfst.split import SPLITS, split_configurations
-from mlfst.train import train_best
-from mlfst.windows import build_windows, load_split, save_windows
 
 log = logging.getLogger(__name__)
 

@@ -1,10 +1,10 @@
 """Stage `evaluate`: the model and every baseline on the test flights, in metres.
 
 `evaluate_windows` is the core: given step arrays and window ends it runs the model and the
-baselines of a fitted `BaselineSuite` (or constant velocity alone, without one) on exactly the
-same windows, and returns every figure with flight-bootstrap intervals as an `Evaluation`
-(`mlfst.evaluation`). The stage applies it to the test split and to the turned and mirrored test
-flights (`generalise`), and gathers the leave-configuration-out stage's figures into the same
+baselines of a fitted `BaselineSuite` (or constant velocity alone, without one) on exactly the same
+windows, and returns every figure with flight-bootstrap intervals as an `Evaluation`
+(`mlfst.evaluation.result`). The stage applies it to the test split and to the turned and mirrored
+test flights (`generalise`), and gathers the leave-configuration-out stage's figures into the same
 report; `evaluate_folder` applies it to any folder of CMU-format flights.
 """
 
@@ -26,24 +26,11 @@ import pyarrow.parquet as pq
 import torch
 from tqdm import tqdm
 
-from mlfst import STATES, atomic, export, generalise, report, tracking
-from mlfst.baseline_suite import BaselineSuite
+from mlfst import STATES, atomic, tracking
 from mlfst.config import as_dict, load_params
-from mlfst.evaluation import Evaluation, WindowArrays
-from mlfst.kinematics import constant_velocity, horizon_steps
-from mlfst.labels import label_steps
-from mlfst.metrics import (
-    breakdown,
-    label_set_names,
-    state_metrics,
-    trajectory_errors,
-    trajectory_summary,
-)
-from mlfst.model import MLFSTModule, load_model
-from mlfst.paths import resolve
-from mlfst.prepare import prepare_folder
-from mlfst.uncertainty import FlightBootstrap, f1_difference, f1_intervals
-from mlfst.windows import (
+from mlfst.data.labels import label_steps
+from mlfst.data.prepare import prepare_folder
+from mlfst.data.windows import (
     Scaling,
     future_targets,
     gather_inputs,
@@ -52,6 +39,21 @@ from mlfst.windows import (
     to_displacement,
     window_ends,
 )
+from mlfst.evaluation import generalise, report
+from mlfst.evaluation.baseline_suite import BaselineSuite
+from mlfst.evaluation.metrics import (
+    breakdown,
+    label_set_names,
+    state_metrics,
+    trajectory_errors,
+    trajectory_summary,
+)
+from mlfst.evaluation.result import Evaluation, WindowArrays
+from mlfst.evaluation.uncertainty import FlightBootstrap, f1_difference, f1_intervals
+from mlfst.kinematics import constant_velocity, horizon_steps
+from mlfst.model import export
+from mlfst.model.module import MLFSTModule, load_model
+from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
 

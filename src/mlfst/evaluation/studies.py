@@ -24,10 +24,10 @@ import mlflow
 import pandas as pd
 
 from mlfst import atomic, tracking
+from mlfst.data.split import split_flights
+from mlfst.data.windows import build_windows, save_windows
+from mlfst.model.train import train_best
 from mlfst.paths import resolve
-from mlfst.split import split_flights
-from mlfst.train import train_best
-from mlfst.windows import build_windows, save_windows
 
 log = logging.getLogger(__name__)
 

@@ -37,7 +37,7 @@ def states_from_signals(vu_s: np.ndarray, speed: np.ndarray, yaw_rate_dps: np.nd
     `vu_s` is the smoothed vertical speed (m/s), `speed` the smoothed horizontal speed (m/s),
     `yaw_rate_dps` the smoothed yaw rate (deg/s), `airborne` a bool per row: all shape (n,).
     The one place the thresholds are applied, by the offline labels (centred smoothing) and by
-    the causal rule baseline (trailing smoothing, mlfst.baselines.causal_rule_states).
+    the causal rule baseline (trailing smoothing, mlfst.evaluation.baselines.causal_rule_states).
     """
     ascend = vu_s > cfg["ascend_min_vu_mps"]
     descend = vu_s < cfg["descend_max_vu_mps"]
@@ -55,7 +55,7 @@ def label_segment(vu: np.ndarray, ve: np.ndarray, vn: np.ndarray, yaw: np.ndarra
                   airborne: np.ndarray, hz: float, cfg: Mapping[str, Any]) -> np.ndarray:
     """Multi-hot states (n, 5) in the order of STATES for one gap-free segment.
 
-    `yaw` must be continuous (unwrapped, as mlfst.prepare writes it): the yaw rate is its plain
+    `yaw` must be continuous (unwrapped, as mlfst.data.prepare writes it): the yaw rate is its plain
     gradient, so a jump at +-pi would read as a spurious turn.
     """
     size = max(1, int(round(cfg["smooth_s"] * hz)))

@@ -1,6 +1,6 @@
 """The human-readable side of an evaluation: figures, report.md and the console table.
 
-Everything here reads an `Evaluation` (made by `mlfst.evaluate.evaluate_windows`); nothing is
+Everything here reads an `Evaluation` (made by `evaluate.evaluate_windows`); nothing is
 recomputed except what a figure draws.
 """
 
@@ -17,9 +17,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mlfst import STATES, atomic
-from mlfst.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
-from mlfst.evaluation import Evaluation
-from mlfst.generalise import PROTOCOLS
+from mlfst.evaluation.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
+from mlfst.evaluation.generalise import PROTOCOLS
+from mlfst.evaluation.result import Evaluation
 
 # Palamas et al., Dataset-1: Table II (mean Euclidean error, m), Table III, Table IV.
 PAPER_TABLE2 = {"1s": 2.5521, "2s": 2.6637, "3s": 3.4412}

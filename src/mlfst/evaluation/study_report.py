@@ -24,16 +24,16 @@ import numpy as np
 import pandas as pd
 
 from mlfst import STATES, atomic, tracking
-from mlfst.evaluate import evaluate_test, flight_parameters, predict
-from mlfst.evaluation import Evaluation
+from mlfst.data.windows import Scaling, build_windows, future_targets, load_split
+from mlfst.evaluation.evaluate import evaluate_test, flight_parameters, predict
+from mlfst.evaluation.metrics import state_metrics, trajectory_errors
+from mlfst.evaluation.report import ci, name, verdict
+from mlfst.evaluation.result import Evaluation
+from mlfst.evaluation.studies import EXPERIMENT, seed_config, seed_dir, single_task_dir
+from mlfst.evaluation.uncertainty import FlightBootstrap, f1_difference
 from mlfst.kinematics import horizon_steps
-from mlfst.metrics import state_metrics, trajectory_errors
-from mlfst.model import MLFSTModule, load_model
+from mlfst.model.module import MLFSTModule, load_model
 from mlfst.paths import resolve
-from mlfst.report import ci, name, verdict
-from mlfst.studies import EXPERIMENT, seed_config, seed_dir, single_task_dir
-from mlfst.uncertainty import FlightBootstrap, f1_difference
-from mlfst.windows import Scaling, build_windows, future_targets, load_split
 
 log = logging.getLogger(__name__)
 

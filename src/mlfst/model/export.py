@@ -21,8 +21,9 @@ import numpy as np
 import torch
 
 from mlfst import STATES, atomic
-from mlfst.model import MLFSTModule
-from mlfst.windows import Scaling
+from mlfst.data.windows import Scaling
+from mlfst.model.module import MLFSTModule, load_model
+from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
 
@@ -186,9 +187,6 @@ def log_model(module: MLFSTModule, sample_x: np.ndarray, registered_model: str |
 def run_export(model: str | None, fmt: str, out: str | Path, quantize: bool = False,
                ) -> tuple[Path, Path]:
     """`mlfst export`: a checkpoint (default the pipeline's) to `out`."""
-    from mlfst.model import load_model
-    from mlfst.paths import resolve
-
     if fmt != "onnx":
         raise ValueError(f"export format must be onnx, got {fmt!r}")
     module = load_model(model or resolve("models/model.ckpt"))

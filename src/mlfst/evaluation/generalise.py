@@ -10,8 +10,8 @@ training. Two protocols take that away, and every baseline is scored on the same
   predictor that memorised the route shows it. The default model's heading-frame inputs make it
   exactly invariant to the turn; to the mirror it is invariant only as far as its training
   (mirrored windows) made it.
-- leave-configuration-out (stage `lco`, `mlfst.lco`): a model trained and evaluated on a split
-  where no test flight's plan is flown in training (`split.split_configurations`).
+- leave-configuration-out (stage `lco`, `mlfst.evaluation.lco`): a model trained and evaluated
+  on a split where no test flight's plan is flown in training (`split.split_configurations`).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mlfst.evaluation import Evaluation
+from mlfst.data.windows import split_arrays, window_ends
+from mlfst.evaluation.result import Evaluation
 from mlfst.kinematics import turn_flight
-from mlfst.windows import split_arrays, window_ends
 
 PROTOCOLS = {
     "default": "R1 test flights, split by flight",

@@ -24,7 +24,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from mlfst.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError, flight_id
+from mlfst.data.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError, flight_id
 
 # Rows reported one by one per check and column; the rest are counted in one more record, so a
 # corrupt column of 5000 rows gives six lines, not 5000.

@@ -26,8 +26,8 @@ from typing import Any
 from tqdm import tqdm
 
 from mlfst.atomic import atomic_path
+from mlfst.data.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError
 from mlfst.paths import resolve
-from mlfst.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError
 
 ARTICLE_ID = 12683453
 DOI_URL = "https://doi.org/10.1184/R1/12683453"

@@ -2,7 +2,7 @@
 input breaks them.
 
 A `DataError` names the file, and the row and column where there is one, and says what was
-expected. The checks, and the readers that apply them, are in `mlfst.validate`, which builds on
+expected. The checks, and the readers that apply them, are in `mlfst.data.validate`, which builds on
 this module.
 """
 

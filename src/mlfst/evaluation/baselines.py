@@ -23,8 +23,8 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 from mlfst import STATES
+from mlfst.data.labels import states_from_signals
 from mlfst.kinematics import constant_velocity
-from mlfst.labels import states_from_signals
 
 
 def _horizons(hs: int, hz: float) -> np.ndarray:
@@ -265,7 +265,7 @@ def tune_knn_k(train_feats: np.ndarray, train_y: np.ndarray, val_feats: np.ndarr
 def causal_rule_states(past_ve: np.ndarray, past_vn: np.ndarray, past_vu: np.ndarray,
                        past_yaw: np.ndarray, past_airborne: np.ndarray, hz: float,
                        label_cfg: Mapping[str, Any]) -> np.ndarray:
-    """The labelling rule of mlfst.labels computed from the input window only: (n, 5) uint8.
+    """The labelling rule of mlfst.data.labels computed from the input window only: (n, 5) uint8.
 
     Inputs are (n, WS). Same thresholds (`states_from_signals`), but the smoothing is trailing:
     means over the last round(smooth_s * hz) steps ending at t (clamped to the window), and the

@@ -1,7 +1,7 @@
 """Every baseline of the evaluation, fitted on the training flights and applied to any windows.
 
-The cores are the pure functions of `mlfst.baselines`; this module gathers what they need from
-a split's step arrays (positions, velocities, the scaled model inputs, yaw, airborne) so that
+The cores are the pure functions of `mlfst.evaluation.baselines`; this module gathers what they need
+from a split's step arrays (positions, velocities, the scaled model inputs, yaw, airborne) so that
 each baseline sees exactly the model's input window, and holds what was fitted.
 
 Trajectory: hold last position; constant velocity (the measured ENU velocity at t); constant
@@ -23,9 +23,9 @@ from sklearn.ensemble import RandomForestClassifier
 from sklearn.linear_model import Ridge
 from sklearn.pipeline import Pipeline
 
-from mlfst import baselines as bl
 from mlfst import kinematics as kin
-from mlfst.windows import Scaling, future_targets, gather_inputs, input_index
+from mlfst.data.windows import Scaling, future_targets, gather_inputs, input_index
+from mlfst.evaluation import baselines as bl
 
 log = logging.getLogger(__name__)
 

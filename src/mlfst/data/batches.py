@@ -10,8 +10,7 @@ import pytorch_lightning as pl
 import torch
 from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
 
-from mlfst.kinematics import MIRROR_AXIS, mirror_features
-from mlfst.windows import (
+from mlfst.data.windows import (
     Scaling,
     future_targets,
     load_scaling,
@@ -19,6 +18,7 @@ from mlfst.windows import (
     raw_inputs,
     scale_inputs,
 )
+from mlfst.kinematics import MIRROR_AXIS, mirror_features
 
 
 class WindowBatches(Dataset):
