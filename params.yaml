@@ -82,6 +82,7 @@ train:
   w_traj: 1.0
   w_cls: 1.0
   num_threads: 2
+  precision: 32-true
   resume: false
 evaluate:
   horizons_s:

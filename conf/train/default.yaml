@@ -15,5 +15,8 @@ traj_loss: euclidean
 w_traj: 1.0
 w_cls: 1.0
 num_threads: 2
+# Lightning precision: 32-true, or bf16-mixed (the CPU's AMX / AVX-512 bfloat16; BENCHMARKS.md
+# has both measured)
+precision: 32-true
 # Resume from checkpoints/last.ckpt when it exists (after a killed run, same config).
 resume: false

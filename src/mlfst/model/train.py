@@ -98,6 +98,7 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
         logger=MLFlowLogger(tracking_uri=tracking.tracking_uri(), run_id=run_id),
         callbacks=callbacks, enable_progress_bar=progress, enable_model_summary=progress,
         num_sanity_val_steps=0, log_every_n_steps=50, deterministic=True,
+        precision=t.get("precision", "32-true"),
         limit_train_batches=t.get("limit_train_batches", 1.0),
         limit_val_batches=t.get("limit_val_batches", 1.0),
     )
