@@ -107,7 +107,9 @@ class MLFSTModule(pl.LightningModule):
             self.log(f"val/{k}", out[k], on_step=False, on_epoch=True, prog_bar=k == "loss",
                      batch_size=len(batch["x"]))
         err = torch.linalg.vector_norm(out["traj_m"] - batch["y_m"], dim=-1)
-        self._val.append((err.cpu().numpy(), torch.sigmoid(out["logits"]).cpu().numpy(),
+        # float(): under bf16-mixed precision the outputs are bfloat16, which numpy lacks
+        self._val.append((err.float().cpu().numpy(),
+                          torch.sigmoid(out["logits"]).float().cpu().numpy(),
                           batch["state"].cpu().numpy()))
 
     def on_validation_epoch_end(self) -> None:
