@@ -125,9 +125,24 @@ def test_mlfst_evaluate_on_a_folder_of_new_flights_prints_the_table(
 
 
 @pytest.mark.slow
+def test_evaluate_flights_names_the_pipelines_own_training_flights(tiny_project: Path) -> None:
+    splits = json.loads((tiny_project / "data/splits/splits.json").read_text())
+    proc = _run(["mlfst", "evaluate", "--flights", str(tiny_project / "data/raw"), "--no-mlflow"],
+                tiny_project)
+    log = proc.stdout + proc.stderr
+    for flight in splits["train"]:
+        assert f"is training flight {flight} of the pipeline" in log
+    for flight in splits["test"]:
+        assert f"is training flight {flight} " not in log
+    assert "Airborne windows only" in proc.stdout
+
+
+@pytest.mark.slow
 def test_report_reads_without_code(tiny_project: Path) -> None:
     text = (tiny_project / "reports/report.md").read_text()
-    for section in ("## In short", "paper Table II", "## The model against each baseline",
+    for section in ("## In short", "## Headline", "airborne, t+3 s", "## Generalisation",
+                    "turned (and half mirrored)", "leave-configuration-out",
+                    "paper Table II", "## The model against each baseline",
                     "## Horizontal and vertical", "## Where the model errs",
                     "Tables III and IV", "k nearest neighbours", "labelling rule on the window",
                     "95 %"):

@@ -29,7 +29,8 @@ from tqdm import tqdm
 from mlfst import STATES, atomic, tracking
 from mlfst.config import as_dict, load_params
 from mlfst.data.labels import label_steps
-from mlfst.data.prepare import prepare_folder
+from mlfst.data.prepare import prepare_checked
+from mlfst.data.validate import FlightRules
 from mlfst.data.windows import (
     Scaling,
     future_targets,
@@ -414,7 +415,10 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
     cfg = _project_config(module)
     scaling = Scaling.from_dict(module.hparams.scaling)
     ws, hs = module.hparams.ws, module.hparams.hs
-    steps, dropped = prepare_folder(Path(folder), cfg["data"], routes=None)
+    # the pipeline's rules, the site check (data.site) and the window length included
+    prepared = prepare_checked(Path(folder), cfg["data"], routes=None,
+                               rules=FlightRules.from_config(cfg))
+    steps, dropped = prepared.steps, prepared.dropped
     for d in dropped:
         log.warning("flight %s left out: %s", d["flight"], d["reason"])
     labelled = label_steps(steps, float(cfg["data"]["resample_hz"]), cfg["labels"])
