@@ -49,8 +49,8 @@ grace_s: 60
 #          the balance of the two loss weights changes);
 # with type float | int (low, high, optional log, int step) or categorical (choices).
 # Set an entry to null to leave it out, e.g. `tune.space.lr=null`.
-# When windows.ws < windows.hs the trial uses model.traj_head=flat (the paper's head needs
-# hs <= ws); the tuned config then says so.
+# With model=paper and windows.ws < windows.hs, a trial uses model.traj_head=flat (the paper's
+# head needs hs <= ws); the tuned config then says so. The default window model takes any WS.
 space:
   loss_ratio:
     ratio: [train.w_traj, train.w_cls]
