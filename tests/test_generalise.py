@@ -10,8 +10,8 @@ from mlfst import kinematics as kin
 from mlfst.data.labels import LABEL_COLUMNS, label_steps
 from mlfst.data.prepare import prepare_folder
 from mlfst.data.split import CONFIGURATION, SPLITS, split_configurations
-from mlfst.data.windows import future_targets
-from mlfst.evaluation.generalise import transformed_flights, windowed
+from mlfst.data.windows import flight_windows, future_targets
+from mlfst.evaluation.generalise import transformed_flights
 
 FRACTIONS = {"train": 0.7, "val": 0.15, "test": 0.15}
 
@@ -73,7 +73,7 @@ def labelled(synthetic_raw, cfg) -> pd.DataFrame:
 def features_and_targets(steps: pd.DataFrame, cfg) -> tuple[np.ndarray, np.ndarray]:
     features = list(cfg["windows"]["features"])
     channels = kin.channels_for(features, "heading")
-    arrays = windowed(steps, channels, 30, 30, stride=5)
+    arrays = flight_windows(steps, sorted(steps["flight"].unique()), channels, 30, 30, stride=5)
     idx = arrays["ends"][:, None] + np.arange(-29, 1)
     x = kin.window_features(arrays["steps"][idx], arrays["pos"][idx], channels, features)
     y = future_targets(arrays, arrays["ends"], 30, 10.0, "cv_residual", "heading")

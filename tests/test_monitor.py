@@ -40,7 +40,7 @@ from mlfst.kinematics import unwrap_steps
 from mlfst.model.export import ModelMeta
 from mlfst.model.module import MLFSTModule, load_model
 from mlfst.monitor.backends import Predictor, load_predictor
-from mlfst.monitor.buffers import FleetBuffers, as_index, occurrence, rounds
+from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.records import RecordFormat, Steps
 from mlfst.monitor.rows import Row, RowBatch, RowParser
@@ -363,11 +363,6 @@ def test_occurrence_and_rounds():
     assert [r.tolist() for r in rounds(occ)] == [[0, 1, 5], [2, 4], [3]]
     assert [r.tolist() for r in rounds(occurrence(np.array([7, 1, 4])))] == [[0, 1, 2]]
     assert occurrence(np.zeros(0, int)).tolist() == [] and rounds(np.zeros(0, int)) == []
-
-
-def test_as_index():
-    assert as_index([3, 4, 5]) == slice(3, 6)
-    assert as_index([0, 2]) == [0, 2] and as_index([1, 0]) == [1, 0] and as_index([]) == []
 
 
 def test_json_lines_are_the_records():

@@ -260,7 +260,7 @@ def test_window_batches_mirror_inputs_and_targets_of_the_same_windows(cfg, label
     plain = WindowBatches(train, scaling, **args)[windows]
     half = WindowBatches(train, scaling, mirror=0.5, seed=3, **args)[windows]
     every = WindowBatches(train, scaling, mirror=1.0, **args)[windows]
-    raw = raw_inputs(train, train["ends"], win["ws"], scaling)
+    raw = raw_inputs(train, train["ends"], win["ws"], scaling.channels, scaling.features)
     mirrored_x = scale_inputs(kin.mirror_features(raw, scaling.features,
                                                   np.ones(len(windows), bool)), scaling)
     np.testing.assert_array_equal(every["x"].numpy(), mirrored_x)

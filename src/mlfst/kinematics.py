@@ -232,14 +232,6 @@ MIRROR_KEEPS = frozenset({
     "speed", "altitude", "payload",
 })
 MIRROR_AXIS = 0  # the heading-frame axis a mirror negates (of the trajectory target too)
-# Features that say where, or which way, a drone flies on Earth: a route-agnostic model must do
-# without them (the route-aware experiment keeps e and n).
-WORLD_FEATURES = frozenset({
-    "e", "n", "u", "ve", "vn", "rel_e", "rel_n", "yaw", "yaw_sin", "yaw_cos", "wind_angle",
-    "wind_angle_sin", "wind_angle_cos", *QUAT, "lat", "lon", "alt",
-})
-
-
 def channels_for(features: Sequence[str], frame: str) -> list[str]:
     """The per-step columns that the features (and, in the heading frame, the frame) need."""
     if frame not in FRAMES:

@@ -43,7 +43,7 @@ class WindowBatches(Dataset):
     def __getitem__(self, windows: list[int] | np.ndarray) -> dict[str, torch.Tensor]:
         ends = self.ends[np.asarray(windows)]
         a = self.arrays
-        x = raw_inputs(a, ends, self.ws, self.scaling)
+        x = raw_inputs(a, ends, self.ws, self.scaling.channels, self.scaling.features)
         y = future_targets(a, ends, self.hs, self.hz, self.target, self.scaling.frame)
         if self.mirror > 0:
             flip = self.rng.random(len(ends)) < self.mirror

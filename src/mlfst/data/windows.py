@@ -104,6 +104,14 @@ def split_arrays(labelled: pd.DataFrame, flights: Sequence[int],
     }
 
 
+def flight_windows(labelled: pd.DataFrame, flights: Sequence[int], channels: Sequence[str],
+                   ws: int, hs: int, stride: int = 1) -> dict[str, np.ndarray]:
+    """The unscaled step arrays of the given flights and the ends of their windows."""
+    arrays = split_arrays(labelled, flights, channels)
+    arrays["ends"] = window_ends(arrays.pop("segment_key"), ws, hs, stride)
+    return arrays
+
+
 def input_index(ends: np.ndarray, ws: int) -> np.ndarray:
     return ends[:, None] + np.arange(-ws + 1, 1)
 
@@ -135,11 +143,12 @@ def to_displacement(pred: np.ndarray, arrays: Mapping[str, np.ndarray], ends: np
 
 
 def raw_inputs(arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int,
-               scaling: Scaling) -> np.ndarray:
-    """Unscaled model inputs (n, WS, F) of the windows ending at `ends`."""
+               channels: Sequence[str], features: Sequence[str]) -> np.ndarray:
+    """Unscaled model inputs (n, WS, F) of the windows ending at `ends`; `channels` name the
+    columns of the split's `steps`."""
     idx = input_index(np.asarray(ends), ws)
-    return kin.window_features(np.asarray(arrays["steps"][idx]), arrays["pos"][idx],
-                               scaling.channels, scaling.features)
+    return kin.window_features(np.asarray(arrays["steps"][idx]), arrays["pos"][idx], channels,
+                               features)
 
 
 def scale_inputs(x: np.ndarray, scaling: Scaling) -> np.ndarray:
@@ -150,7 +159,8 @@ def scale_inputs(x: np.ndarray, scaling: Scaling) -> np.ndarray:
 def gather_inputs(arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int,
                   scaling: Scaling) -> np.ndarray:
     """Model inputs (n, WS, F), scaled, in the order of `scaling.features`."""
-    return scale_inputs(raw_inputs(arrays, ends, ws, scaling), scaling)
+    return scale_inputs(raw_inputs(arrays, ends, ws, scaling.channels, scaling.features),
+                        scaling)
 
 
 SCALER_WINDOWS = 20000  # training windows (seeded sample) the input scaler is fitted on
@@ -162,9 +172,7 @@ def fit_scaling(arrays: Mapping[str, np.ndarray], ends: np.ndarray, win_cfg: Map
     ws, hs, target = int(win_cfg["ws"]), int(win_cfg["hs"]), str(win_cfg["target"])
     channels = kin.channels_for(features, frame)
     sample = np.sort(np.random.default_rng(seed).permutation(len(ends))[:SCALER_WINDOWS])
-    probe = Scaling(features, channels, frame, [0.0] * len(features), [1.0] * len(features),
-                    [], [])
-    x = raw_inputs(arrays, ends[sample], ws, probe).reshape(-1, len(features))
+    x = raw_inputs(arrays, ends[sample], ws, channels, features).reshape(-1, len(features))
     inputs = StandardScaler().fit(x)
     # a feature that is constant over the window's last step (positions relative to t) or over
     # the data is left unscaled rather than divided by zero
@@ -207,8 +215,7 @@ def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
                "test": win_cfg["stride_test"]}
     out = {}
     for name in SPLITS:
-        arrays = split_arrays(labelled, splits[name], channels)
-        arrays["ends"] = window_ends(arrays.pop("segment_key"), ws, hs, int(strides[name]))
+        arrays = flight_windows(labelled, splits[name], channels, ws, hs, int(strides[name]))
         if len(arrays["ends"]) == 0:
             raise ValueError(f"the {name} flights give no window of {ws} + {hs} steps")
         out[name] = arrays

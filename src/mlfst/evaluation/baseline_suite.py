@@ -24,7 +24,13 @@ from sklearn.linear_model import Ridge
 from sklearn.pipeline import Pipeline
 
 from mlfst import kinematics as kin
-from mlfst.data.windows import Scaling, future_targets, gather_inputs, input_index
+from mlfst.data.windows import (
+    Scaling,
+    future_displacement,
+    future_targets,
+    gather_inputs,
+    input_index,
+)
 from mlfst.evaluation import baselines as bl
 
 log = logging.getLogger(__name__)
@@ -79,7 +85,7 @@ def _motion(arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int, hs: int
     idx = input_index(np.asarray(ends), ws)
     feats = bl.knn_features(np.asarray(arrays["pos"][idx], dtype=np.float64),
                             np.asarray(arrays["vel"][idx], dtype=np.float64), hz)
-    return feats, future_targets(arrays, ends, hs, hz, "displacement")
+    return feats, future_displacement(arrays, ends, hs)
 
 
 @dataclass
@@ -110,7 +116,7 @@ class BaselineSuite:
         cap = int(b["max_windows"])
         tr_ends = _sample(train["ends"], cap, seed)
         tr = WindowInputs.of(train, tr_ends, ws, scaling)
-        tr_y = future_targets(train, tr_ends, hs, hz, "displacement")
+        tr_y = future_displacement(train, tr_ends, hs)
         target = str(cfg["windows"]["target"])
         tr_target = future_targets(train, tr_ends, hs, hz, target, scaling.frame)
         log.info("fitting baselines on %d training windows", len(tr_ends))

@@ -33,12 +33,11 @@ from mlfst.data.prepare import prepare_checked
 from mlfst.data.validate import FlightRules
 from mlfst.data.windows import (
     Scaling,
-    future_targets,
+    flight_windows,
+    future_displacement,
     gather_inputs,
     load_split,
-    split_arrays,
     to_displacement,
-    window_ends,
 )
 from mlfst.evaluation import generalise, report
 from mlfst.evaluation.baseline_suite import BaselineSuite
@@ -168,7 +167,7 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
     hp = module.hparams
     steps = horizon_steps(eval_cfg["horizons_s"], hp.hz, hp.hs)
     threshold = float(eval_cfg["threshold"])
-    true = future_targets(arrays, ends, hp.hs, hp.hz, "displacement")
+    true = future_displacement(arrays, ends, hp.hs)
     airborne = np.asarray(arrays["airborne"][ends], dtype=bool)
     labels = np.asarray(arrays["labels"][ends])
     flights = np.asarray(arrays["flight"][ends])
@@ -305,7 +304,8 @@ def evaluate_transformed(module: MLFSTModule, suite: BaselineSuite, test_flights
     steps = pd.read_parquet(resolve("data/labelled/steps.parquet"),
                             filters=[("flight", "in", list(test_flights))])
     turned, done = generalise.transformed_flights(steps, int(cfg["seed"]))
-    arrays = generalise.windowed(turned, suite.scaling.channels, hp.ws, hp.hs)
+    arrays = flight_windows(turned, sorted(turned["flight"].unique()), suite.scaling.channels,
+                            hp.ws, hp.hs)
     results = evaluate_windows(module, arrays, arrays["ends"], suite.scaling, cfg["evaluate"],
                                suite, params, seed=int(cfg["seed"]), progress=False)
     return {**generalise.summary(results), "flights_transformed": done}
@@ -398,9 +398,8 @@ def pipeline_suite(module: MLFSTModule, cfg: Mapping[str, Any]) -> BaselineSuite
         log.warning("the model was not trained on data/windows: only constant velocity is "
                     "compared")
         return None
-    hp = module.hparams
-    return BaselineSuite.fit(load_split(windows / "train"), load_split(windows / "val"),
-                             scaling, hp.ws, hp.hs, hp.hz, cfg, int(cfg["seed"]))
+    return fit_suite(module, {name: load_split(windows / name) for name in ("train", "val")},
+                     cfg)
 
 
 def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
@@ -425,9 +424,9 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
     for mine, known in training_twins(labelled).items():
         log.warning("flight %s of %s is training flight %s of the pipeline: its figures are not "
                     "those of an unseen flight", mine, folder, known)
-    flights = sorted(labelled["flight"].unique())
-    arrays = split_arrays(labelled, flights, scaling.channels)
-    ends = window_ends(arrays.pop("segment_key"), ws, hs, 1)
+    arrays = flight_windows(labelled, sorted(labelled["flight"].unique()), scaling.channels, ws,
+                            hs)
+    ends = arrays["ends"]
     if len(ends) == 0:
         raise ValueError(f"no flight in {folder} is long enough for a window of {ws} + {hs} "
                          f"steps at {cfg['data']['resample_hz']} Hz")

@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mlfst.data.windows import split_arrays, window_ends
 from mlfst.evaluation.result import Evaluation
 from mlfst.kinematics import turn_flight
 
@@ -49,14 +48,6 @@ def transformed_flights(steps: pd.DataFrame, seed: int, mirror_share: float = 0.
         done.append({"flight": int(f), "turned_deg": round(float(np.rad2deg(a)), 1),
                      "mirrored": bool(m)})
     return pd.concat(parts, ignore_index=True), done
-
-
-def windowed(steps: pd.DataFrame, channels: list[str], ws: int, hs: int,
-             stride: int = 1) -> dict[str, np.ndarray]:
-    """The step arrays and window ends of every flight in `steps` (unscaled, like a split)."""
-    arrays = split_arrays(steps, sorted(steps["flight"].unique()), channels)
-    arrays["ends"] = window_ends(arrays.pop("segment_key"), ws, hs, stride)
-    return arrays
 
 
 def summary(results: Evaluation) -> dict[str, Any]:

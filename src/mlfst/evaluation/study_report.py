@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from mlfst import STATES, atomic, tracking
-from mlfst.data.windows import Scaling, build_windows, future_targets, load_split
+from mlfst.data.windows import Scaling, build_windows, future_displacement, load_split
 from mlfst.evaluation.evaluate import evaluate_test, flight_parameters, predict
 from mlfst.evaluation.metrics import state_metrics, trajectory_errors
 from mlfst.evaluation.report import ci, name, verdict
@@ -48,7 +48,7 @@ def multitask(joint: MLFSTModule, trajectory_only: MLFSTModule, state_only: MLFS
     ends = np.asarray(test["ends"])
     hp = joint.hparams
     threshold = float(cfg["evaluate"]["threshold"])
-    true = future_targets(test, ends, hp.hs, hp.hz, "displacement")
+    true = future_displacement(test, ends, hp.hs)
     labels = np.asarray(test["labels"][ends])
     boot = FlightBootstrap(np.asarray(test["flight"][ends]), int(cfg["evaluate"]["bootstrap"]),
                            int(cfg["seed"]))

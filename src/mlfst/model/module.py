@@ -121,8 +121,8 @@ class MLFSTModule(pl.LightningModule):
         self._val.clear()
         hz, hs = self.hparams.hz, self.hparams.hs
         self.log("val/ade_m", float(err.mean()))
-        whole = [s for s in range(1, int(hs / hz) + 1)]
-        for h, k in horizon_steps(whole, hz, hs).items():
+        whole_seconds = range(1, int(hs / hz) + 1)
+        for h, k in horizon_steps(whole_seconds, hz, hs).items():
             self.log(f"val/fde_{h}_m", float(err[:, k].mean()), prog_bar=h == "3s")
         pred = (prob >= self.hparams.threshold).astype(int)
         self.log("val/f1_macro", float(f1_score(true, pred, average="macro", zero_division=0)),

@@ -38,15 +38,6 @@ def rounds(occ: np.ndarray) -> list[np.ndarray]:
     return np.split(order, np.cumsum(np.bincount(occ))[:-1])
 
 
-def as_index(positions: Sequence[int]) -> slice | list[int]:
-    """A slice where the positions are a contiguous run (indexing with it is a view, not a
-    gather), else the positions."""
-    p = list(positions)
-    if p and p == list(range(p[0], p[-1] + 1)):
-        return slice(p[0], p[-1] + 1)
-    return p
-
-
 class FleetBuffers:
     """Every drone's last WS steps, its predictions awaiting their time and its resampler
     state, as arrays (a slot per drone).

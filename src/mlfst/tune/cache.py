@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from mlfst import atomic
-from mlfst.data.windows import build_windows, future_targets, load_split, save_windows
+from mlfst.data.windows import build_windows, future_displacement, load_split, save_windows
 from mlfst.kinematics import constant_velocity
 from mlfst.paths import resolve
 from mlfst.tune.context import INPUTS
@@ -93,5 +93,5 @@ def cv_fde(val_dir: Path, hs: int, hz: float, step: int) -> float:
     a = load_split(val_dir)
     ends = np.asarray(a["ends"])
     cv = constant_velocity(np.asarray(a["vel"][ends], dtype=np.float64), hs, hz)[:, step]
-    true = future_targets(a, ends, hs, hz, "displacement")[:, step]
+    true = future_displacement(a, ends, hs)[:, step]
     return float(np.linalg.norm(cv - true, axis=-1).mean())
