@@ -21,11 +21,12 @@ stages:
       - windows.hs
     outs:
       - data/prepared
+      # every skipped flight with its reason, and the warnings (gaps): also on the MLflow run.
+      # A record, not scalars: a plain output, so that `dvc metrics show` stays readable
+      - reports/data_quality.json:
+          cache: false
     metrics:
       - reports/prepare.json:
-          cache: false
-      # every skipped flight with its reason, and the warnings (gaps): also on the MLflow run
-      - reports/data_quality.json:
           cache: false
   label:
     cmd: mlfst label
@@ -162,8 +163,9 @@ stages:
       - evaluate
     outs:
       - models_lco
-    metrics:
-      - reports/lco/metrics.json:
+      # every figure; the evaluate stage gathers it, and its headline (reports/metrics.json)
+      # shows the lco figures
+      - reports/lco/results.json:
           cache: false
   evaluate:
     cmd: mlfst evaluate
@@ -172,7 +174,7 @@ stages:
       - data/windows
       - data/splits  # the test flights, turned and mirrored
       - data/labelled  # each flight's planned speed, altitude, payload for the breakdowns
-      - reports/lco/metrics.json  # leave-configuration-out, gathered into the report
+      - reports/lco/results.json  # leave-configuration-out, gathered into the report
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
       - src/mlfst/cli.py
@@ -207,6 +209,8 @@ stages:
     outs:
       - reports/figures
       - reports/report.md:
+          cache: false
+      - reports/results.json:  # every figure; reports/metrics.json is its headline
           cache: false
     metrics:
       - reports/metrics.json:

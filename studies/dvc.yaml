@@ -123,6 +123,8 @@ stages:
       - reports/studies/figures
       - reports/studies/report.md:
           cache: false
+      - reports/studies/results.json:  # every figure; metrics.json is its headline
+          cache: false
     metrics:
       - reports/studies/metrics.json:
           cache: false

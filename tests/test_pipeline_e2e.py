@@ -14,6 +14,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 sys.path.insert(0, str(Path(__file__).parent))
+from mlfst.evaluation.evaluate import headline_metrics
 from synthetic import write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,7 +57,8 @@ def tiny_project(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_repro_runs_every_stage_and_writes_the_declared_outputs(tiny_project: Path) -> None:
     for out in ("data/prepared/steps.parquet", "data/labelled/steps.parquet",
                 "data/splits/splits.json", "data/windows/train/steps.npy", "models/model.ckpt",
-                "reports/metrics.json", "reports/report.md", "reports/labels.json",
+                "reports/metrics.json", "reports/results.json", "reports/lco/results.json",
+                "reports/report.md", "reports/labels.json",
                 "reports/figures/error_cdf.png", "reports/plots/error_quantiles.csv"):
         assert (tiny_project / out).exists(), out
     status = _run(["dvc", "status", "dvc.yaml"], tiny_project).stdout
@@ -65,7 +67,7 @@ def test_repro_runs_every_stage_and_writes_the_declared_outputs(tiny_project: Pa
 
 @pytest.mark.slow
 def test_metrics_cover_model_and_baselines_in_metres(tiny_project: Path) -> None:
-    metrics = json.loads((tiny_project / "reports/metrics.json").read_text())
+    metrics = json.loads((tiny_project / "reports/results.json").read_text())
     assert set(metrics["trajectory"]) == {"model", "hold", "constant_velocity",
                                           "finite_difference", "constant_acceleration",
                                           "kalman", "ridge", "knn"}
@@ -89,6 +91,29 @@ def test_metrics_cover_model_and_baselines_in_metres(tiny_project: Path) -> None
     # params record what ran: the tiny model, not the default
     params = yaml.safe_load((tiny_project / "params.yaml").read_text())
     assert params["model"]["hidden"] == 16
+
+
+@pytest.mark.slow
+def test_dvc_metrics_are_the_scalar_headline_of_the_results(tiny_project: Path) -> None:
+    results = json.loads((tiny_project / "reports/results.json").read_text())
+    metrics = json.loads((tiny_project / "reports/metrics.json").read_text())
+    assert metrics == headline_metrics(results)
+    assert metrics["test/fde_3s_m"] == results["trajectory"]["model"]["all"]["3d"]["3s"]["mean"]
+    assert metrics["test/fde_1s_airborne_m"] == \
+        results["trajectory"]["model"]["airborne"]["3d"]["1s"]["mean"]
+    best = results["best_baseline"]["3s"]
+    assert metrics["best_baseline_3s/name"] == best
+    assert metrics["best_baseline_3s/fde_m"] == \
+        results["trajectory"][best]["all"]["3d"]["3s"]["mean"]
+    for protocol in ("transformed", "lco"):
+        assert metrics[f"{protocol}/fde_3s_m"] == \
+            results["protocols"][protocol]["fde_m"]["model"]["all"]["3s"]
+    assert all(isinstance(v, float) for k, v in metrics.items() if not k.endswith("/name"))
+    assert len(metrics) < 20
+    # what DVC shows: the stages' small metric files (and the studies' one), not the results
+    shown = json.loads(_run(["dvc", "metrics", "show", "--json"], tiny_project).stdout)
+    files = set(shown[""]["data"]) - {"reports/studies/metrics.json"}
+    assert files == {"reports/metrics.json", "reports/prepare.json", "reports/labels.json"}, files
 
 
 @pytest.mark.slow
@@ -160,8 +185,12 @@ def test_studies_train_single_task_and_seed_models_and_write_their_report(
                 "studies/seeds/1/model.ckpt", "studies/seeds/1/splits.json",
                 "reports/studies/report.md", "reports/studies/figures/seeds.png"):
         assert (tiny_project / out).exists(), out
-    metrics = json.loads((tiny_project / "reports/studies/metrics.json").read_text())
+    metrics = json.loads((tiny_project / "reports/studies/results.json").read_text())
     assert set(metrics["seeds"]) == {"42", "1"}
+    headline = json.loads((tiny_project / "reports/studies/metrics.json").read_text())
+    assert headline["seeds/model_fde_3s_mean_m"] == pytest.approx(
+        metrics["seed_spread"]["model"]["3s"]["mean"])
+    assert all(isinstance(v, float) for v in headline.values())
     assert set(metrics["multitask"]["trajectory"]["joint_minus_single"]) == {"1s", "2s", "3s"}
     # seed 1 is another split of the same flights
     default = json.loads((tiny_project / "data/splits/splits.json").read_text())

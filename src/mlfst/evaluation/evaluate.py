@@ -243,10 +243,35 @@ def headline(results: Evaluation) -> dict[str, float]:
     return out
 
 
+def headline_metrics(full: Mapping[str, Any]) -> dict[str, float | str]:
+    """The handful of scalars `dvc metrics show/diff` and `dvc exp show` display, taken from a
+    results.json (`write_outputs`): the model's mean 3-D error per horizon (all and airborne
+    windows), its macro F1 and exact match, the best baseline at the longest horizon, and the
+    model's longest-horizon error and macro F1 under each other protocol present."""
+    flat = full["headline"]
+    horizons = list(full["best_baseline"])  # shortest first
+    last, best = horizons[-1], full["best_baseline"][horizons[-1]]
+    out: dict[str, float | str] = {}
+    for h in horizons:
+        out[f"test/fde_{h}_m"] = flat[f"test/fde_{h}_m"]
+        out[f"test/fde_{h}_airborne_m"] = flat[f"test/fde_{h}_airborne_m"]
+    out["test/f1_macro"] = flat["test/f1_macro"]
+    out["test/exact_match"] = flat["test/exact_match"]
+    out[f"best_baseline_{last}/name"] = best
+    out[f"best_baseline_{last}/fde_m"] = flat[f"test_{best}/fde_{last}_m"]
+    for protocol in ("transformed", "lco"):
+        if f"{protocol}/model/fde_{last}_m" in flat:
+            out[f"{protocol}/fde_{last}_m"] = flat[f"{protocol}/model/fde_{last}_m"]
+            out[f"{protocol}/f1_macro"] = flat[f"{protocol}/model/f1_macro"]
+    return out
+
+
 def write_outputs(results: Evaluation, out_dir: Path, title: str) -> list[Path]:
-    """metrics.json, DVC plot data, PNG figures and report.md under out_dir."""
-    metrics = {"headline": headline(results), **results.to_json()}
-    atomic.write_json(out_dir / "metrics.json", metrics)
+    """results.json (every figure), metrics.json (its headline scalars), DVC plot data, PNG
+    figures and report.md under out_dir."""
+    full = {"headline": headline(results), **results.to_json()}
+    atomic.write_json(out_dir / "results.json", full)
+    atomic.write_json(out_dir / "metrics.json", headline_metrics(full))
     per_window = results.per_window
     q = np.linspace(0, 1, 201)
     quant = {"quantile": q}
@@ -263,7 +288,7 @@ def write_outputs(results: Evaluation, out_dir: Path, title: str) -> list[Path]:
     atomic.write_with(plots / "states.csv", lambda p: states.to_csv(p, index=False))
     figures = report.figures(results, out_dir / "figures")
     atomic.write_text(out_dir / "report.md", report.markdown(results, title))
-    return [out_dir / "metrics.json", out_dir / "report.md", *figures]
+    return [out_dir / "metrics.json", out_dir / "results.json", out_dir / "report.md", *figures]
 
 
 def log_to_mlflow(results: Evaluation, files: list[Path], module: MLFSTModule,
@@ -314,11 +339,11 @@ def evaluate_transformed(module: MLFSTModule, suite: BaselineSuite, test_flights
 def protocols(default: Evaluation, transformed: Mapping[str, Any]) -> dict[str, Any]:
     """The generalisation protocols side by side; leave-configuration-out from its own stage."""
     out = {"default": generalise.summary(default), "transformed": dict(transformed)}
-    lco = resolve("reports/lco/metrics.json")
+    lco = resolve("reports/lco/results.json")
     if lco.exists():
         out["lco"] = json.loads(lco.read_text())
     else:
-        log.warning("no reports/lco/metrics.json: run the lco stage for leave-configuration-out")
+        log.warning("no reports/lco/results.json: run the lco stage for leave-configuration-out")
     return out
 
 

@@ -4,7 +4,7 @@ no test flight's plan (planned speed x payload x altitude) is flown in training.
 53 of the 61 R1 plans are flown three times, so the default split by flight puts a twin of most
 test flights in training; here the test flights' plans are new to the model and to every
 baseline, which are fitted on this split's training flights and scored on the same windows.
-Writes models_lco/ (model.ckpt, train.json, splits.json) and reports/lco/metrics.json.
+Writes models_lco/ (model.ckpt, train.json, splits.json) and reports/lco/results.json.
 """
 
 from __future__ import annotations
@@ -59,6 +59,6 @@ def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
                                                        labelled_parameters(), progress=False))
             mlflow.log_metrics(generalise.headline("lco", summary))
     atomic.write_json(out_dir / "splits.json", splits)
-    atomic.write_json(resolve("reports/lco/metrics.json"),
+    atomic.write_json(resolve("reports/lco/results.json"),
                       {"splits": {k: len(v) for k, v in splits.items()}, **summary})
     return summary

@@ -28,14 +28,14 @@ class WindowArrays:
     errors_3d: dict[str, np.ndarray]     # predictor -> (n, HS) 3-D error, m
 
 
-# Not figures: what they were computed from. Everything else goes to metrics.json.
+# Not figures: what they were computed from. Everything else goes to results.json.
 _NOT_JSON = frozenset({"horizon_steps", "per_window"})
 
 
 @dataclass(frozen=True)
 class Evaluation:
     """The model and the baselines on one set of windows: every figure, and the per-window
-    arrays behind them. The figures are declared in metrics.json's order."""
+    arrays behind them. The figures are declared in results.json's order."""
 
     horizon_steps: dict[str, int]   # reported horizon ("3s") -> index of its predicted step
     per_window: WindowArrays
@@ -70,7 +70,7 @@ class Evaluation:
         return self.intervals["states"]
 
     def to_json(self) -> dict[str, Any]:
-        """The figures, JSON-ready, as metrics.json holds them (after its headline)."""
+        """The figures, JSON-ready, as results.json holds them (after its flat headline)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _NOT_JSON}
         if self.protocols is None:
             del out["protocols"]

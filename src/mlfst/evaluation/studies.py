@@ -7,8 +7,8 @@
   the spread of the headline figures over different test flights.
 
 `mlfst study report` evaluates all of them with the evaluate stage's code and writes
-reports/studies/ (report.md, metrics.json, figures). Every training is an MLflow run of the
-`mlfst-studies` experiment, tagged with its study.
+reports/studies/ (report.md, results.json, metrics.json, figures). Every training is an MLflow
+run of the `mlfst-studies` experiment, tagged with its study.
 """
 
 from __future__ import annotations

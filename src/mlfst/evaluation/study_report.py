@@ -3,8 +3,8 @@
 Multi-task: the pipeline's joint model against the two single-task models (same trunk, data and
 budget) on the default split's test windows, each difference with a paired flight-bootstrap
 interval. Seeds: the default model's evaluation (model and every baseline) repeated on the test
-flights of each seed's split. Writes reports/studies/ and logs it to the `mlfst-studies`
-experiment.
+flights of each seed's split. Writes reports/studies/ (results.json, every figure; metrics.json,
+its headline scalars; report.md) and logs it to the `mlfst-studies` experiment.
 """
 
 from __future__ import annotations
@@ -210,6 +210,22 @@ def markdown(mt: Mapping[str, Any], per_seed: Mapping[int, Mapping[str, Any]],
     return "\n".join(lines)
 
 
+def headline(results: Mapping[str, Any]) -> dict[str, float]:
+    """The scalars of a studies results.json that `dvc metrics show` and MLflow get: joint minus
+    single-task per task and horizon, the model's error and macro F1 over split seeds."""
+    mt, seeds = results["multitask"], results["seed_spread"]
+    flat = {f"multitask/{task}_{h}": iv["estimate"]
+            for task, d in (("traj_joint_minus_single", mt["trajectory"]["joint_minus_single"]),
+                            ("state_joint_minus_single", mt["states"]["joint_minus_single"]))
+            for h, iv in d.items()}
+    for h, v in seeds["model"].items():
+        flat[f"seeds/model_fde_{h}_mean_m"] = v["mean"]
+        flat[f"seeds/model_fde_{h}_sd_m"] = v["sd"]
+    flat["seeds/macro_f1_mean"] = seeds["macro_f1"]["mean"]
+    flat["seeds/macro_f1_sd"] = seeds["macro_f1"]["sd"]
+    return flat
+
+
 def report(cfg: Mapping[str, Any]) -> dict[str, Any]:
     out_dir = resolve("reports/studies")
     joint = load_model(resolve("models/model.ckpt"))
@@ -244,23 +260,17 @@ def report(cfg: Mapping[str, Any]) -> dict[str, Any]:
         if seed != default_seed:
             trained[f"seed {seed}"] = json.loads((seed_dir(seed) / "train.json").read_text())
     seeds = seeds_spread(per_seed, horizons)
-    metrics = {"multitask": mt, "seeds": {str(k): v for k, v in per_seed.items()},
+    results = {"multitask": mt, "seeds": {str(k): v for k, v in per_seed.items()},
                "seed_spread": seeds, "trained": trained}
-    atomic.write_json(out_dir / "metrics.json", metrics)
+    atomic.write_json(out_dir / "results.json", results)
+    atomic.write_json(out_dir / "metrics.json", headline(results))
     fig = _seed_figure(per_seed, horizons, out_dir / "figures" / "seeds.png")
     text = markdown(mt, per_seed, seeds, trained, default_seed, horizons)
     atomic.write_text(out_dir / "report.md", text)
     with tracking.mlflow_run("study-report", run_name="studies report", experiment=EXPERIMENT):
         mlflow.set_tag("study", "report")
-        flat = {f"multitask/{task}_{h}": iv["estimate"]
-                for task, d in (("traj_joint_minus_single", mt["trajectory"]
-                                 ["joint_minus_single"]),
-                                ("state_joint_minus_single", mt["states"]["joint_minus_single"]))
-                for h, iv in d.items()}
-        flat.update({f"seeds/model_fde_{h}_sd_m": v["sd"] for h, v in seeds["model"].items()})
-        flat.update({f"seeds/model_fde_{h}_mean_m": v["mean"] for h, v in seeds["model"].items()})
-        mlflow.log_metrics(flat)
-        for f in (out_dir / "metrics.json", out_dir / "report.md", fig):
+        mlflow.log_metrics(headline(results))
+        for f in (out_dir / "metrics.json", out_dir / "results.json", out_dir / "report.md", fig):
             mlflow.log_artifact(str(f))
     print(text)
-    return metrics
+    return results
