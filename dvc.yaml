@@ -147,7 +147,6 @@ stages:
       - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
-      - src/mlfst/model/export.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
       - src/mlfst/model/train.py
@@ -192,14 +191,23 @@ stages:
       - src/mlfst/evaluation/evaluate.py
       - src/mlfst/evaluation/generalise.py
       - src/mlfst/evaluation/metrics.py
+      - src/mlfst/evaluation/registry.py
       - src/mlfst/evaluation/report.py
       - src/mlfst/evaluation/result.py
+      - src/mlfst/evaluation/stage.py
       - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
       - src/mlfst/model/export.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
+      - src/mlfst/monitor/__init__.py  # the served model (monitor.serving) is logged here
+      - src/mlfst/monitor/backends.py
+      - src/mlfst/monitor/buffers.py
+      - src/mlfst/monitor/fleet.py
+      - src/mlfst/monitor/records.py
+      - src/mlfst/monitor/rows.py
+      - src/mlfst/monitor/serving.py
       - src/mlfst/paths.py
       - src/mlfst/tracking.py
     params:

@@ -106,7 +106,6 @@ stages:
       - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
-      - src/mlfst/model/export.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
       - src/mlfst/model/train.py

@@ -16,13 +16,13 @@ from mlfst.cli import main
 from mlfst.model.export import (
     META_FORMAT,
     export_onnx,
-    log_model,
     registered_model_name,
     sidecar_path,
 )
 from mlfst.model.module import load_model
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
+from mlfst.monitor.serving import log_model
 from test_monitor import (  # noqa: F401  (fixtures)
     _restore_threads,
     ckpt,
@@ -111,7 +111,7 @@ def test_cli_export(ckpt: Path, tmp_path: Path, capsys):  # noqa: F811
     assert "wrote" in capsys.readouterr().out
 
 
-# MLflow: the evaluate stage's logged model, by registered name and by run id
+# MLflow: the evaluate stage's logged model (the served monitor), by registered name and by run id
 
 
 @pytest.fixture

@@ -23,7 +23,7 @@ STAGE_MODULES: dict[str, str] = {
     "windows": "mlfst.data.windows",
     "train": "mlfst.model.train",
     "lco": "mlfst.evaluation.lco",
-    "evaluate": "mlfst.evaluation.evaluate",
+    "evaluate": "mlfst.evaluation.stage",
 }
 STAGES = tuple(STAGE_MODULES)
 

@@ -1,17 +1,18 @@
-"""Stage `evaluate`: the model and every baseline on the test flights, in metres.
+"""The evaluate stage's core (the stage itself is `stage.run`): the model and every baseline
+on the test flights, in metres.
 
 `evaluate_windows` is the core: given step arrays and window ends it runs the model and the
 baselines of a fitted `BaselineSuite` (or constant velocity alone, without one) on exactly the same
 windows, and returns every figure with flight-bootstrap intervals as an `Evaluation`
-(`mlfst.evaluation.result`). The stage applies it to the test split and to the turned and mirrored
-test flights (`generalise`), and gathers the leave-configuration-out stage's figures into the same
-report; `evaluate_folder` applies it to any folder of CMU-format flights.
+(`mlfst.evaluation.result`). The stage applies it to the test split (`evaluate_test`) and to
+the turned and mirrored test flights (`generalise`), and gathers the leave-configuration-out
+stage's figures into the same report; `evaluate_folder` applies it to any folder of CMU-format
+flights.
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import logging
 import tempfile
@@ -51,7 +52,6 @@ from mlfst.evaluation.metrics import (
 from mlfst.evaluation.result import Evaluation, WindowArrays
 from mlfst.evaluation.uncertainty import FlightBootstrap, f1_difference, f1_intervals
 from mlfst.kinematics import constant_velocity, horizon_steps
-from mlfst.model import export
 from mlfst.model.module import MLFSTModule, load_model
 from mlfst.paths import resolve
 
@@ -291,16 +291,6 @@ def write_outputs(results: Evaluation, out_dir: Path, title: str) -> list[Path]:
     return [out_dir / "metrics.json", out_dir / "results.json", out_dir / "report.md", *figures]
 
 
-def log_to_mlflow(results: Evaluation, files: list[Path], module: MLFSTModule,
-                  sample_x: np.ndarray) -> None:
-    mlflow.log_metrics({k: v for k, v in headline(results).items() if np.isfinite(v)})
-    for f in files:
-        mlflow.log_artifact(str(f), artifact_path="reports" if f.suffix != ".png" else "figures")
-    # the exportable network with its metadata, registered (evaluate.registered_model, default
-    # "mlfst") so that `mlfst monitor --model models:/mlfst/N` finds it
-    export.log_model(module, sample_x, export.registered_model_name(module))
-
-
 def fit_suite(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndarray]],
               cfg: Mapping[str, Any]) -> BaselineSuite:
     """Every baseline, fitted on a split's training windows (kNN's k on its validation ones)."""
@@ -354,28 +344,6 @@ def labelled_parameters() -> pd.DataFrame | None:
         return None
     available = set(pq.read_schema(path).names)
     return flight_parameters(pd.read_parquet(path, columns=[c for c in cols if c in available]))
-
-
-def run(cfg: Mapping[str, Any]) -> Evaluation:
-    module = load_model(resolve("models/model.ckpt"))
-    windows = resolve("data/windows")
-    splits = {name: load_split(windows / name) for name in ("train", "val", "test")}
-    params = labelled_parameters()
-    suite = fit_suite(module, splits, cfg)
-    results = evaluate_test(module, splits, cfg, params, suite=suite)
-    test_flights = json.loads(resolve("data/splits/splits.json").read_text())["test"]
-    log.info("the test flights turned and mirrored")
-    results = dataclasses.replace(results, protocols=protocols(
-        results, evaluate_transformed(module, suite, test_flights, cfg, params)))
-    files = write_outputs(results, resolve("reports"), "test flights of the default split")
-    train_info = json.loads(resolve("models/train.json").read_text())
-    test = splits["test"]
-    sample = gather_inputs(test, np.asarray(test["ends"][:8]), module.hparams.ws,
-                           Scaling.from_dict(module.hparams.scaling))
-    with tracking.mlflow_run("evaluate", run_id=train_info["mlflow_run_id"]):
-        log_to_mlflow(results, files, module, sample)
-    print(report.console_table(results))
-    return results
 
 
 def _project_config(module: MLFSTModule) -> dict[str, Any]:

@@ -2,12 +2,12 @@
 
 Whatever the format, the network goes with its metadata (`model_meta`: the scaler, the composed
 config, ws / hs / hz / target / threshold): a JSON sidecar beside an .onnx file, an extra file
-inside the MLflow model. `mlfst monitor` runs from either without the checkpoint.
+inside the MLflow model (`monitor.serving`). `mlfst monitor` runs from either without the
+checkpoint.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import tempfile
 import warnings
@@ -27,7 +27,7 @@ from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
 
-META_FILE = "mlfst_model.json"      # the metadata's name inside an MLflow model (extra_files/)
+META_FILE = "mlfst_model.json"      # the metadata's name inside the served MLflow model
 META_FORMAT = "mlfst-model/1"
 DEFAULT_REGISTERED_MODEL = "mlfst"
 ONNX_OPSET = 17
@@ -157,31 +157,6 @@ def registered_model_name(module: MLFSTModule) -> str | None:
     cfg = module.hparams.get("config") or {}
     name = (cfg.get("evaluate") or {}).get("registered_model", DEFAULT_REGISTERED_MODEL)
     return str(name) if name else None
-
-
-def log_model(module: MLFSTModule, sample_x: np.ndarray, registered_model: str | None = None,
-              ) -> Any:
-    """The exportable network into the active MLflow run as "model", registered by name.
-
-    The metadata rides as extra_files/mlfst_model.json, so `models:/NAME/VERSION` and a run id
-    are enough for `mlfst monitor`.
-    """
-    import mlflow
-    from mlflow.models import infer_signature
-
-    exported = module.exportable()
-    with torch.no_grad():
-        sample_out = exported(torch.from_numpy(sample_x)).numpy()
-    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
-        # MLflow's torch.export of nn.LSTM notes its flat weights; harmless
-        warnings.filterwarnings("ignore", message="The tensor attributes .* during export")
-        meta_file = Path(tmp) / META_FILE
-        meta_file.write_text(json.dumps(ModelMeta.from_module(module).to_dict()))
-        return mlflow.pytorch.log_model(
-            exported, name="model", signature=infer_signature(sample_x, sample_out),
-            input_example=sample_x, extra_files=[str(meta_file)],
-            registered_model_name=registered_model,
-            pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"])
 
 
 def run_export(model: str | None, fmt: str, out: str | Path, quantize: bool = False,

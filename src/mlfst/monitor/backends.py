@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from mlfst.model.export import META_FILE, ModelMeta, in_eval_mode, sidecar_path
+from mlfst.model.export import ModelMeta, in_eval_mode, sidecar_path
 
 
 @dataclass(frozen=True)
@@ -97,18 +97,21 @@ def mlflow_uri(source: str) -> str | None:
 
 
 def load_mlflow_model(uri: str, tracking_uri: str | None = None) -> tuple[Any, ModelMeta]:
-    """The logged exportable network and its metadata (extra_files/mlfst_model.json)."""
+    """The network and metadata of a served model (`serving.MonitorModel`) in MLflow."""
     import mlflow
 
-    with _mlflow_store(tracking_uri), tempfile.TemporaryDirectory() as tmp:
-        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
-        meta_file = local / "extra_files" / META_FILE
-        if not meta_file.exists():
-            raise FileNotFoundError(f"{uri} has no {META_FILE}: log it with the evaluate stage "
-                                    "of this version (export.log_model)")
-        meta = ModelMeta.from_dict(json.loads(meta_file.read_text()))
-        net = mlflow.pytorch.load_model(str(local), map_location="cpu")
-    return net, meta
+    from mlfst.monitor.serving import MonitorModel
+
+    with _mlflow_store(tracking_uri):
+        model = mlflow.pyfunc.load_model(uri)
+    try:
+        served = model.unwrap_python_model()
+    except mlflow.exceptions.MlflowException:
+        served = None
+    if not isinstance(served, MonitorModel):
+        raise ValueError(f"{uri} is not an mlfst monitor model: log it with the evaluate stage "
+                         "of this version (monitor.serving.log_model)")
+    return served.net, served.meta
 
 
 def load_predictor(source: str | None = None, backend: str = "auto", threads: int | None = None,

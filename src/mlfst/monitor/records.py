@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -146,6 +146,28 @@ class RecordFormat:
         lines.append(b"")
         return b"\n".join(lines)
 
+
+
+def flat_record(record: Mapping[str, Any]) -> dict[str, Any]:
+    """A record as one flat row (the served model's output): nested dicts joined with "_"
+    (`states_TURN`, `error_m_1s`), each horizon's entry of `pred` under its name (`pred_3s_lat`:
+    `in_s` is in the name), other lists (`on`) kept as they are. Whatever a record holds, so a
+    field added to the records is a column here without a change."""
+    out: dict[str, Any] = {}
+
+    def put(prefix: str, value: Any) -> None:
+        if isinstance(value, Mapping):
+            for k, v in value.items():
+                put(f"{prefix}_{k}" if prefix else str(k), v)
+        elif (isinstance(value, list) and value
+              and all(isinstance(v, Mapping) and "in_s" in v for v in value)):
+            for v in value:
+                put(f"{prefix}_{v['in_s']:g}s", {k: x for k, x in v.items() if k != "in_s"})
+        else:
+            out[prefix] = value
+
+    put("", record)
+    return out
 
 
 def drone_json(drone: str) -> bytes:

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -147,6 +147,45 @@ class RowParser:
 
 
 _NAN_FIELDS = ["nan"] * len(FLIGHT_COLUMNS)
+
+
+def table_rows(table: Mapping[str, Sequence[Any]], source: str, id_column: str = "drone",
+               ) -> tuple[RowBatch, list[tuple[int, str]]]:
+    """Rows given as columns (a DataFrame: the FLIGHT_COLUMNS and `id_column`), checked as the
+    CSV rows are, and (row, reason) of those that fail; rows are numbered from 0.
+
+    A missing column, or one that is not numbers, is a DataError naming it.
+    """
+    missing = [c for c in (id_column, *FLIGHT_COLUMNS) if c not in table]
+    if missing:
+        raise DataError(source, f"lacks column(s) {', '.join(missing)}: expected the CMU "
+                                f"per-flight columns ({', '.join(FLIGHT_COLUMNS)}) and "
+                                f"'{id_column}'", column=missing[0])
+    cols = []
+    for c in FLIGHT_COLUMNS:
+        try:
+            cols.append(np.asarray(table[c], dtype=np.float64))
+        except (TypeError, ValueError) as exc:
+            raise DataError(source, f"expected numbers ({exc})", column=c) from exc
+    values = np.column_stack(cols) if cols[0].size else np.zeros((0, len(FLIGHT_COLUMNS)))
+    drones = ["" if d is None or d != d else str(d).strip() for d in table[id_column]]
+    good = valid_rows(values) & np.array([bool(d) for d in drones], dtype=bool)
+    bad = [(i, row_problem(values[i]) if drones[i] else f"empty '{id_column}'")
+           for i in np.flatnonzero(~good).tolist()]
+    keep = np.flatnonzero(good).tolist()
+    return RowBatch([drones[i] for i in keep], values[keep], keep), bad
+
+
+def row_problem(values: np.ndarray) -> str:
+    """What is wrong with one row's numbers (`valid_rows` said something is)."""
+    for c, v in zip(FLIGHT_COLUMNS, values.tolist(), strict=True):
+        if not math.isfinite(v):
+            return f"column '{c}': {v} is not a finite number"
+    try:
+        check_values(values)
+    except BadRow as exc:
+        return str(exc)
+    return "unusable row"
 
 
 def _finite(text: str) -> bool:
