@@ -74,3 +74,14 @@ TUNE_ARGS := $(if $(N_TRIALS),--n-trials $(N_TRIALS)) $(if $(STUDY),--study $(ST
 tune: data params  ## Optuna study (N_TRIALS, STUDY, WORKERS, STORAGE, TUNE_OVERRIDES): conf/experiment/tuned.yaml
 	$(BIN)/dvc repro split
 	$(BIN)/mlfst tune $(TUNE_ARGS) -- $(PARAMS_ARGS) $(TUNE_OVERRIDES)
+
+# make serve SERVE_MODEL=models:/mlfst@challenger SERVE_PORT=5002: the registered model over
+# HTTP (README "Serving"), from this project's store unless MLFLOW_TRACKING_URI names another.
+SERVE_MODEL ?= models:/mlfst@champion
+SERVE_PORT ?= 5001
+
+.PHONY: serve
+serve: $(STAMP)  ## mlflow models serve over models:/mlfst@champion on http://127.0.0.1:5001
+	MLFLOW_TRACKING_URI="$${MLFLOW_TRACKING_URI:-sqlite:///$(abspath mlflow.db)}" \
+		$(BIN)/mlflow models serve -m '$(SERVE_MODEL)' --env-manager local \
+		--host 127.0.0.1 --port $(SERVE_PORT)

@@ -135,6 +135,11 @@ def test_train_and_evaluate_are_one_mlflow_run_with_params_metrics_and_model(
     assert {"config.yaml", "reports", "figures"} <= artifacts
     models = client.search_logged_models([exp.experiment_id])
     assert models and models[0].source_run_id == run.info.run_id
+    # the first registered model is the champion, with the figure it was chosen on
+    champion = client.get_model_version_by_alias("mlfst", "champion")
+    assert champion.run_id == run.info.run_id
+    assert champion.tags["mlfst.score_metric"] == "test/fde_3s_m"
+    assert float(champion.tags["mlfst.score"]) == pytest.approx(run.data.metrics["test/fde_3s_m"])
 
 
 @pytest.mark.slow
