@@ -249,3 +249,20 @@ def test_windows_fingerprint_is_the_windows_and_their_truth():
     assert fp != windows_fingerprint(np.array([3, 7, 7]), true)       # other flights
     assert fp != windows_fingerprint(flights, true[[1, 0, 2]])        # other windows
     assert fp != windows_fingerprint(flights[:2], true[:2])
+
+
+def test_flat_record_follows_what_a_record_holds():
+    """A field added to the records (a per-horizon radius or state, an alert) becomes a column
+    of the served rows without a change to the flattening."""
+    record = {"drone": "a", "t": 1.5, "states": {"TURN": 0.7}, "on": ["TURN"],
+              "pred": [{"in_s": 1, "t": 2.5, "lat": 40.1, "radius_m": 0.8,
+                        "states": {"TURN": 0.6}},
+                       {"in_s": 2.5, "t": 4.0, "lat": 40.2, "radius_m": 1.9,
+                        "states": {"TURN": 0.4}}],
+              "error_m": {"1s": None}, "alert": {"error_m": 3.0, "in_s": 1}}
+    assert flat_record(record) == {
+        "drone": "a", "t": 1.5, "states_TURN": 0.7, "on": ["TURN"],
+        "pred_1s_t": 2.5, "pred_1s_lat": 40.1, "pred_1s_radius_m": 0.8,
+        "pred_1s_states_TURN": 0.6, "pred_2.5s_t": 4.0, "pred_2.5s_lat": 40.2,
+        "pred_2.5s_radius_m": 1.9, "pred_2.5s_states_TURN": 0.4, "error_m_1s": None,
+        "alert_error_m": 3.0, "alert_in_s": 1}
