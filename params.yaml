@@ -21,6 +21,7 @@ data:
     - -79.0
 labels:
   smooth_s: 1.0
+  centred: true
   ascend_min_vu_mps: 0.5
   descend_max_vu_mps: -0.5
   hmsl_min_speed_mps: 1.0
@@ -62,6 +63,10 @@ windows:
   - linear_acceleration_y
   - linear_acceleration_z
   target: cv_residual
+  anticipate_s:
+  - 1
+  - 2
+  - 3
   augment:
     mirror: 0.5
 model:
@@ -81,6 +86,8 @@ train:
   traj_loss: euclidean
   w_traj: 1.0
   w_cls: 1.0
+  w_ahead: 1.0
+  w_spread: 1.0
   num_threads: 2
   precision: 32-true
   resume: false

@@ -9,9 +9,10 @@ import pytest
 from mlfst import STATES
 from mlfst.data.labels import (
     LABEL_COLUMNS,
-    centred_mean,
+    label_lookahead_s,
     label_segment,
     label_steps,
+    moving_mean,
     prevalence,
     states_from_signals,
 )
@@ -154,8 +155,8 @@ def test_label_segment_is_states_from_signals_of_the_centred_signals(cfg):
     airborne = rng.random(n) > 0.2
     size = int(round(cfg["labels"]["smooth_s"] * HZ))
     expected = states_from_signals(
-        centred_mean(vu, size), centred_mean(np.hypot(ve, vn), size),
-        centred_mean(np.rad2deg(np.gradient(yaw) * HZ), size), airborne, cfg["labels"])
+        moving_mean(vu, size), moving_mean(np.hypot(ve, vn), size),
+        moving_mean(np.rad2deg(np.gradient(yaw) * HZ), size), airborne, cfg["labels"])
     np.testing.assert_array_equal(
         label_segment(vu, ve, vn, yaw, airborne, HZ, cfg["labels"]), expected)
 
@@ -178,3 +179,26 @@ def test_states_from_signals_thresholds(cfg, excludes):
     np.testing.assert_array_equal(out["DESCEND"], [0, 0, 1, 0, 0, 0])
     np.testing.assert_array_equal(out["TURN"], [0, 0, 0, 0, 1, 0])
     np.testing.assert_array_equal(out["HMSL"], [0, 0, 0, 1, 0 if excludes else 1, 0])
+
+
+def test_label_lookahead_is_how_much_earlier_than_the_trailing_rule_a_label_turns_on(cfg):
+    """A vertical-speed step: the centred label turns ASCEND on `lookahead` rows before the
+    trailing (causal) one; a yaw-rate step turns TURN on one row more before."""
+    n, step = 100, 50
+    rise = np.where(np.arange(n) >= step, 2.0, 0.0)
+    zeros, air = np.zeros(n), np.ones(n, bool)
+
+    def first_on(state, centred, vu=zeros, yaw=zeros):
+        lab = {**cfg["labels"], "centred": centred}
+        on = label_segment(vu, zeros, zeros, yaw, air, HZ, lab)[:, STATES.index(state)]
+        return int(np.flatnonzero(on)[0])
+
+    centred = {**cfg["labels"], "centred": True}
+    ahead = label_lookahead_s(centred, HZ)
+    assert ahead["ASCEND"] == pytest.approx(0.4) and ahead["TURN"] == pytest.approx(0.5)
+    assert set(label_lookahead_s({**centred, "centred": False}, HZ).values()) == {0.0}
+    assert (first_on("ASCEND", False, vu=rise) - first_on("ASCEND", True, vu=rise)
+            == round(ahead["ASCEND"] * HZ))
+    yaw = np.cumsum(np.where(np.arange(n) >= step, np.deg2rad(20.0) / HZ, 0.0))
+    assert (first_on("TURN", False, yaw=yaw) - first_on("TURN", True, yaw=yaw)
+            == round(ahead["TURN"] * HZ))

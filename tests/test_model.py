@@ -44,11 +44,16 @@ def tiny_module(**kwargs) -> MLFSTModule:
     return MLFSTModule(**args)
 
 
-def tiny_batch(n: int = 8) -> dict[str, torch.Tensor]:
+def tiny_batch(n: int = 8, n_ahead: int = 0) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(1)
     return {"x": torch.randn(n, WS, F, generator=g),
             "y_m": torch.randn(n, HS, 3, generator=g),
-            "state": (torch.rand(n, len(STATES), generator=g) > 0.5).float()}
+            "state": (torch.rand(n, len(STATES), generator=g) > 0.5).float(),
+            "ahead": (torch.rand(n, n_ahead, len(STATES), generator=g) > 0.5).float()}
+
+
+def spread_nll(distance: torch.Tensor, spread: torch.Tensor) -> torch.Tensor:
+    return (distance / spread + torch.log(spread)).mean()
 
 
 # The paper's network
@@ -56,14 +61,14 @@ def tiny_batch(n: int = 8) -> dict[str, torch.Tensor]:
 
 def test_time_distributed_head_shapes():
     net = PaperMLFST(F, ws=WS, hs=4, **TINY)
-    logits, traj = net(torch.randn(3, WS, F))
+    logits, traj, _, _ = net(torch.randn(3, WS, F))
     assert logits.shape == (3, len(STATES))
     assert traj.shape == (3, 4, 3)
 
 
 def test_flat_head_shapes_with_horizon_longer_than_window():
     net = PaperMLFST(F, ws=5, hs=12, traj_head="flat", **TINY)
-    logits, traj = net(torch.randn(3, 5, F))
+    logits, traj, _, _ = net(torch.randn(3, 5, F))
     assert logits.shape == (3, len(STATES))
     assert traj.shape == (3, 12, 3)
 
@@ -86,8 +91,8 @@ def test_time_distributed_head_is_causal_over_the_window():
     x = torch.randn(2, WS, F)
     y = x.clone()
     y[:, -1] += 5.0
-    _, a = net(x)
-    _, b = net(y)
+    a = net(x)[1]
+    b = net(y)[1]
     torch.testing.assert_close(a[:, :-1], b[:, :-1])
     assert not torch.allclose(a[:, -1], b[:, -1])
 
@@ -111,7 +116,7 @@ def test_the_default_model_is_the_window_model():
 @pytest.mark.parametrize(("ws", "hs"), [(5, 12), (12, 5), (10, 10)])
 def test_window_model_shapes_for_any_window_and_horizon(ws, hs):
     net = build_net(F, ws, hs, TINY_WINDOW)
-    logits, traj = net(torch.randn(3, ws, F))
+    logits, traj, _, _ = net(torch.randn(3, ws, F))
     assert logits.shape == (3, len(STATES))
     assert traj.shape == (3, hs, 3)
 
@@ -133,7 +138,7 @@ def test_default_model_sees_the_last_input_step_at_every_horizon():
     y = x.clone()
     y[:, -1] += 1.0
     with torch.no_grad():
-        (sa, a), (sb, b) = net(x), net(y)
+        (sa, a, *_), (sb, b, *_) = net(x), net(y)
     assert (a - b)[:, 0].abs().min() > 1e-5  # every axis of the first future step moves
     assert ((a - b).abs().amax(dim=-1) > 1e-5).all()  # and every future step
     assert not torch.allclose(sa, sb)
@@ -143,7 +148,7 @@ WORLD_TRACKS = 12
 
 
 def world_cfg(cfg, **windows) -> dict:
-    cfg["windows"].update(ws=WS, hs=HS, **windows)
+    cfg["windows"].update(ws=WS, hs=HS, anticipate_s=[HS / HZ], **windows)
     return cfg
 
 
@@ -216,13 +221,47 @@ def test_training_step_returns_the_weighted_euclidean_loss_in_metres():
     loss = module.training_step(batch, 0)
     assert loss.ndim == 0
     assert torch.isfinite(loss)
-    logits, traj = module.net(batch["x"])
+    logits, traj, _, spread = module.net(batch["x"])
     metres = traj * 2.0 + 0.5
-    distance = torch.sqrt(((metres - batch["y_m"]) ** 2).sum(dim=-1)).mean()
-    expected = (2.0 * distance
+    distance = torch.sqrt(((metres - batch["y_m"]) ** 2).sum(dim=-1))
+    expected = (2.0 * distance.mean()
                 + 0.5 * torch.nn.functional.binary_cross_entropy_with_logits(logits,
-                                                                             batch["state"]))
+                                                                             batch["state"])
+                + spread_nll(distance, spread))
     torch.testing.assert_close(loss, expected)
+
+
+@no_trainer
+def test_the_anticipation_and_spread_losses_are_weighted_in():
+    module = tiny_module(w_traj=0.0, w_cls=0.0, w_ahead=0.7, w_spread=0.3,
+                         anticipate_s=[0.5, 1.0])
+    assert module.ahead_steps == [5, 10]
+    batch = tiny_batch(n_ahead=2)
+    loss = module.training_step(batch, 0)
+    _, traj, ahead, spread = module.net(batch["x"])
+    assert ahead.shape == (8, 2, len(STATES)) and spread.shape == (8, HS)
+    assert (spread > 0).all()
+    distance = torch.linalg.vector_norm(traj * 2.0 + 0.5 - batch["y_m"], dim=-1)
+    expected = (0.7 * torch.nn.functional.binary_cross_entropy_with_logits(ahead, batch["ahead"])
+                + 0.3 * spread_nll(distance, spread))
+    torch.testing.assert_close(loss, expected)
+
+
+def test_the_spread_head_does_not_train_the_trunk():
+    module = tiny_module(w_traj=0.0, w_cls=0.0, w_ahead=0.0, w_spread=1.0)
+    module.training_step(tiny_batch(), 0)
+    module.zero_grad()
+    loss = module._losses(tiny_batch())["loss"]
+    loss.backward()
+    trunk = [p.grad for p in module.net.trunk.parameters()]
+    assert all(g is None or torch.count_nonzero(g) == 0 for g in trunk)
+    assert any(p.grad is not None and torch.count_nonzero(p.grad) > 0
+               for p in module.net.forecast.spread.parameters())
+
+
+def test_anticipation_beyond_the_predicted_steps_is_refused():
+    with pytest.raises(ValueError, match="anticipate_s"):
+        tiny_module(anticipate_s=[2.0])
 
 
 @no_trainer
@@ -230,11 +269,13 @@ def test_training_step_with_the_papers_mse_loss():
     module = tiny_module(w_traj=2.0, w_cls=0.5, traj_loss="mse", net=TINY_PAPER)
     batch = tiny_batch()
     loss = module.training_step(batch, 0)
-    logits, traj = module.net(batch["x"])
+    logits, traj, _, spread = module.net(batch["x"])
     target = (batch["y_m"] - 0.5) / 2.0
+    distance = torch.linalg.vector_norm(traj * 2.0 + 0.5 - batch["y_m"], dim=-1)
     expected = (2.0 * torch.nn.functional.mse_loss(traj, target)
                 + 0.5 * torch.nn.functional.binary_cross_entropy_with_logits(logits,
-                                                                             batch["state"]))
+                                                                             batch["state"])
+                + spread_nll(distance, spread))
     torch.testing.assert_close(loss, expected)
 
 
@@ -283,7 +324,7 @@ def test_predict_metres_undoes_the_target_scaling():
     module = tiny_module().eval()
     x = tiny_batch()["x"]
     prob, metres = module.predict_metres(x)
-    _, scaled = module.net(x)
+    scaled = module.net(x)[1]
     torch.testing.assert_close(metres, scaled * 2.0 + 0.5)
     assert ((prob >= 0) & (prob <= 1)).all()
 
@@ -303,13 +344,14 @@ def windows(cfg, synthetic_raw):
 @pytest.mark.parametrize("net", [TINY_WINDOW, TINY_PAPER], ids=["window", "paper"])
 def test_checkpoint_round_trip(cfg, windows, tmp_path: Path, net):
     per_split, scaling = windows
-    cfg["windows"].update(ws=WS, hs=HS)
+    cfg["windows"].update(ws=WS, hs=HS, anticipate_s=[HS / HZ])
     cfg["model"] = dict(net)
     module = MLFSTModule.from_config(cfg, scaling)
     target = cfg["windows"]["target"]
     train = WindowBatches(per_split["train"], scaling, ws=WS, hs=HS, hz=HZ, target=target,
-                          mirror=0.5)
-    val = WindowBatches(per_split["val"], scaling, ws=WS, hs=HS, hz=HZ, target=target)
+                          mirror=0.5, ahead_steps=module.ahead_steps)
+    val = WindowBatches(per_split["val"], scaling, ws=WS, hs=HS, hz=HZ, target=target,
+                        ahead_steps=module.ahead_steps)
     ckpt = ModelCheckpoint(dirpath=tmp_path / "models", filename="tiny")
     trainer = pl.Trainer(max_epochs=1, logger=False, callbacks=[ckpt], accelerator="cpu",
                          enable_checkpointing=True, enable_progress_bar=False,

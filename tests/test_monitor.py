@@ -39,6 +39,7 @@ from mlfst.evaluation.evaluate import predict
 from mlfst.kinematics import unwrap_steps
 from mlfst.model.export import ModelMeta
 from mlfst.model.module import MLFSTModule, load_model
+from mlfst.model.predict import calibrate_regions, write_calibrated
 from mlfst.monitor.backends import Predictor, load_predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.fleet import Monitor
@@ -68,7 +69,8 @@ def tiny_checkpoint(cfg: dict[str, Any], root: Path) -> Path:
     module = MLFSTModule.from_config(cfg, scaling)
     from mlfst.data.batches import WindowBatches, batch_loader
 
-    args = {"scaling": scaling, "ws": WS, "hs": HS, "hz": HZ, "target": cfg["windows"]["target"]}
+    args = {"scaling": scaling, "ws": WS, "hs": HS, "hz": HZ, "target": cfg["windows"]["target"],
+            "ahead_steps": module.ahead_steps}
     mirror = mirror_probability(cfg["windows"])
     trainer = pl.Trainer(max_epochs=1, logger=False, accelerator="cpu", enable_checkpointing=False,
                          enable_progress_bar=False, enable_model_summary=False,
@@ -76,8 +78,10 @@ def tiny_checkpoint(cfg: dict[str, Any], root: Path) -> Path:
     trainer.fit(module, batch_loader(WindowBatches(per_split["train"], mirror=mirror, **args), 32,
                                      shuffle=True),
                 batch_loader(WindowBatches(per_split["val"], **args), 64, shuffle=False))
-    path = root / "tiny.ckpt"
-    trainer.save_checkpoint(path)
+    fitted, path = root / "tiny-fitted.ckpt", root / "tiny.ckpt"
+    trainer.save_checkpoint(fitted)
+    # as the train stage does: the regions calibrated on the validation windows
+    write_calibrated(fitted, calibrate_regions(module.eval(), per_split["val"]), path)
     return path
 
 

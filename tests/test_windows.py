@@ -271,6 +271,12 @@ def test_window_batches_mirror_inputs_and_targets_of_the_same_windows(cfg, label
     for key in ("state", "airborne"):
         if key in plain:
             np.testing.assert_array_equal(every[key].numpy(), plain[key].numpy())
+    # the anticipation targets: the labels 1, 2, 3 s after t, which a mirror leaves alone
+    steps = [10, 20, 30]
+    ahead = WindowBatches(train, scaling, mirror=1.0, ahead_steps=steps, **args)[windows]
+    for j, k in enumerate(steps):
+        np.testing.assert_array_equal(ahead["ahead"].numpy()[:, j],
+                                      np.asarray(train["labels"])[train["ends"] + k])
     # with p = 0.5 about half the windows are mirrored, the inputs and the target alike (a
     # window on the ground may have a zero target: its inputs still say it was mirrored)
     assert not np.any(np.all(mirrored_x == plain["x"].numpy(), axis=(1, 2)))

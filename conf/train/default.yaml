@@ -14,6 +14,12 @@ patience: 6
 traj_loss: euclidean
 w_traj: 1.0
 w_cls: 1.0
+# State anticipation: BCE of the labels at windows.anticipate_s ahead, beside the state at t.
+w_ahead: 1.0
+# Spread head: the negative log-likelihood of the 3-D error under an exponential of mean
+# `spread` (error / spread + log spread). Its input is the trunk's output detached, so it learns
+# how far off the trajectory head tends to be without changing what the trunk learns.
+w_spread: 1.0
 num_threads: 2
 # Lightning precision: 32-true, or bf16-mixed (the CPU's AMX / AVX-512 bfloat16; BENCHMARKS.md
 # has both measured)

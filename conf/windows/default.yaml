@@ -45,6 +45,9 @@ features:
 # correction); displacement = the plain displacement; absolute = position relative to take-off
 # (the paper's; frame enu only).
 target: cv_residual
+# State anticipation: the anticipation head predicts the five-state label this many seconds
+# after t (each at most hs / resample_hz).
+anticipate_s: [1, 2, 3]
 # Training windows only: each is mirrored (x -> -x in the heading frame: left and right swap, the
 # M100 flies along its body y axis) with this probability,
 # so that a route flown one way round teaches turns both ways. Rotation and translation need no

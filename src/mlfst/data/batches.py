@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -25,13 +25,15 @@ class WindowBatches(Dataset):
     """Indexed by an array of window numbers; returns one batch as a dict of tensors.
 
     With `mirror` > 0 each window of a batch is mirrored (x -> -x in the heading frame, inputs
-    and target alike) with that probability, from a seeded generator.
+    and target alike) with that probability, from a seeded generator. `ahead` holds the labels
+    `ahead_steps` after each window's t (the anticipation targets; a mirror leaves them).
     """
 
     def __init__(self, arrays: Mapping[str, np.ndarray], scaling: Scaling, ws: int, hs: int,
                  hz: float, target: str = "cv_residual", mirror: float = 0.0,
-                 seed: int = 0) -> None:
+                 seed: int = 0, ahead_steps: Sequence[int] = ()) -> None:
         self.arrays, self.scaling = arrays, scaling
+        self.ahead_steps = np.asarray(ahead_steps, dtype=np.int64)
         self.ws, self.hs, self.hz, self.target = ws, hs, hz, target
         self.ends = np.asarray(arrays["ends"])
         self.mirror = mirror
@@ -54,6 +56,10 @@ class WindowBatches(Dataset):
             "x": torch.from_numpy(x),
             "y_m": torch.from_numpy(y.astype(np.float32)),
             "state": torch.from_numpy(np.asarray(a["labels"][ends], dtype=np.float32)),
+            # (B, A, 5): the labels A steps after each t
+            "ahead": torch.from_numpy(np.asarray(
+                a["labels"][ends[:, None] + self.ahead_steps[None, :]], dtype=np.float32
+            ).reshape(len(ends), len(self.ahead_steps), np.shape(a["labels"])[1])),
         }
 
 
@@ -71,15 +77,17 @@ def batch_loader(ds: WindowBatches, batch_size: int, shuffle: bool, seed: int = 
 
 class WindowDataModule(pl.LightningDataModule):
     def __init__(self, windows_dir: Path, ws: int, hs: int, hz: float, batch_size: int,
-                 target: str = "cv_residual", seed: int = 0, mirror: float = 0.0) -> None:
+                 target: str = "cv_residual", seed: int = 0, mirror: float = 0.0,
+                 ahead_steps: Sequence[int] = ()) -> None:
         super().__init__()
         self.windows_dir, self.ws, self.hs, self.hz = Path(windows_dir), ws, hs, hz
+        self.ahead_steps = list(ahead_steps)
         self.batch_size, self.target, self.seed, self.mirror = batch_size, target, seed, mirror
         self.scaling = load_scaling(self.windows_dir)
 
     def split(self, name: str, mirror: float = 0.0) -> WindowBatches:
         return WindowBatches(load_split(self.windows_dir / name), self.scaling, self.ws, self.hs,
-                             self.hz, self.target, mirror, self.seed)
+                             self.hz, self.target, mirror, self.seed, self.ahead_steps)
 
     def train_dataloader(self) -> DataLoader:
         return batch_loader(self.split("train", self.mirror), self.batch_size, shuffle=True,

@@ -2,8 +2,10 @@
 
 Paper, section IV-B: horizontal position changing is horizontal movement, altitude rising or
 falling is ASCEND or DESCEND, yaw changing is TURN, none of these is IDLE-HOVER. Here "changing"
-is a smoothed speed or rate over a threshold (conf/labels/). The smoother is centred, since the
-labels are offline ground truth; a window's state target is the label at its last input step.
+is a smoothed speed or rate over a threshold (conf/labels/). The smoother is centred by default
+(`labels.centred`), since the labels are offline ground truth: the label at t then sees a little
+of the future (`label_lookahead_s`). A window's state target is the label at its last input step;
+the anticipation targets are the labels `windows.anticipate_s` later.
 """
 
 from __future__ import annotations
@@ -23,11 +25,29 @@ log = logging.getLogger(__name__)
 LABEL_COLUMNS = [f"state_{s}" for s in STATES]
 
 
-def centred_mean(x: np.ndarray, size: int) -> np.ndarray:
-    """Centred moving average; the edges average over the samples that exist."""
+def moving_mean(x: np.ndarray, size: int, centred: bool = True) -> np.ndarray:
+    """Moving average over `size` rows, centred on each row or trailing (ending at it); the
+    edges average over the rows that exist."""
     if size <= 1:
         return np.asarray(x, dtype=float)
-    return pd.Series(x).rolling(size, center=True, min_periods=1).mean().to_numpy()
+    return pd.Series(x).rolling(size, center=centred, min_periods=1).mean().to_numpy()
+
+
+def smoothing_rows(cfg: Mapping[str, Any], hz: float) -> int:
+    return max(1, int(round(cfg["smooth_s"] * hz)))
+
+
+def label_lookahead_s(cfg: Mapping[str, Any], hz: float) -> dict[str, float]:
+    """How far past t (seconds) the label at t looks, per state.
+
+    A centred mean of n rows at t covers rows t - n // 2 ... t + (n - 1) // 2 (pandas' centring);
+    TURN's yaw rate is a central difference before smoothing, one row more. Trailing smoothing
+    uses a backward difference and looks at nothing after t.
+    """
+    if not cfg.get("centred", True):
+        return dict.fromkeys(STATES, 0.0)
+    ahead = (smoothing_rows(cfg, hz) - 1) // 2
+    return {s: round((ahead + (1 if s == "TURN" else 0)) / hz, 6) for s in STATES}
 
 
 def states_from_signals(vu_s: np.ndarray, speed: np.ndarray, yaw_rate_dps: np.ndarray,
@@ -58,11 +78,15 @@ def label_segment(vu: np.ndarray, ve: np.ndarray, vn: np.ndarray, yaw: np.ndarra
     `yaw` must be continuous (unwrapped, as mlfst.data.prepare writes it): the yaw rate is its plain
     gradient, so a jump at +-pi would read as a spurious turn.
     """
-    size = max(1, int(round(cfg["smooth_s"] * hz)))
-    vu_s = centred_mean(vu, size)
-    speed = centred_mean(np.hypot(ve, vn), size)
-    yaw_rate = centred_mean(np.rad2deg(np.gradient(yaw) * hz), size) if len(yaw) > 1 else (
-        np.zeros_like(yaw))
+    size, centred = smoothing_rows(cfg, hz), bool(cfg.get("centred", True))
+    vu_s = moving_mean(vu, size, centred)
+    speed = moving_mean(np.hypot(ve, vn), size, centred)
+    if len(yaw) < 2:
+        yaw_rate = np.zeros_like(yaw)
+    elif centred:
+        yaw_rate = moving_mean(np.rad2deg(np.gradient(yaw) * hz), size)
+    else:   # backward differences: nothing after t
+        yaw_rate = moving_mean(np.rad2deg(np.diff(yaw, prepend=yaw[0]) * hz), size, False)
     return states_from_signals(vu_s, speed, yaw_rate, airborne, cfg)
 
 

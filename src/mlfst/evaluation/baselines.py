@@ -300,7 +300,8 @@ def window_summary_features(x: np.ndarray) -> np.ndarray:
 def fit_state_forest(features: np.ndarray, labels: np.ndarray, seed: int,
                      n_estimators: int = 100, max_windows: int | None = 10_000,
                      min_samples_leaf: int = 3, n_jobs: int = 2) -> RandomForestClassifier:
-    """A multilabel RandomForestClassifier from window features to the (n, 5) 0/1 states.
+    """A multilabel RandomForestClassifier from window features to (n, k) 0/1 labels: the 5
+    states at t, or (anticipation) the states at several horizons, flattened.
 
     Fitted on at most `max_windows` windows (seeded subsample); leaves of at least
     `min_samples_leaf` windows keep the trees small. On the real windows (96 summary features)
@@ -312,18 +313,20 @@ def fit_state_forest(features: np.ndarray, labels: np.ndarray, seed: int,
     return forest.fit(np.asarray(features)[idx], np.asarray(labels, np.uint8)[idx])
 
 
-def predict_state_forest(model: RandomForestClassifier, features: np.ndarray) -> np.ndarray:
-    """Probability (n, 5) of each state being on, in the order of STATES.
+def predict_state_forest(model: RandomForestClassifier, features: np.ndarray,
+                         n_outputs: int = len(STATES)) -> np.ndarray:
+    """Probability (n, n_outputs) of each output being on: by default the 5 states in the order
+    of STATES (the anticipation forest has one output per horizon and state).
 
-    A state constant in training has a one-class output: its probability is then 1 or 0.
+    An output constant in training has one class: its probability is then 1 or 0.
     """
     probas = model.predict_proba(np.asarray(features))
     if not isinstance(probas, list):                     # a single output (one state)
         probas = [probas]
     classes = model.classes_ if isinstance(model.classes_, list) else [model.classes_]
-    if len(probas) != len(STATES):
-        raise ValueError(f"the forest has {len(probas)} outputs, expected {len(STATES)}")
-    out = np.zeros((len(features), len(STATES)))
+    if len(probas) != n_outputs:
+        raise ValueError(f"the forest has {len(probas)} outputs, expected {n_outputs}")
+    out = np.zeros((len(features), n_outputs))
     for j, (proba, cls) in enumerate(zip(probas, classes, strict=True)):
         on = np.flatnonzero(np.asarray(cls) == 1)
         if len(on):

@@ -1,9 +1,9 @@
 """`mlfst export`: the trained model for other runtimes, with what it needs to run alone.
 
 Whatever the format, the network goes with its metadata (`model_meta`: the scaler, the composed
-config, ws / hs / hz / target / threshold): a JSON sidecar beside an .onnx file, an extra file
-inside the MLflow model (`monitor.serving`). `mlfst monitor` runs from either without the
-checkpoint.
+config, ws / hs / hz / target / threshold, the anticipation horizons and the conformal regions):
+a JSON sidecar beside an .onnx file, an extra file inside the MLflow model (`monitor.serving`).
+`mlfst monitor` runs from either without the checkpoint.
 """
 
 from __future__ import annotations
@@ -24,11 +24,12 @@ from mlfst import STATES, atomic
 from mlfst.data.windows import Scaling
 from mlfst.model.module import MLFSTModule, load_model
 from mlfst.paths import resolve
+from mlfst.regions import Regions
 
 log = logging.getLogger(__name__)
 
 META_FILE = "mlfst_model.json"      # the metadata's name inside the served MLflow model
-META_FORMAT = "mlfst-model/1"
+META_FORMAT = "mlfst-model/2"
 DEFAULT_REGISTERED_MODEL = "mlfst"
 ONNX_OPSET = 17
 ONNX_INPUT, ONNX_OUTPUT = "x", "y"
@@ -46,6 +47,14 @@ class ModelMeta:
     n_features: int
     scaling: Scaling
     config: dict[str, Any]
+    anticipate_s: tuple[float, ...] = ()
+    regions: Regions | None = None      # None: trained before calibration, no radius
+
+    @property
+    def output_width(self) -> int:
+        """Columns of the exported network's output (`ExportedMLFST`)."""
+        n = len(STATES)
+        return n + 3 * self.hs + n * len(self.anticipate_s) + self.hs
 
     @classmethod
     def from_module(cls, module: MLFSTModule) -> ModelMeta:
@@ -55,13 +64,17 @@ class ModelMeta:
                              "pipeline, which stores both in the checkpoint)")
         return cls(ws=int(hp.ws), hs=int(hp.hs), hz=float(hp.hz), target=str(hp.target),
                    threshold=float(hp.threshold), n_features=int(hp.n_features),
-                   scaling=Scaling.from_dict(hp.scaling), config=_plain(hp.config))
+                   scaling=Scaling.from_dict(hp.scaling), config=_plain(hp.config),
+                   anticipate_s=tuple(float(a) for a in hp.get("anticipate_s", ())),
+                   regions=module.regions)
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": META_FORMAT, "ws": self.ws, "hs": self.hs, "hz": self.hz,
                 "target": self.target, "threshold": self.threshold,
                 "n_features": self.n_features, "states": list(STATES),
-                "scaling": self.scaling.to_dict(), "config": self.config}
+                "scaling": self.scaling.to_dict(), "config": self.config,
+                "anticipate_s": list(self.anticipate_s),
+                "regions": self.regions.to_dict() if self.regions is not None else None}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ModelMeta:
@@ -69,7 +82,9 @@ class ModelMeta:
             raise ValueError(f"model metadata format {d.get('format')!r}, expected {META_FORMAT}")
         return cls(ws=int(d["ws"]), hs=int(d["hs"]), hz=float(d["hz"]), target=str(d["target"]),
                    threshold=float(d["threshold"]), n_features=int(d["n_features"]),
-                   scaling=Scaling.from_dict(d["scaling"]), config=dict(d["config"]))
+                   scaling=Scaling.from_dict(d["scaling"]), config=dict(d["config"]),
+                   anticipate_s=tuple(float(a) for a in d.get("anticipate_s", ())),
+                   regions=Regions.from_dict(d["regions"]) if d.get("regions") else None)
 
 
 def _plain(obj: Any) -> Any:

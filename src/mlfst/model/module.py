@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pytorch_lightning as pl
@@ -18,18 +18,39 @@ from torch import nn
 
 from mlfst.kinematics import horizon_steps
 from mlfst.model.networks import build_net
+from mlfst.regions import Regions
 
 TRAJ_LOSSES = ("euclidean", "mse")
 
 
+class Forecast(NamedTuple):
+    """What the model says of a batch of windows, in probabilities and metres."""
+
+    probs: torch.Tensor      # (B, 5) the states at t
+    traj_m: torch.Tensor     # (B, HS, 3) the trajectory in the target space
+    ahead: torch.Tensor      # (B, A, 5) the states at each anticipation horizon
+    spread: torch.Tensor     # (B, HS) metres: the scale of the conformal regions
+
+
+def anticipation_steps(anticipate_s: Sequence[float], hz: float, hs: int) -> list[int]:
+    """Steps after t of each anticipation horizon (seconds), each within the HS future steps."""
+    steps = [int(round(float(a) * hz)) for a in anticipate_s]
+    bad = [a for a, k in zip(anticipate_s, steps, strict=True) if not 1 <= k <= hs]
+    if bad:
+        raise ValueError(f"windows.anticipate_s {list(anticipate_s)}: {bad} s is not between "
+                         f"one step and hs / resample_hz = {hs / hz:g} s")
+    return steps
+
+
 class MLFSTModule(pl.LightningModule):
-    """Multi-task loss w_traj * trajectory loss + w_cls * BCE, Adam, metrics in metres per epoch.
+    """Multi-task loss w_traj * trajectory loss + w_cls * BCE (states at t) + w_ahead * BCE
+    (states `anticipate_s` ahead) + w_spread * the spread's NLL; Adam; metrics in metres.
 
     The trajectory loss is `euclidean` (the mean distance in metres between predicted and true
     positions: what the evaluation measures) or `mse` (the paper's, on the standardised target).
     Every hyperparameter is a plain value (numbers, strings, lists, dicts), so a checkpoint loads
     with torch.load(weights_only=True) and carries what inference needs: the input and target
-    scaling.
+    scaling, and the conformal `regions` that the train stage calibrates after fitting.
     """
 
     def __init__(self, n_features: int, ws: int, hs: int, hz: float,
@@ -38,7 +59,9 @@ class MLFSTModule(pl.LightningModule):
                  w_cls: float = 1.0, traj_loss: str = "euclidean", lr_schedule: str = "constant",
                  threshold: float = 0.5, target: str = "cv_residual",
                  scaling: dict[str, Any] | None = None,
-                 config: dict[str, Any] | None = None) -> None:
+                 config: dict[str, Any] | None = None,
+                 anticipate_s: Sequence[float] = (), w_ahead: float = 1.0,
+                 w_spread: float = 1.0, regions: dict[str, Any] | None = None) -> None:
         super().__init__()
         if traj_loss not in TRAJ_LOSSES:
             raise ValueError(f"train.traj_loss must be one of {', '.join(TRAJ_LOSSES)}, "
@@ -49,7 +72,8 @@ class MLFSTModule(pl.LightningModule):
         # `scaling` and `config` ride in the checkpoint so it alone can run on new flights;
         # MLflow gets the config as params from the train stage, not these long lists.
         self.save_hyperparameters(logger=False)
-        self.net = build_net(n_features, ws, hs, net)
+        self.ahead_steps = anticipation_steps(anticipate_s, hz, hs)
+        self.net = build_net(n_features, ws, hs, net, anticipate=len(self.ahead_steps))
         self.register_buffer("t_mean", torch.tensor(target_mean, dtype=torch.float32).view(hs, 3))
         self.register_buffer("t_scale",
                              torch.tensor(target_scale, dtype=torch.float32).view(hs, 3))
@@ -69,44 +93,68 @@ class MLFSTModule(pl.LightningModule):
             lr_schedule=str(t.get("lr_schedule", "constant")),
             threshold=float(cfg["evaluate"]["threshold"]), target=str(w["target"]),
             scaling=scaling.to_dict(), config=dict(cfg),
+            anticipate_s=[float(a) for a in w.get("anticipate_s", [])],
+            w_ahead=float(t.get("w_ahead", 1.0)), w_spread=float(t.get("w_spread", 1.0)),
         )
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         return self.net(x)
 
-    def predict_metres(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """State probabilities (B, 5) and the trajectory in the target space, metres (B, HS, 3).
+    @property
+    def regions(self) -> Regions | None:
+        """The conformal regions calibrated on validation flights (None before calibration)."""
+        d = self.hparams.get("regions")
+        return Regions.from_dict(d) if d else None
+
+    def forecast(self, x: torch.Tensor) -> Forecast:
+        """Everything the network predicts for scaled windows x (B, WS, F).
 
         `mlfst.windows.to_displacement` turns the trajectory into ENU displacements from t.
         """
-        logits, traj = self.net(x)
-        return torch.sigmoid(logits), traj * self.t_scale + self.t_mean
+        logits, traj, ahead, spread = self.net(x)
+        return Forecast(torch.sigmoid(logits), traj * self.t_scale + self.t_mean,
+                        torch.sigmoid(ahead), spread)
+
+    def predict_metres(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """State probabilities (B, 5) and the trajectory in the target space, metres (B, HS, 3)."""
+        f = self.forecast(x)
+        return f.probs, f.traj_m
+
+    LOSSES = ("loss", "loss_traj", "loss_cls", "loss_ahead", "loss_spread")
 
     def _losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        logits, traj = self.net(batch["x"])
+        logits, traj, ahead, spread = self.net(batch["x"])
         traj_m = traj * self.t_scale + self.t_mean
+        err = torch.linalg.vector_norm(traj_m - batch["y_m"], dim=-1)
         if self.hparams.traj_loss == "euclidean":
-            loss_traj = torch.linalg.vector_norm(traj_m - batch["y_m"], dim=-1).mean()
+            loss_traj = err.mean()
         else:
             loss_traj = ((traj - (batch["y_m"] - self.t_mean) / self.t_scale) ** 2).mean()
         loss_cls = self.bce(logits, batch["state"])
-        loss = self.hparams.w_traj * loss_traj + self.hparams.w_cls * loss_cls
-        return {"loss": loss, "loss_traj": loss_traj, "loss_cls": loss_cls, "logits": logits,
-                "traj_m": traj_m}
+        loss_ahead = (self.bce(ahead, batch["ahead"]) if self.ahead_steps
+                      else torch.zeros((), device=traj.device))
+        # exponential NLL of the error with mean `spread`: minimised by spread = E[error | x]
+        loss_spread = (err.detach().float() / spread + torch.log(spread)).mean()
+        hp = self.hparams
+        loss = (hp.w_traj * loss_traj + hp.w_cls * loss_cls + hp.w_ahead * loss_ahead
+                + hp.w_spread * loss_spread)
+        return {"loss": loss, "loss_traj": loss_traj, "loss_cls": loss_cls,
+                "loss_ahead": loss_ahead, "loss_spread": loss_spread, "logits": logits,
+                "traj_m": traj_m, "err": err}
 
     def training_step(self, batch: dict[str, torch.Tensor], _: int) -> torch.Tensor:
         out = self._losses(batch)
-        for k in ("loss", "loss_traj", "loss_cls"):
+        for k in self.LOSSES:
             self.log(f"train/{k}", out[k], on_step=False, on_epoch=True, prog_bar=k == "loss",
                      batch_size=len(batch["x"]))
         return out["loss"]
 
     def validation_step(self, batch: dict[str, torch.Tensor], _: int) -> None:
         out = self._losses(batch)
-        for k in ("loss", "loss_traj", "loss_cls"):
+        for k in self.LOSSES:
             self.log(f"val/{k}", out[k], on_step=False, on_epoch=True, prog_bar=k == "loss",
                      batch_size=len(batch["x"]))
-        err = torch.linalg.vector_norm(out["traj_m"] - batch["y_m"], dim=-1)
+        err = out["err"]
         # float(): under bf16-mixed precision the outputs are bfloat16, which numpy lacks
         self._val.append((err.float().cpu().numpy(),
                           torch.sigmoid(out["logits"]).float().cpu().numpy(),
@@ -131,6 +179,11 @@ class MLFSTModule(pl.LightningModule):
     def exportable(self) -> ExportedMLFST:
         return ExportedMLFST(self.net, self.t_mean, self.t_scale).eval()
 
+    def with_regions(self, regions: Regions) -> MLFSTModule:
+        """This module carrying `regions` (saved with its checkpoint's hyperparameters)."""
+        self.hparams["regions"] = regions.to_dict()
+        return self
+
     def configure_optimizers(self) -> Any:
         opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr)
         if self.hparams.lr_schedule == "constant":
@@ -145,9 +198,11 @@ class MLFSTModule(pl.LightningModule):
 class ExportedMLFST(nn.Module):
     """The network with its target scaling, for MLflow and other runtimes.
 
-    x (B, WS, F) scaled inputs -> (B, 5 + 3*HS): state probabilities, then the predicted
-    trajectory in metres in the target space (`windows.to_displacement` turns it into ENU
-    displacements), step by step, x y z.
+    x (B, WS, F) scaled inputs -> (B, 5 + 3*HS + 5*A + HS), in blocks: the state
+    probabilities at t; the predicted trajectory in metres in the target space
+    (`windows.to_displacement` turns it into ENU displacements), step by step, x y z; the state
+    probabilities at each of the A anticipation horizons, horizon by horizon; the spread in
+    metres per future step (times `Regions.factor(level)`: the region's radius).
     """
 
     def __init__(self, net: nn.Module, t_mean: torch.Tensor, t_scale: torch.Tensor) -> None:
@@ -157,9 +212,10 @@ class ExportedMLFST(nn.Module):
         self.register_buffer("t_scale", t_scale.clone())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        logits, traj = self.net(x)
+        logits, traj, ahead, spread = self.net(x)
         metres = traj * self.t_scale + self.t_mean
-        return torch.cat([torch.sigmoid(logits), metres.flatten(1)], dim=1)
+        return torch.cat([torch.sigmoid(logits), metres.flatten(1),
+                          torch.sigmoid(ahead).flatten(1), spread], dim=1)
 
 
 def load_model(path: str | Path) -> MLFSTModule:

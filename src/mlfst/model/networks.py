@@ -4,6 +4,10 @@
   time-distributed trajectory head;
 - `mlfst` (the default): this project's variant, a shared trunk over the whole window into two
   direct heads, so that every future step is decoded from every input step.
+
+Both carry the same two forecast heads on their trunk's last output (`ForecastHeads`): the
+anticipation head (the states `anticipate` horizons ahead) and the spread head (how far off the
+trajectory tends to be, per future step, for the conformal regions of `mlfst.regions`).
 """
 
 from __future__ import annotations
@@ -15,6 +19,31 @@ import torch
 from torch import nn
 
 from mlfst import STATES
+
+# The networks' outputs: state logits (B, 5), the scaled trajectory (B, HS, 3), anticipation
+# logits (B, A, 5) and the spread in metres (B, HS).
+Outputs = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+class ForecastHeads(nn.Module):
+    """Anticipation logits (B, A, 5) and the spread (B, HS) from trunk features (B, D).
+
+    The spread head reads the features detached: it learns the trajectory head's typical error
+    without pulling the trunk towards it. Its output is softplus + 1 mm, positive.
+    """
+
+    def __init__(self, width: int, hs: int, anticipate: int, hidden: int = 64,
+                 n_states: int = len(STATES)) -> None:
+        super().__init__()
+        self.anticipate, self.n_states = anticipate, n_states
+        self.ahead = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(),
+                                   nn.Linear(hidden, max(anticipate, 1) * n_states))
+        self.spread = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, hs))
+
+    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        ahead = self.ahead(z)[:, :self.anticipate * self.n_states]
+        spread = nn.functional.softplus(self.spread(z.detach())) + 1e-3
+        return ahead.unflatten(1, (self.anticipate, self.n_states)), spread
 
 
 class PaperMLFST(nn.Module):
@@ -29,7 +58,8 @@ class PaperMLFST(nn.Module):
 
     def __init__(self, n_features: int, ws: int, hs: int, n_states: int = len(STATES),
                  lstm1: int = 256, lstm2: int = 128, head_hidden: int = 64,
-                 traj_head: str = "time_distributed", dropout: float = 0.0) -> None:
+                 traj_head: str = "time_distributed", dropout: float = 0.0,
+                 anticipate: int = 0) -> None:
         super().__init__()
         if traj_head == "time_distributed" and hs > ws:
             raise ValueError(f"traj_head=time_distributed needs hs <= ws (got hs={hs}, ws={ws}); "
@@ -45,9 +75,10 @@ class PaperMLFST(nn.Module):
         )
         out = 3 if traj_head == "time_distributed" else 3 * hs
         self.traj_head = nn.Sequential(nn.Linear(lstm2, head_hidden), nn.Linear(head_hidden, out))
+        self.forecast = ForecastHeads(lstm2, hs, anticipate, head_hidden, n_states)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """x (B, WS, F) -> state logits (B, 5), scaled trajectory (B, HS, 3)."""
+    def forward(self, x: torch.Tensor) -> Outputs:
+        """x (B, WS, F) -> `Outputs`; the paper's two heads are unchanged."""
         h, _ = self.lstm1(x)
         h, _ = self.lstm2(torch.relu(h))
         h = self.drop(torch.relu(h))
@@ -56,7 +87,7 @@ class PaperMLFST(nn.Module):
             traj = self.traj_head(h[:, -self.hs:])
         else:
             traj = self.traj_head(h[:, -1]).view(-1, self.hs, 3)
-        return state_logits, traj
+        return state_logits, traj, *self.forecast(h[:, -1])
 
 
 class WindowMLFST(nn.Module):
@@ -71,7 +102,7 @@ class WindowMLFST(nn.Module):
 
     def __init__(self, n_features: int, ws: int, hs: int, n_states: int = len(STATES),
                  hidden: int = 512, layers: int = 2, head_hidden: int = 256,
-                 state_hidden: int = 64, dropout: float = 0.0) -> None:
+                 state_hidden: int = 64, dropout: float = 0.0, anticipate: int = 0) -> None:
         super().__init__()
         if layers < 1:
             raise ValueError(f"model.layers must be at least 1, got {layers}")
@@ -86,20 +117,23 @@ class WindowMLFST(nn.Module):
                                         nn.Linear(state_hidden, n_states))
         self.traj_head = nn.Sequential(nn.Linear(hidden, head_hidden), nn.ReLU(),
                                        nn.Linear(head_hidden, 3 * hs))
+        self.forecast = ForecastHeads(hidden, hs, anticipate, state_hidden, n_states)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """x (B, WS, F) -> state logits (B, 5), scaled trajectory (B, HS, 3)."""
+    def forward(self, x: torch.Tensor) -> Outputs:
+        """x (B, WS, F) -> `Outputs`."""
         z = self.trunk(x)
-        return self.state_head(z), self.traj_head(z).view(-1, self.hs, 3)
+        return self.state_head(z), self.traj_head(z).view(-1, self.hs, 3), *self.forecast(z)
 
 
 ARCHITECTURES: dict[str, type[nn.Module]] = {"paper": PaperMLFST, "window": WindowMLFST}
 
 
-def build_net(n_features: int, ws: int, hs: int, net: Mapping[str, Any]) -> nn.Module:
-    """The network `net["arch"]` with the rest of `net` (the `model` config) as its arguments."""
+def build_net(n_features: int, ws: int, hs: int, net: Mapping[str, Any],
+              anticipate: int = 0) -> nn.Module:
+    """The network `net["arch"]` with the rest of `net` (the `model` config) as its arguments,
+    anticipating the states at `anticipate` horizons."""
     args = dict(net)
     arch = args.pop("arch", None)
     if arch not in ARCHITECTURES:
         raise ValueError(f"model.arch must be one of {', '.join(ARCHITECTURES)}, got {arch!r}")
-    return ARCHITECTURES[arch](n_features, ws, hs, len(STATES), **args)
+    return ARCHITECTURES[arch](n_features, ws, hs, len(STATES), anticipate=anticipate, **args)

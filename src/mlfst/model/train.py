@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import shutil
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -17,8 +16,10 @@ from pytorch_lightning.loggers import MLFlowLogger
 
 from mlfst import atomic, tracking
 from mlfst.data.batches import WindowDataModule
-from mlfst.data.windows import mirror_probability
-from mlfst.model.module import MLFSTModule
+from mlfst.data.windows import load_split, mirror_probability
+from mlfst.kinematics import horizon_steps
+from mlfst.model.module import MLFSTModule, anticipation_steps, load_model
+from mlfst.model.predict import calibrate_regions, write_calibrated
 from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
@@ -76,10 +77,11 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
     t = cfg["train"]
     torch.set_num_threads(int(t["num_threads"]))
     pl.seed_everything(int(cfg["seed"]), workers=True, verbose=False)
-    hz = float(cfg["data"]["resample_hz"])
-    dm = WindowDataModule(windows_dir, int(cfg["windows"]["ws"]), int(cfg["windows"]["hs"]), hz,
-                          int(t["batch_size"]), cfg["windows"]["target"], int(cfg["seed"]),
-                          mirror_probability(cfg["windows"]))
+    hz, w = float(cfg["data"]["resample_hz"]), cfg["windows"]
+    dm = WindowDataModule(windows_dir, int(w["ws"]), int(w["hs"]), hz,
+                          int(t["batch_size"]), w["target"], int(cfg["seed"]),
+                          mirror_probability(w),
+                          anticipation_steps(w.get("anticipate_s", []), hz, int(w["hs"])))
     module = MLFSTModule.from_config(cfg, dm.scaling)
     ckpt = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/loss", mode="min",
                            save_last=True, enable_version_counter=False)
@@ -112,14 +114,16 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
 
 def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models_dir: Path,
                run_id: str) -> dict[str, Any]:
-    """Train, copy the best checkpoint to models_dir/model.ckpt and write models_dir/train.json."""
+    """Train, calibrate the best checkpoint's regions on the validation windows, write it to
+    models_dir/model.ckpt and write models_dir/train.json."""
     started = time.perf_counter()
     models_dir.mkdir(parents=True, exist_ok=True)
     trainer, ckpt, throughput = fit(cfg, windows_dir, ckpt_dir, run_id)
     if not ckpt.best_model_path:
         raise RuntimeError("training ended without a validated checkpoint")
-    atomic.write_with(models_dir / "model.ckpt",
-                      lambda p: shutil.copyfile(ckpt.best_model_path, p))
+    regions = calibrate_regions(load_model(ckpt.best_model_path), load_split(windows_dir / "val"))
+    write_calibrated(Path(ckpt.best_model_path), regions, models_dir / "model.ckpt")
+    hz, hs = float(cfg["data"]["resample_hz"]), int(cfg["windows"]["hs"])
     summary = {
         "mlflow_run_id": run_id,
         "epochs": int(trainer.current_epoch),
@@ -128,6 +132,9 @@ def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models
         "wall_s": round(time.perf_counter() - started, 1),
         "val": {k: float(v) for k, v in trainer.callback_metrics.items()
                 if k.startswith("val/")},
+        # the conformal quantile of error / spread at 90 %, per whole second ahead
+        "region_factor_90": {h: float(regions.factor(0.9)[k]) for h, k in horizon_steps(
+            range(1, int(hs / hz) + 1), hz, hs).items()},
     }
     mlflow.log_metrics({"val/loss_best": summary["best_val_loss"],
                         "train/windows_per_s": summary["train_windows_per_s"]})

@@ -330,7 +330,8 @@ class Monitor:
         b = len(w)
         out = np.asarray(self.model.run(self._inputs(w)))
         probs = out[:, :len(STATES)]
-        traj = out[:, len(STATES):].reshape(b, self.hs, 3).astype(np.float64)
+        traj = out[:, len(STATES):len(STATES) + 3 * self.hs].reshape(b, self.hs, 3)
+        traj = traj.astype(np.float64)
         last = {"pos": w.pos[:, -1], "vel": w.vel, "yaw": w.yaw}
         disp = to_displacement(traj, last, np.arange(b), self.hz, self.meta.target,
                                self.scaling.frame)
