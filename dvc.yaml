@@ -89,6 +89,7 @@ stages:
     cmd: mlfst train
     deps:
       - data/windows
+      - reports/data_quality.json  # logged to the run
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
       - src/mlfst/cli.py
@@ -103,10 +104,11 @@ stages:
       - src/mlfst/model/__init__.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
+      - src/mlfst/model/predict.py
       - src/mlfst/model/train.py
       - src/mlfst/paths.py
+      - src/mlfst/regions.py
       - src/mlfst/tracking.py
-      - reports/data_quality.json  # logged to the run
     params:
       - seed
       - model
@@ -136,21 +138,27 @@ stages:
       - src/mlfst/data/validate.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
+      - src/mlfst/evaluation/anticipation.py
       - src/mlfst/evaluation/baseline_suite.py
       - src/mlfst/evaluation/baselines.py
       - src/mlfst/evaluation/evaluate.py
+      - src/mlfst/evaluation/forecasts.py
       - src/mlfst/evaluation/generalise.py
       - src/mlfst/evaluation/lco.py
       - src/mlfst/evaluation/metrics.py
+      - src/mlfst/evaluation/plotting.py
       - src/mlfst/evaluation/report.py
+      - src/mlfst/evaluation/report_forecasts.py
       - src/mlfst/evaluation/result.py
       - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
+      - src/mlfst/model/predict.py
       - src/mlfst/model/train.py
       - src/mlfst/paths.py
+      - src/mlfst/regions.py
       - src/mlfst/tracking.py
     params:
       - seed
@@ -186,13 +194,17 @@ stages:
       - src/mlfst/data/validate.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
+      - src/mlfst/evaluation/anticipation.py
       - src/mlfst/evaluation/baseline_suite.py
       - src/mlfst/evaluation/baselines.py
       - src/mlfst/evaluation/evaluate.py
+      - src/mlfst/evaluation/forecasts.py
       - src/mlfst/evaluation/generalise.py
       - src/mlfst/evaluation/metrics.py
+      - src/mlfst/evaluation/plotting.py
       - src/mlfst/evaluation/registry.py
       - src/mlfst/evaluation/report.py
+      - src/mlfst/evaluation/report_forecasts.py
       - src/mlfst/evaluation/result.py
       - src/mlfst/evaluation/stage.py
       - src/mlfst/evaluation/uncertainty.py
@@ -201,7 +213,8 @@ stages:
       - src/mlfst/model/export.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
-      - src/mlfst/monitor/__init__.py  # the served model (monitor.serving) is logged here
+      - src/mlfst/model/predict.py
+      - src/mlfst/monitor/__init__.py
       - src/mlfst/monitor/backends.py
       - src/mlfst/monitor/buffers.py
       - src/mlfst/monitor/fleet.py
@@ -209,6 +222,7 @@ stages:
       - src/mlfst/monitor/rows.py
       - src/mlfst/monitor/serving.py
       - src/mlfst/paths.py
+      - src/mlfst/regions.py
       - src/mlfst/tracking.py
     params:
       - seed

@@ -97,6 +97,16 @@ evaluate:
   - 2
   - 3
   threshold: 0.5
+  region_level: 0.9
+  onsets:
+    states:
+    - TURN
+    - ASCEND
+    - DESCEND
+    horizon_s: 1
+    max_lead_s: 3.0
+    late_s: 1.0
+    max_false_per_hour: 2.0
   bootstrap: 1000
   baselines:
     max_windows: 20000

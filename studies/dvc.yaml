@@ -28,8 +28,10 @@ stages:
         - src/mlfst/model/__init__.py
         - src/mlfst/model/module.py
         - src/mlfst/model/networks.py
+        - src/mlfst/model/predict.py
         - src/mlfst/model/train.py
         - src/mlfst/paths.py
+        - src/mlfst/regions.py
         - src/mlfst/tracking.py
       params:
         - seed
@@ -61,8 +63,10 @@ stages:
         - src/mlfst/model/__init__.py
         - src/mlfst/model/module.py
         - src/mlfst/model/networks.py
+        - src/mlfst/model/predict.py
         - src/mlfst/model/train.py
         - src/mlfst/paths.py
+        - src/mlfst/regions.py
         - src/mlfst/tracking.py
       params:
         - split
@@ -94,12 +98,16 @@ stages:
       - src/mlfst/data/validate.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
+      - src/mlfst/evaluation/anticipation.py
       - src/mlfst/evaluation/baseline_suite.py
       - src/mlfst/evaluation/baselines.py
       - src/mlfst/evaluation/evaluate.py
+      - src/mlfst/evaluation/forecasts.py
       - src/mlfst/evaluation/generalise.py
       - src/mlfst/evaluation/metrics.py
+      - src/mlfst/evaluation/plotting.py
       - src/mlfst/evaluation/report.py
+      - src/mlfst/evaluation/report_forecasts.py
       - src/mlfst/evaluation/result.py
       - src/mlfst/evaluation/studies.py
       - src/mlfst/evaluation/study_report.py
@@ -108,8 +116,10 @@ stages:
       - src/mlfst/model/__init__.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
+      - src/mlfst/model/predict.py
       - src/mlfst/model/train.py
       - src/mlfst/paths.py
+      - src/mlfst/regions.py
       - src/mlfst/tracking.py
     params:
       - seed

@@ -37,15 +37,16 @@ from mlfst.data.windows import (
 )
 from mlfst.evaluation.evaluate import predict
 from mlfst.kinematics import unwrap_steps
-from mlfst.model.export import ModelMeta
+from mlfst.model.export import ModelMeta, export_onnx
 from mlfst.model.module import MLFSTModule, load_model
-from mlfst.model.predict import calibrate_regions, write_calibrated
+from mlfst.model.predict import calibrate_regions, forecast_windows, write_calibrated
 from mlfst.monitor.backends import Predictor, load_predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.records import RecordFormat, Steps
 from mlfst.monitor.rows import Row, RowBatch, RowParser
 from mlfst.monitor.stream import Pacer, run_stream
+from mlfst.regions import LEVELS, Regions
 from synthetic import make_flight, write_dataset
 
 WS, HS, HZ = 30, 30, 10.0
@@ -165,7 +166,8 @@ class Capture:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         self.inputs.append(x.copy())
-        return np.zeros((len(x), len(STATES) + 3 * self.hs), np.float32)
+        return np.hstack([np.zeros((len(x), len(STATES) + 3 * self.hs)),
+                          np.ones((len(x), self.hs))]).astype(np.float32)  # spread 1 m
 
 
 # The important one: the monitor's model inputs are the offline pipeline's
@@ -248,7 +250,8 @@ class Oracle:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         out = self.future[self.done:self.done + len(x)]
         self.done += len(x)
-        return np.hstack([np.full((len(x), len(STATES)), 0.25), out]).astype(np.float32)
+        return np.hstack([np.full((len(x), len(STATES)), 0.25), out,
+                          np.ones((len(x), HS))]).astype(np.float32)
 
 
 @pytest.mark.parametrize(("target", "frame"), VALID_TARGETS)
@@ -314,11 +317,15 @@ def test_fleet_buffers_hold_the_last_window_and_grow():
     np.testing.assert_array_equal(got[:, :, 0], [[3, 4, 5, 6], [3903, 3904, 3905, 3906]])
     np.testing.assert_array_equal(pos[0, :, 0], [3, 4, 5, 6])
     k, at = np.array([10, 10]), np.array([[[1.0, 0, 0], [3.0, 0, 0]]] * 2)
-    buf.expect(slots[:2], k, at)
+    buf.expect(slots[:2], k, at, np.array([[0.5, 1.5], [0.6, 1.6]]))
     here = np.zeros((2, 3))
-    np.testing.assert_array_equal(buf.score(slots[:2], k + 1, here)[:, 0], [1.0, 1.0])
-    assert np.isnan(buf.score(slots[:2], k + 1, here)[:, 1]).all()  # the 3-step one is later
-    np.testing.assert_array_equal(buf.score(slots[:2], k + 3, here)[:, 1], [3.0, 3.0])
+    err, given = buf.score(slots[:2], k + 1, here)
+    np.testing.assert_array_equal(err[:, 0], [1.0, 1.0])
+    np.testing.assert_array_equal(given[:, 0], [0.5, 0.6])   # the radius given with it
+    assert np.isnan(err[:, 1]).all() and np.isnan(given[:, 1]).all()  # the 3-step one is later
+    err, given = buf.score(slots[:2], k + 3, here)
+    np.testing.assert_array_equal(err[:, 1], [3.0, 3.0])
+    np.testing.assert_array_equal(given[:, 1], [1.5, 1.6])
 
 
 def test_unwrap_step_matches_numpy():
@@ -370,27 +377,55 @@ def test_occurrence_and_rounds():
 
 
 def test_json_lines_are_the_records():
-    fmt = RecordFormat([1, 2, 3], threshold=0.5, alert_m=2.0)
+    fmt = RecordFormat([1, 2, 3], threshold=0.5, alert_m=2.0, anticipated=[True, True, False],
+                       region_alert=True)
     nan = np.nan
-    steps = Steps(slots=np.array([0, 1]), t=np.array([12.3, 0.1 + 0.2]),
-                  geo=np.array([[40.123456789, -79.987654321, 250.12345], [1e-5, -2e-9, 0.0]]),
-                  probs=np.array([[0.5, 0.49999, 0.123456, 1.0, 0.0], [0.9, 0.1, 0.2, 0.3, 0.4]],
-                                 np.float32),
-                  pred=np.arange(18, dtype=float).reshape(2, 3, 3) + 0.123456789,
-                  errors=np.array([[2.00049, nan, 1.23456], [nan, nan, nan]]))
-    drones = ['d "1" \u00e9', "2"]
+    ahead = np.full((3, 3, 5), nan, np.float32)
+    ahead[:, :2] = np.linspace(0.0, 1.0, 30).reshape(3, 2, 5)
+    steps = Steps(slots=np.array([0, 1, 0]), t=np.array([12.3, 0.1 + 0.2, 12.4]),
+                  geo=np.array([[40.123456789, -79.987654321, 250.12345], [1e-5, -2e-9, 0.0],
+                                [40.0, -79.0, 250.0]]),
+                  probs=np.array([[0.5, 0.49999, 0.123456, 1.0, 0.0], [0.9, 0.1, 0.2, 0.3, 0.4],
+                                  [0.0] * 5], np.float32),
+                  pred=np.arange(27, dtype=float).reshape(3, 3, 3) + 0.123456789,
+                  errors=np.array([[2.00049, nan, 1.23456], [0.5, 3.0, nan], [1.0, 1.0, 1.0]]),
+                  radius=np.array([[0.12345, 1.0, 2.0], [nan] * 3, [1.0, 2.0, 3.0]]),
+                  ahead=ahead,
+                  given=np.array([[2.0, 1.0, 1.2344], [0.4, nan, 1.0], [1.0, 2.0, 0.9996]]))
+    drones = ['d "1" \u00e9', "2", "3"]
     records = fmt.dicts(steps, drones)
     text = fmt.lines(steps, [json.dumps(d).encode() for d in drones])
     assert text.endswith(b"\n") and text.isascii()
     assert [json.loads(line) for line in text.decode().splitlines()] == records
-    first, second = records
+    first, second, third = records
     assert first["on"] == ["IDLE-HOVER", "HMSL"] and first["states"]["TURN"] == 0.1235
     assert first["error_m"] == {"1s": 2.0, "2s": None, "3s": 1.235}
-    assert first["alert"]["error_m"] == 2.0 and first["alert"]["message"].startswith("2.0 m")
-    assert "alert" not in second and second["lat"] == 1e-05 and second["lon"] == -0.0
+    assert "alert" not in third and second["lat"] == 1e-05 and second["lon"] == -0.0
     assert first["pred"][1] == {"in_s": 2, "t": 14.3, "lat": 3.12345679, "lon": 4.12345679,
-                                "alt": 5.123}
+                                "alt": 5.123, "radius_m": 1.0,
+                                "states": dict(zip(STATES, [0.1724, 0.2069, 0.2414, 0.2759,
+                                                            0.3103], strict=True))}
+    assert first["pred"][0]["radius_m"] == 0.123 and second["pred"][0]["radius_m"] is None
+    assert first["pred"][2]["states"] is None   # 3 s is not an anticipation horizon here
+    # the alerts, checked by hand on the numbers as printed: --alert-m on the 1-s error
+    # (2.00049 > 2); --alert where error_m > the radius given with the prediction, strictly
+    # (1 s: 2.0 is not over 2.0; 3 s: 1.235 is over 1.234)
+    assert first["alert"]["error_m"] == 2.0 and first["alert"]["threshold_m"] == 2.0
+    assert first["alert"]["outside"] == [{"in_s": 3, "error_m": 1.235, "radius_m": 1.234,
+                                          "by_m": 0.001}]
+    assert first["alert"]["message"] == ("2.0 m from where it was predicted 1 s earlier; outside "
+                                         "the 90 % region predicted 3 s earlier by 0.00 m "
+                                         "(error 1.24 m, radius 1.23 m)")
+    assert second["alert"] == {"outside": [{"in_s": 1, "error_m": 0.5, "radius_m": 0.4,
+                                            "by_m": 0.1}],
+                               "message": "outside the 90 % region predicted 1 s earlier by "
+                                          "0.10 m (error 0.50 m, radius 0.40 m)"}
+    # third: 1.0 and 1.0 inside 1.0 and 2.0; 1.0 against 0.9996, which prints as 1.0
+    assert fmt.alerting(steps).tolist() == [True, True, False]
     assert second["t"] == 0.3 and fmt.lines(steps.empty(3), []) == b""
+    plain = RecordFormat([1, 2, 3], threshold=0.5, alert_m=None)   # neither alert asked for
+    assert not plain.alerting(steps).any()
+    assert all("alert" not in r for r in plain.dicts(steps, drones))
 
 
 def csv_line(header: list[str], values: list[str], drone: str = "d1") -> str:
@@ -431,15 +466,18 @@ def test_plain_lines_parse_as_the_csv_path_does_or_not_at_all():
 
 
 class Echo:
-    """A stand-in network whose outputs depend on each window alone (none on the batch)."""
+    """A stand-in network whose outputs depend on each window alone (none on the batch); with
+    `anticipate` horizons of anticipated states."""
 
-    def __init__(self, hs: int) -> None:
-        self.hs = hs
+    def __init__(self, hs: int, anticipate: int = 0) -> None:
+        self.hs, self.anticipate = hs, anticipate
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         probs = 1 / (1 + np.exp(-x[:, -1, :len(STATES)]))
         traj = np.tile(x[:, :, :3].mean(axis=1), (1, self.hs))
-        return np.hstack([probs, traj]).astype(np.float32)
+        ahead = 1 / (1 + np.exp(-x[:, -1, 3:3 + len(STATES) * self.anticipate]))
+        spread = 0.2 + np.abs(np.tile(x[:, -1, 5:6], (1, self.hs)))
+        return np.hstack([probs, traj, ahead, spread]).astype(np.float32)
 
 
 def fleet_rows(n_drones: int) -> list[Row]:
@@ -460,13 +498,20 @@ def fleet_rows(n_drones: int) -> list[Row]:
     return [Row(r.drone, r.values, line) for line, r in enumerate(rows, start=2)]
 
 
+def unit_regions(factor: float = 1.0) -> Regions:
+    """Regions whose radius is `factor` times the spread at every level and step."""
+    return Regions(LEVELS, np.full((len(LEVELS), HS), factor))
+
+
 def test_a_fleet_in_one_push_gives_what_row_by_row_gives(cfg):
     features = cfg["windows"]["features"]
     scaling = neutral_scaling(features)
-    meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features), scaling, cfg)
+    meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features), scaling, cfg,
+                     anticipate_s=(1.0, 3.0), regions=unit_regions(2.0))
     rows = fleet_rows(4)
-    together, bad = Monitor(Predictor(Echo(HS), meta, "echo", "t"), alert_m=1.0).push(rows)
-    one = Monitor(Predictor(Echo(HS), meta, "echo", "t"), alert_m=1.0)
+    kw = {"alert_m": 1.0, "alert": True}
+    together, bad = Monitor(Predictor(Echo(HS, 2), meta, "echo", "t"), **kw).push(rows)
+    one = Monitor(Predictor(Echo(HS, 2), meta, "echo", "t"), **kw)
     single, single_bad = [], []
     for r in rows:
         records, skipped = one.push([r])
@@ -476,6 +521,9 @@ def test_a_fleet_in_one_push_gives_what_row_by_row_gives(cfg):
     assert {r["drone"] for r in together} == {f"drone{d}" for d in range(4)}
     assert any(r["error_m"]["1s"] is None for r in together[500:])  # the gap restarts one
     assert any("alert" in r for r in together)
+    assert any("outside" in r.get("alert", {}) for r in together)
+    # anticipation horizons 1 and 3 s: the 2-s prediction has no states
+    assert [p["states"] is None for p in together[0]["pred"]] == [False, True, False]
     key = lambda r: (r["drone"], r["t"])  # noqa: E731
     assert sorted(together, key=key) == sorted(single, key=key)
 
@@ -532,13 +580,94 @@ def test_replay_lines_fields_and_lat_lon_back_from_enu(ckpt: Path, tmp_path: Pat
     np.testing.assert_allclose(got, want, atol=5e-3)
     np.testing.assert_allclose([list(rec["states"].values()) for rec in records], prob,
                                atol=1e-4)
-    assert all(set(p) == {"in_s", "t", "lat", "lon", "alt"} for p in r["pred"])
+    assert all(set(p) == {"in_s", "t", "lat", "lon", "alt", "radius_m", "states"}
+               for p in r["pred"])
     assert r["pred"][2]["t"] == pytest.approx(r["t"] + 3)
     # the errors are the distances to where the drone is when the time comes
     k = 60
     np.testing.assert_allclose(records[k]["error_m"]["1s"],
                                np.linalg.norm(got[k - 10, 0] - arrays["pos"][ends[k]]),
                                atol=5e-3)
+
+
+def covered_from_lines(records: list[dict[str, Any]]) -> dict[str, list[bool]]:
+    """The README's coverage check: error_m[h] at t against the radius_m that the same drone's
+    line at t - h gave for horizon h (the pred entry whose t is this line's t)."""
+    given = {(r["drone"], p["t"], f"{p['in_s']:g}s"): p["radius_m"]
+             for r in records for p in r["pred"]}
+    out: dict[str, list[bool]] = {}
+    for r in records:
+        for h, e in r["error_m"].items():
+            if e is not None:   # KeyError: an error with no earlier line to pair it with
+                out.setdefault(h, []).append(e <= given[(r["drone"], r["t"], h)])
+    return out
+
+
+def test_radius_m_equals_the_offline_region_for_the_same_window(ckpt: Path, tmp_path: Path):
+    path = flight_csv(tmp_path / "7.csv", seed=7, gap_at_s=50.0, gap_s=3.0)
+    module = load_model(ckpt)
+    assert module.regions is not None
+    predictor = load_predictor(str(ckpt), threads=1)
+    text = path.read_text()
+    records, _ = replay(Monitor(predictor), text, default_id="7")
+    scaling = predictor.meta.scaling
+    arrays = offline(path, module.hparams.config, scaling.channels)
+    ends = full_window_ends(arrays["segment_key"], WS)
+    f = forecast_windows(module, arrays, ends, scaling, progress=False)
+    steps = [9, 19, 29]
+    got = np.array([[p["radius_m"] for p in r["pred"]] for r in records])
+    # rounded to the millimetre, as every length in a line
+    np.testing.assert_allclose(got, f.radius(module.regions, 0.9)[:, steps], atol=6e-4)
+    assert module.ahead_steps == [10, 20, 30]   # so each horizon has its anticipated states
+    states = np.array([[list(p["states"].values()) for p in r["pred"]] for r in records])
+    np.testing.assert_allclose(states, f.ahead, atol=1.1e-4)
+    # another level: the same spread times that level's factor
+    at_80, _ = replay(Monitor(predictor, level=0.8), text, default_id="7")
+    np.testing.assert_allclose([[p["radius_m"] for p in r["pred"]] for r in at_80],
+                               f.radius(module.regions, 0.8)[:, steps], atol=6e-4)
+    assert (np.array([[p["radius_m"] for p in r["pred"]] for r in at_80]) <= got).all()
+    # the coverage from the lines is the offline coverage of the same windows: each error at
+    # t + h (same segment) against the radius given at t
+    key, pos = arrays["segment_key"], arrays["pos"]
+    covered = covered_from_lines(records)
+    radius = f.radius(module.regions, 0.9)
+    for h, s in zip(("1s", "2s", "3s"), steps, strict=True):
+        i = ends[(ends + s + 1 < len(key))]
+        i = i[key[i + s + 1] == key[i]]
+        err = np.linalg.norm(pos[i] + f.disp[np.searchsorted(ends, i), s] - pos[i + s + 1],
+                             axis=-1)
+        inside = err <= radius[np.searchsorted(ends, i), s]
+        assert len(covered[h]) == len(i)
+        # (the lines round to the millimetre: a tie could flip one window; none does here)
+        assert sum(covered[h]) == int(inside.sum()), h
+    # the exported model (its sidecar carries the regions and horizons) gives the same
+    onnx, _ = export_onnx(module, tmp_path / "m.onnx")
+    on_ort, _ = replay(Monitor(load_predictor(str(onnx), threads=1)), text, default_id="7")
+    np.testing.assert_allclose([[p["radius_m"] for p in r["pred"]] for r in on_ort], got,
+                               atol=2e-3)
+    np.testing.assert_allclose([[list(p["states"].values()) for p in r["pred"]]
+                                for r in on_ort], states, atol=2e-4)
+
+
+def test_levels_must_be_calibrated_and_regions_present(ckpt: Path, tmp_path: Path, capsys):
+    path = flight_csv(tmp_path / "2.csv", seed=2)
+    with pytest.raises(ValueError, match=r"level 0.995 is not calibrated.*0.5, 0.51, .*0.99"):
+        Monitor(load_predictor(str(ckpt), threads=1), level=0.995)
+    assert main(["monitor", str(path), "--model", str(ckpt), "--speed", "0",
+                 "--level", "0.925"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and "error:" in err and "0.925 is not calibrated" in err
+    # a model trained before regions were calibrated: radius_m null, said once on stderr
+    bare = ckpt.with_name("tiny-fitted.ckpt")
+    assert load_model(bare).regions is None
+    assert main(["monitor", str(path), "--model", str(bare), "--speed", "0"]) == 0
+    out, err = capsys.readouterr()
+    records = [json.loads(line) for line in out.splitlines()]
+    assert records and all(p["radius_m"] is None for r in records for p in r["pred"])
+    assert all(p["states"] is not None for r in records for p in r["pred"])
+    assert err.count("warning") == 1 and "no calibrated prediction regions" in err
+    assert main(["monitor", str(path), "--model", str(bare), "--speed", "0", "--alert"]) == 2
+    assert "--alert compares" in capsys.readouterr().err
 
 
 def interleaved(paths: dict[str, Path]) -> str:
@@ -622,6 +751,28 @@ def test_alert_when_the_drone_is_far_from_its_prediction(ckpt: Path, tmp_path: P
     assert not any("alert" in r for r in no_alerts)
 
 
+def test_alert_fires_exactly_when_the_drone_leaves_an_earlier_region(ckpt: Path,
+                                                                     tmp_path: Path):
+    path = jumped(flight_csv(tmp_path / "1.csv", seed=5), at_s=45.0, east_m=200.0)
+    records, _ = replay(Monitor(load_predictor(str(ckpt), threads=1), alert=True),
+                        path.read_text())
+    given = {(p["t"], f"{p['in_s']:g}s"): p["radius_m"] for r in records for p in r["pred"]}
+    for r in records:
+        # from the lines alone: error_m at h over the radius_m given h s earlier, strictly
+        left = [(int(h[:-1]), e, given[(r["t"], h)]) for h, e in r["error_m"].items()
+                if e is not None and e > given[(r["t"], h)]]
+        assert ("alert" in r) == bool(left), r["t"]
+        if left:
+            assert r["alert"]["outside"] == [{"in_s": h, "error_m": e, "radius_m": g,
+                                              "by_m": round(e - g, 3)} for h, e, g in left]
+            assert "threshold_m" not in r["alert"]   # --alert-m was not asked for
+    # the 200 m jump leaves all three regions, predicted 1, 2 and 3 s before it, by far
+    jump = [r for r in records if 45.0 <= r["t"] < 45.3]
+    assert jump and all([o["in_s"] for o in r["alert"]["outside"]] == [1, 2, 3] for r in jump)
+    assert max(o["by_m"] for r in jump for o in r["alert"]["outside"]) > 150.0
+    assert "outside the 90 % region predicted 3 s earlier by" in jump[0]["alert"]["message"]
+
+
 def test_pacer_replays_at_the_given_speed():
     now = [100.0]
     slept: list[float] = []
@@ -644,12 +795,14 @@ def test_pacer_replays_at_the_given_speed():
 def test_cli_monitor_writes_json_lines(ckpt: Path, tmp_path: Path, capsys):
     path = jumped(flight_csv(tmp_path / "3.csv", seed=3), at_s=45.0, east_m=200.0)
     assert main(["monitor", str(path), "--model", str(ckpt), "--speed", "0", "--alert-m", "50",
-                 "--threads", "1"]) == 0
+                 "--threads", "1", "--alert", "--level", "0.99"]) == 0
     out, err = capsys.readouterr()
     records = [json.loads(line) for line in out.splitlines()]
     assert records and all(r["drone"] == "jump_3" for r in records)  # the file name
-    assert any("alert" in r for r in records)
-    assert "step(s) written" in err and "alert(s)" in err
+    alerts = [r["alert"] for r in records if "alert" in r]
+    assert any("threshold_m" in a for a in alerts) and any("outside" in a for a in alerts)
+    assert "the 99 % region" in next(a for a in alerts if "outside" in a)["message"]
+    assert "step(s) written" in err and f"{len(alerts)} alert(s)" in err
 
 
 def test_cli_monitor_missing_columns_is_an_error(ckpt: Path, tmp_path: Path, capsys):

@@ -117,6 +117,30 @@ def test_dvc_metrics_are_the_scalar_headline_of_the_results(tiny_project: Path) 
 
 
 @pytest.mark.slow
+def test_metrics_score_the_regions_and_the_anticipation(tiny_project: Path) -> None:
+    metrics = json.loads((tiny_project / "reports/results.json").read_text())
+    regions = metrics["regions"]
+    assert regions["level"] == 0.9
+    assert set(regions["predictors"]) == {"model", "model_constant", "constant_velocity"}
+    for sub in ("all", "airborne", "TURN"):
+        cell = regions["predictors"]["model"][sub]["3s"]
+        assert 0.0 <= cell["coverage"]["estimate"] <= 1.0 and cell["radius_m"]["estimate"] > 0
+    # the constant-radius regions have one radius for every window
+    cv = regions["predictors"]["constant_velocity"]
+    assert cv["all"]["1s"]["radius_m"]["low"] == pytest.approx(cv["all"]["1s"]["radius_m"]
+                                                               ["high"])
+    ant = metrics["anticipation"]
+    assert ant["horizons_s"] == [1.0, 2.0, 3.0]
+    assert set(ant["predictors"]) == {"model", "persistence", "causal_rule", "forest"}
+    assert set(ant["predictors"]["model"]["all"]) == {"1s", "2s", "3s"}
+    assert set(ant["onsets"]["states"]) == {"TURN", "ASCEND", "DESCEND"}
+    assert ant["label_lookahead_s"]["TURN"] == pytest.approx(0.5)
+    # the protocols carry the regions too
+    assert "regions" in metrics["protocols"]["transformed"]
+    assert "regions" in metrics["protocols"]["lco"]
+
+
+@pytest.mark.slow
 def test_train_and_evaluate_are_one_mlflow_run_with_params_metrics_and_model(
         tiny_project: Path) -> None:
     client = MlflowClient(f"sqlite:///{tiny_project / 'mlflow.db'}")
@@ -177,7 +201,7 @@ def test_report_reads_without_code(tiny_project: Path) -> None:
                     "Tables III and IV", "k nearest neighbours", "labelling rule on the window",
                     "95 %"):
         assert section in text, section
-    for fig in ("error_cdf", "intervals", "confusion", "flight"):
+    for fig in ("error_cdf", "intervals", "confusion", "flight", "regions", "onsets"):
         assert (tiny_project / f"reports/figures/{fig}.png").stat().st_size > 10_000
         assert f"figures/{fig}.png" in text
 
@@ -197,6 +221,8 @@ def test_studies_train_single_task_and_seed_models_and_write_their_report(
         metrics["seed_spread"]["model"]["3s"]["mean"])
     assert all(isinstance(v, float) for v in headline.values())
     assert set(metrics["multitask"]["trajectory"]["joint_minus_single"]) == {"1s", "2s", "3s"}
+    assert set(metrics["multitask"]["regions"]["joint_minus_single"]) == {"1s", "2s", "3s"}
+    assert "state_only" in metrics["multitask"]["anticipation"]["model_minus"]
     # seed 1 is another split of the same flights
     default = json.loads((tiny_project / "data/splits/splits.json").read_text())
     other = json.loads((tiny_project / "studies/seeds/1/splits.json").read_text())

@@ -1,6 +1,20 @@
 horizons_s: [1, 2, 3]
 # The state is on when its probability reaches this.
 threshold: 0.5
+# The reported prediction region: a ball that holds the drone this share of the time (split
+# conformal on the validation flights; any of 0.50, 0.51, ..., 0.99).
+region_level: 0.9
+# Onsets of these states, alarmed by the anticipation head's probability `horizon_s` ahead
+# (one of windows.anticipate_s). An onset counts as announced by an alarm that started at most
+# max_lead_s before it, or at most late_s after it (a late one); an alarm is false when the state
+# is off from its start through max_lead_s later. The alarm threshold is the one with the best
+# recall that keeps to max_false_per_hour on the validation flights.
+onsets:
+  states: [TURN, ASCEND, DESCEND]
+  horizon_s: 1
+  max_lead_s: 3.0
+  late_s: 1.0
+  max_false_per_hour: 2.0
 # Flight-level bootstrap: resamples of the test flights for every 95 % interval.
 bootstrap: 1000
 # Baselines, fitted on the training flights and scored on the model's test windows.

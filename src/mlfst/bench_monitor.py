@@ -9,8 +9,9 @@ conversion back to lat/lon and the JSON lines, written to a stream that drops th
 "keeps up" when it is processed faster than 10 windows per drone per second.
 
 The model is models/model.ckpt when present, else an untrained one of the default size (speed
-does not depend on training). Results go to reports/bench_monitor.json and are printed as a
-Markdown table.
+does not depend on training); a model without calibrated regions gets unit ones, so that every
+line carries its radii and anticipated states as a trained model's do (speed does not depend on
+their values). Results go to reports/bench_monitor.json and are printed as a Markdown table.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from mlfst.monitor.backends import Predictor, onnx_predictor, torch_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.stream import StreamRun
 from mlfst.paths import resolve
+from mlfst.regions import LEVELS, Regions
 
 ORIGIN = (40.4590233, -79.7827988, 267.9)
 HEADER = ["drone", *FLIGHT_COLUMNS]
@@ -66,8 +68,14 @@ def load_module(model: str | None) -> tuple[MLFSTModule, str]:
 
     path = Path(model) if model else resolve("models/model.ckpt")
     if path.exists():
-        return load_model(path), str(path)
-    return default_module(), "untrained, default size (no models/model.ckpt)"
+        module, source = load_model(path), str(path)
+    else:
+        module, source = default_module(), "untrained, default size (no models/model.ckpt)"
+    if module.regions is None:
+        hs = int(module.hparams.hs)
+        module.with_regions(Regions(LEVELS, np.ones((len(LEVELS), hs))))
+        source += "; unit regions (uncalibrated)"
+    return module, source
 
 
 def telemetry(n_drones: int, n_steps: int, seed: int = 0) -> list[list[str]]:
@@ -201,11 +209,17 @@ def deviation(module: MLFSTModule, backends: Sequence[str], tmp: Path) -> dict[s
         np.float32)
     runs = predictors(module, ["torch", *backends], 1, tmp)
     ref = runs.pop("torch").run(x)
+    # the output's blocks (`ExportedMLFST`): probabilities at t, trajectory metres, anticipated
+    # probabilities, spread metres
+    n, a0 = 5, 5 + 3 * meta.hs
+    a1 = a0 + n * len(meta.anticipate_s)
+    prob = np.r_[0:n, a0:a1]
+    metres = np.r_[n:a0, a1:meta.output_width]
     out = {}
     for name, p in runs.items():
-        y = p.run(x)
-        out[name] = {"max_abs_prob": round(float(np.abs(y[:, :5] - ref[:, :5]).max()), 5),
-                     "max_abs_m": round(float(np.abs(y[:, 5:] - ref[:, 5:]).max()), 4)}
+        d = np.abs(p.run(x) - ref)
+        out[name] = {"max_abs_prob": round(float(d[:, prob].max()), 5),
+                     "max_abs_m": round(float(d[:, metres].max()), 4)}
     return out
 
 

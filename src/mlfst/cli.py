@@ -124,7 +124,7 @@ def _monitor(args: argparse.Namespace) -> int:
     from mlfst.monitor.stream import monitor_main
 
     return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
-                        args.id_column, args.threads, args.bf16)
+                        args.id_column, args.threads, args.bf16, args.level, args.alert)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -202,6 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
                                                "(default 1 for a file, 0 for stdin)")
     p.add_argument("--alert-m", type=float, help="alert when the drone is more than this many "
                                                  "metres from where it was predicted 1 s earlier")
+    p.add_argument("--alert", action="store_true",
+                   help="alert when the drone leaves the region predicted 1, 2 or 3 s earlier "
+                        "(its error_m at h over the radius_m given h s before)")
+    p.add_argument("--level", type=float, default=0.9,
+                   help="the prediction regions' level: radius_m holds the drone this often "
+                        "(default 0.9; any calibrated level, 0.50 to 0.99 in steps of 0.01)")
     p.add_argument("--id-column", default="drone", help="the drone id column (default drone)")
     p.add_argument("--threads", type=int, default=1,
                    help="inference threads (default 1: on a shared CPU more threads spin-wait "

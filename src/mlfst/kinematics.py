@@ -46,6 +46,16 @@ def horizon_steps(horizons_s: Sequence[float], hz: float, hs: int) -> dict[str, 
     return out
 
 
+def anticipation_steps(anticipate_s: Sequence[float], hz: float, hs: int) -> list[int]:
+    """Steps after t of each anticipation horizon (seconds), each within the HS future steps."""
+    steps = [int(round(float(a) * hz)) for a in anticipate_s]
+    bad = [a for a, k in zip(anticipate_s, steps, strict=True) if not 1 <= k <= hs]
+    if bad:
+        raise ValueError(f"windows.anticipate_s {list(anticipate_s)}: {bad} s is not between "
+                         f"one step and hs / resample_hz = {hs / hz:g} s")
+    return steps
+
+
 def constant_velocity(vel_at_t: np.ndarray, hs: int, hz: float) -> np.ndarray:
     """Displacement (n, HS, 3) holding the velocity at t for every future step 1..HS."""
     dt = np.arange(1, hs + 1) / hz

@@ -106,7 +106,9 @@ def label_steps(steps: pd.DataFrame, hz: float, cfg: Mapping[str, Any]) -> pd.Da
 def prevalence(labelled: pd.DataFrame) -> dict[str, Any]:
     """Share of steps in each state, overall and while airborne, and multi-label combinations."""
     air = labelled["airborne"].astype(bool)
-    combos = labelled[LABEL_COLUMNS].astype(str).agg("".join, axis=1).value_counts(normalize=True)
+    # each step's combination as a bit mask (a row-wise string join takes minutes on 300k rows)
+    bits = labelled[LABEL_COLUMNS].to_numpy(dtype=np.int64) @ (1 << np.arange(len(STATES)))
+    combos = pd.Series(bits).value_counts(normalize=True)
     return {
         "steps": len(labelled),
         "share": {s: float(labelled[c].mean()) for s, c in zip(STATES, LABEL_COLUMNS,
@@ -115,7 +117,7 @@ def prevalence(labelled: pd.DataFrame) -> dict[str, Any]:
                            for s, c in zip(STATES, LABEL_COLUMNS, strict=True)},
         "multi_label_share": float((labelled[LABEL_COLUMNS].sum(axis=1) > 1).mean()),
         "top_combinations": {
-            "+".join(s for s, bit in zip(STATES, k, strict=True) if bit == "1"): float(v)
+            "+".join(s for j, s in enumerate(STATES) if int(k) >> j & 1): float(v)
             for k, v in combos.head(8).items()
         },
     }

@@ -9,6 +9,8 @@ velocity from a finite difference over the last second; constant acceleration (a
 over 2 s); a constant-velocity Kalman filter with its noise ratio tuned on training windows;
 ridge regression on the window; k-nearest neighbours on the window (k chosen on validation).
 States: the labelling rule applied causally to the window; a random forest on window summaries.
+Anticipation (the states windows.anticipate_s after t): persistence (the label at t held), the
+causal rule at t held, and a random forest on window summaries trained for the future labels.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from mlfst.data.windows import (
     gather_inputs,
     input_index,
 )
+from mlfst.evaluation import anticipation as ant
 from mlfst.evaluation import baselines as bl
 
 log = logging.getLogger(__name__)
@@ -48,6 +51,11 @@ TRAJECTORY_BASELINES = {
 STATE_BASELINES = {
     "causal_rule": "labelling rule on the window",
     "forest": "random forest on window features",
+}
+ANTICIPATION_BASELINES = {
+    "persistence": "the label at t held",
+    "causal_rule": "labelling rule on the window, held",
+    "forest": "random forest for the future labels",
 }
 
 
@@ -103,6 +111,8 @@ class BaselineSuite:
     knn_k: int
     kalman_ratio: float
     forest: RandomForestClassifier
+    ahead_steps: list[int]
+    ahead_forest: RandomForestClassifier | None
 
     @classmethod
     def fit(cls, train: Mapping[str, np.ndarray], val: Mapping[str, np.ndarray],
@@ -130,13 +140,19 @@ class BaselineSuite:
                           seed=seed)
         labels = np.asarray(train["labels"][tr_ends])
         log.info("kNN: k = %d on %d training windows", k, len(knn_train[0]))
+        ahead = kin.anticipation_steps(cfg["windows"].get("anticipate_s", []), hz, hs)
+        summaries = bl.window_summary_features(tr.x)
         return cls(
             ws=ws, hs=hs, hz=hz, scaling=scaling, target=target, label_cfg=dict(cfg["labels"]),
             ridge=bl.fit_ridge(tr.x, tr_target, float(b["ridge_alpha"])),
             knn=bl.fit_knn(*knn_train, k, max_windows=None, seed=seed), knn_k=k,
             kalman_ratio=ratio,
-            forest=bl.fit_state_forest(bl.window_summary_features(tr.x), labels, seed,
+            forest=bl.fit_state_forest(summaries, labels, seed,
                                        n_estimators=int(b["forest_trees"]), max_windows=None),
+            ahead_steps=ahead,
+            ahead_forest=ant.fit_anticipation_forest(
+                summaries, ant.future_labels(np.asarray(train["labels"]), tr_ends, ahead), seed,
+                n_estimators=int(b["forest_trees"]), max_windows=None) if ahead else None,
         )
 
     def inputs(self, arrays: Mapping[str, np.ndarray], ends: np.ndarray) -> WindowInputs:
@@ -163,6 +179,19 @@ class BaselineSuite:
             w.past_vel[..., 0], w.past_vel[..., 1], w.past_vel[..., 2], w.past_yaw,
             w.past_airborne, self.hz, self.label_cfg).astype(np.float64)}
         out["forest"] = bl.predict_state_forest(self.forest, bl.window_summary_features(w.x))
+        return out
+
+    def anticipations(self, w: WindowInputs, labels: np.ndarray, ends: np.ndarray,
+                      ) -> dict[str, np.ndarray]:
+        """Every anticipation baseline's probabilities (n, A, 5), keyed as
+        ANTICIPATION_BASELINES; `labels` is the split's step labels (persistence reads the
+        label at t)."""
+        a = len(self.ahead_steps)
+        out = {"persistence": ant.persistence(labels, ends, a).astype(np.float64),
+               "causal_rule": ant.held(self.states(w)["causal_rule"], a)}
+        if self.ahead_forest is not None:
+            out["forest"] = ant.predict_anticipation_forest(
+                self.ahead_forest, bl.window_summary_features(w.x), a)
         return out
 
     def fitted(self) -> dict[str, Any]:

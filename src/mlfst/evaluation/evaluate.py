@@ -24,23 +24,20 @@ import mlflow
 import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
-import torch
-from tqdm import tqdm
 
 from mlfst import STATES, atomic, tracking
 from mlfst.config import as_dict, load_params
-from mlfst.data.labels import label_steps
+from mlfst.data.labels import label_lookahead_s, label_steps
 from mlfst.data.prepare import prepare_checked
 from mlfst.data.validate import FlightRules
 from mlfst.data.windows import (
     Scaling,
     flight_windows,
     future_displacement,
-    gather_inputs,
     load_split,
-    to_displacement,
 )
-from mlfst.evaluation import generalise, report
+from mlfst.evaluation import forecasts, generalise, report
+from mlfst.evaluation.anticipation import persistence
 from mlfst.evaluation.baseline_suite import BaselineSuite
 from mlfst.evaluation.metrics import (
     breakdown,
@@ -53,6 +50,7 @@ from mlfst.evaluation.result import Evaluation, WindowArrays
 from mlfst.evaluation.uncertainty import FlightBootstrap, f1_difference, f1_intervals
 from mlfst.kinematics import constant_velocity, horizon_steps
 from mlfst.model.module import MLFSTModule, load_model
+from mlfst.model.predict import WindowForecast, forecast_windows
 from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
@@ -65,21 +63,8 @@ def predict(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndar
             scaling: Scaling, batch_size: int = 2048, progress: bool = True,
             ) -> tuple[np.ndarray, np.ndarray]:
     """State probabilities (n, 5) and predicted displacements in metres (n, HS, 3)."""
-    ws, hs = module.hparams.ws, module.hparams.hs
-    probs, trajs = [], []
-    with torch.no_grad():
-        for a in tqdm(range(0, len(ends), batch_size), desc="predict", unit="batch",
-                      disable=not progress):
-            e = ends[a:a + batch_size]
-            x = torch.from_numpy(gather_inputs(arrays, e, ws, scaling))
-            p, traj = module.predict_metres(x)
-            traj = to_displacement(traj.numpy().astype(np.float64), arrays, e, module.hparams.hz,
-                                   module.hparams.target, scaling.frame)
-            probs.append(p.numpy())
-            trajs.append(traj)
-    if not probs:
-        return np.zeros((0, len(STATES))), np.zeros((0, hs, 3))
-    return np.concatenate(probs), np.concatenate(trajs)
+    f = forecast_windows(module, arrays, ends, scaling, batch_size, progress)
+    return f.probs, f.disp
 
 
 def flight_parameters(steps: pd.DataFrame) -> pd.DataFrame | None:
@@ -159,10 +144,13 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
                      scaling: Scaling, eval_cfg: Mapping[str, Any],
                      suite: BaselineSuite | None = None,
                      params: pd.DataFrame | None = None, seed: int = 0,
-                     progress: bool = True) -> Evaluation:
+                     progress: bool = True,
+                     reference: forecasts.ValidationReference | None = None) -> Evaluation:
     """Every figure for the model and the baselines on the windows ending at `ends`.
 
-    Without a fitted suite only constant velocity (which needs no fitting) is compared.
+    Without a fitted suite only constant velocity (which needs no fitting) is compared, and
+    persistence for anticipation; without a validation `reference` only the model has a
+    region (when it is calibrated) and onsets are not scored.
     """
     hp = module.hparams
     steps = horizon_steps(eval_cfg["horizons_s"], hp.hz, hp.hs)
@@ -171,15 +159,21 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
     airborne = np.asarray(arrays["airborne"][ends], dtype=bool)
     labels = np.asarray(arrays["labels"][ends])
     flights = np.asarray(arrays["flight"][ends])
-    prob, traj = predict(module, arrays, ends, scaling, progress=progress)
+    f = forecast_windows(module, arrays, ends, scaling, progress=progress)
+    prob, traj = f.probs, f.disp
     predictions = {"model": traj}
     state_probs = {"model": prob}
+    ahead_probs = {"model": f.ahead}
     if suite is not None:
         w = suite.inputs(arrays, ends)
         predictions.update(suite.trajectories(w))
         state_probs.update(suite.states(w))
+        if module.ahead_steps:
+            ahead_probs.update(suite.anticipations(w, np.asarray(arrays["labels"]), ends))
         del w
     else:
+        ahead_probs["persistence"] = persistence(np.asarray(arrays["labels"]), ends,
+                                                 len(module.ahead_steps)).astype(np.float64)
         predictions["constant_velocity"] = constant_velocity(
             np.asarray(arrays["vel"][ends], dtype=np.float64), hp.hs, hp.hz)
     errors = {name: trajectory_errors(p, true) for name, p in predictions.items()}
@@ -208,7 +202,57 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
         breakdowns={name: breakdown(errors[name], steps, groups)
                     for name in dict.fromkeys(["model", best[list(steps)[-1]]])},
         baselines_fitted=suite.fitted() if suite is not None else {},
+        regions=regions_of(module, f, errors_3d, labels, airborne, boot, steps, eval_cfg,
+                           reference),
+        anticipation=anticipation_of(module, arrays, ends, flights, f, ahead_probs, eval_cfg,
+                                     reference, seed),
     )
+
+
+def regions_of(module: MLFSTModule, f: WindowForecast, errors_3d: Mapping[str, np.ndarray],
+               labels: np.ndarray, airborne: np.ndarray, boot: FlightBootstrap,
+               steps: Mapping[str, int], eval_cfg: Mapping[str, Any],
+               reference: forecasts.ValidationReference | None) -> dict[str, Any] | None:
+    """The regions' figures: the model's (when calibrated) and the reference's baselines'."""
+    if module.regions is None:
+        log.warning("the model has no calibrated regions (trained before they existed): "
+                    "retrain it to score them")
+        return None
+    level = float(eval_cfg.get("region_level", 0.9))
+    radii = {"model": f.radius(module.regions, level)}
+    errors = {"model": errors_3d["model"]}
+    for name, reg in (reference.regions if reference else {}).items():
+        source = "model" if name == "model_constant" else name
+        radii[name] = np.broadcast_to(reg.factor(level), errors_3d[source].shape)
+        errors[name] = errors_3d[source]
+    return forecasts.region_summary(boot, errors, radii, steps,
+                                    forecasts.region_subsets(labels, airborne), level)
+
+
+def anticipation_of(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndarray,
+                    flights: np.ndarray, f: WindowForecast,
+                    ahead_probs: Mapping[str, np.ndarray], eval_cfg: Mapping[str, Any],
+                    reference: forecasts.ValidationReference | None,
+                    seed: int) -> dict[str, Any] | None:
+    """Anticipation F1 of every predictor, and the model's onsets when a reference has the
+    validation series to choose their thresholds on."""
+    if not module.ahead_steps:
+        return None
+    labels = np.asarray(arrays["labels"])
+    out = forecasts.anticipation_summary(
+        labels, ends, flights, module.hparams.anticipate_s, module.ahead_steps, ahead_probs,
+        float(eval_cfg["threshold"]), int(eval_cfg["bootstrap"]), seed)
+    onsets = eval_cfg.get("onsets")
+    if onsets and reference is not None and reference.onset_series is not None:
+        j = forecasts.onset_column(module, float(onsets["horizon_s"]))
+        out["onsets"] = forecasts.onset_summary(reference.onset_series,
+                                                (labels, ends, f.ahead[:, j]),
+                                                float(module.hparams.hz), onsets)
+        out["onsets"]["horizon_s"] = float(onsets["horizon_s"])
+    # how far past t the label at t already looks (labels.smooth_s, labels.centred)
+    out["label_lookahead_s"] = label_lookahead_s(module.hparams.config["labels"],
+                                                 float(module.hparams.hz))
+    return out
 
 
 def headline(results: Evaluation) -> dict[str, float]:
@@ -240,6 +284,27 @@ def headline(results: Evaluation) -> dict[str, float]:
     for name, sb in results.state_baselines.items():
         out[f"test_{name}/f1_macro"] = sb["macro"]["f1"]
         out[f"test_{name}/f1_TURN"] = sb["per_class"]["TURN"]["f1"]
+    for name, subs in (results.regions or {}).get("predictors", {}).items():
+        prefix = "test" if name == "model" else f"test_{name}"
+        for sub, per_h in subs.items():
+            for h, v in per_h.items():
+                for k in ("coverage", "radius_m"):
+                    key = f"{prefix}/{k.removesuffix('_m')}_{h}_{sub}" + (
+                        "_m" if k == "radius_m" else "")
+                    out[key] = v[k]["estimate"]
+                    out[key.replace(f"_{sub}", f"_{sub}_low")] = v[k]["low"]
+                    out[key.replace(f"_{sub}", f"_{sub}_high")] = v[k]["high"]
+    ant = results.anticipation or {}
+    for name, subs in ant.get("predictors", {}).items():
+        prefix = "test" if name == "model" else f"test_{name}"
+        for sub, per_h in subs.items():
+            for h, v in per_h.items():
+                out[f"{prefix}/ahead_{h}_f1_macro_{sub}"] = v["f1_macro"]["estimate"]
+    for state, o in ant.get("onsets", {}).get("states", {}).items():
+        if o.get("threshold") is not None:
+            out[f"test/onset_{state}_median_lead_s"] = o["median_lead_s"]
+            out[f"test/onset_{state}_false_per_hour"] = o["false_per_hour"]
+            out[f"test/onset_{state}_recall"] = o["recall"]
     return out
 
 
@@ -263,6 +328,13 @@ def headline_metrics(full: Mapping[str, Any]) -> dict[str, float | str]:
         if f"{protocol}/model/fde_{last}_m" in flat:
             out[f"{protocol}/fde_{last}_m"] = flat[f"{protocol}/model/fde_{last}_m"]
             out[f"{protocol}/f1_macro"] = flat[f"{protocol}/model/f1_macro"]
+    # the forecasts: the region's coverage and radius at the longest horizon, anticipation
+    # 1 s ahead on transition windows, and TURN onsets
+    for key in (f"test/coverage_{last}_all", f"test/radius_{last}_all_m",
+                "test/ahead_1s_f1_macro_transition", "test/onset_TURN_median_lead_s",
+                "test/onset_TURN_false_per_hour"):
+        if key in flat:
+            out[key] = flat[key]
     return out
 
 
@@ -299,19 +371,31 @@ def fit_suite(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndarray]
                              hp.ws, hp.hs, hp.hz, cfg, int(cfg["seed"]))
 
 
+def reference_of(module: MLFSTModule, val: Mapping[str, np.ndarray], cfg: Mapping[str, Any],
+                 ) -> forecasts.ValidationReference:
+    """The baselines' regions and the onset series, from a split's validation windows."""
+    onsets = cfg["evaluate"].get("onsets")
+    return forecasts.validation_reference(module, val,
+                                          float(onsets["horizon_s"]) if onsets else None)
+
+
 def evaluate_test(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndarray]],
                   cfg: Mapping[str, Any], params: pd.DataFrame | None = None,
-                  progress: bool = True, suite: BaselineSuite | None = None) -> Evaluation:
-    """The model and every baseline (fitted on train, k on val) on a split's test windows."""
+                  progress: bool = True, suite: BaselineSuite | None = None,
+                  reference: forecasts.ValidationReference | None = None) -> Evaluation:
+    """The model and every baseline (fitted on train, k, regions and onset thresholds on val)
+    on a split's test windows."""
     suite = suite or fit_suite(module, splits, cfg)
+    reference = reference or reference_of(module, splits["val"], cfg)
     test = splits["test"]
     return evaluate_windows(module, test, np.asarray(test["ends"]), suite.scaling,
                             cfg["evaluate"], suite, params, seed=int(cfg["seed"]),
-                            progress=progress)
+                            progress=progress, reference=reference)
 
 
 def evaluate_transformed(module: MLFSTModule, suite: BaselineSuite, test_flights: list[int],
                          cfg: Mapping[str, Any], params: pd.DataFrame | None = None,
+                         reference: forecasts.ValidationReference | None = None,
                          ) -> dict[str, Any]:
     """The model and every baseline on the test flights turned about their take-off points by
     seeded random headings, half of them mirrored (`generalise.transformed_flights`)."""
@@ -322,7 +406,8 @@ def evaluate_transformed(module: MLFSTModule, suite: BaselineSuite, test_flights
     arrays = flight_windows(turned, sorted(turned["flight"].unique()), suite.scaling.channels,
                             hp.ws, hp.hs)
     results = evaluate_windows(module, arrays, arrays["ends"], suite.scaling, cfg["evaluate"],
-                               suite, params, seed=int(cfg["seed"]), progress=False)
+                               suite, params, seed=int(cfg["seed"]), progress=False,
+                               reference=reference)
     return {**generalise.summary(results), "flights_transformed": done}
 
 
@@ -379,9 +464,11 @@ def training_twins(steps: pd.DataFrame) -> dict[int, int]:
                                                          strict=True) if tuple(r) in index}
 
 
-def pipeline_suite(module: MLFSTModule, cfg: Mapping[str, Any]) -> BaselineSuite | None:
-    """Baselines fitted on the pipeline's training windows, when they exist and were scaled
-    like the model's inputs (the model is the pipeline's, or trained on the same windows)."""
+def pipeline_suite(module: MLFSTModule, cfg: Mapping[str, Any],
+                   ) -> tuple[BaselineSuite, forecasts.ValidationReference] | None:
+    """Baselines fitted on the pipeline's training windows, with the validation reference,
+    when they exist and were scaled like the model's inputs (the model is the pipeline's, or
+    trained on the same windows)."""
     windows = resolve("data/windows")
     if not (windows / "train" / "ends.npy").exists():
         log.warning("no pipeline windows (data/windows): only constant velocity is compared")
@@ -391,8 +478,8 @@ def pipeline_suite(module: MLFSTModule, cfg: Mapping[str, Any]) -> BaselineSuite
         log.warning("the model was not trained on data/windows: only constant velocity is "
                     "compared")
         return None
-    return fit_suite(module, {name: load_split(windows / name) for name in ("train", "val")},
-                     cfg)
+    splits = {name: load_split(windows / name) for name in ("train", "val")}
+    return fit_suite(module, splits, cfg), reference_of(module, splits["val"], cfg)
 
 
 def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
@@ -423,9 +510,10 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
     if len(ends) == 0:
         raise ValueError(f"no flight in {folder} is long enough for a window of {ws} + {hs} "
                          f"steps at {cfg['data']['resample_hz']} Hz")
-    results = evaluate_windows(module, arrays, ends, scaling, cfg["evaluate"],
-                               pipeline_suite(module, cfg), flight_parameters(labelled),
-                               seed=int(cfg["seed"]))
+    suite, reference = pipeline_suite(module, cfg) or (None, None)
+    results = evaluate_windows(module, arrays, ends, scaling, cfg["evaluate"], suite,
+                               flight_parameters(labelled), seed=int(cfg["seed"]),
+                               reference=reference)
     print(report.console_table(results))
     if log_mlflow:
         with tempfile.TemporaryDirectory() as tmp, tracking.mlflow_run(

@@ -52,9 +52,10 @@ def transformed_flights(steps: pd.DataFrame, seed: int, mirror_share: float = 0.
 
 def summary(results: Evaluation) -> dict[str, Any]:
     """What a protocol reports: windows and flights, every predictor's mean error (all and
-    airborne windows), the model minus each baseline with its interval, and the state F1s."""
+    airborne windows), the model minus each baseline with its interval, the state F1s, every
+    region's coverage and mean radius (with intervals) and the anticipation macro F1s."""
     intervals = results.trajectory_intervals
-    return {
+    out = {
         "windows": results.windows, "flights": results.flights,
         "fde_m": {name: {subset: {h: s["mean"] for h, s in tm[subset]["3d"].items()}
                          for subset in ("all", "airborne")}
@@ -64,6 +65,20 @@ def summary(results: Evaluation) -> dict[str, Any]:
         "f1_macro": {"model": results.states["macro"]["f1"],
                      **{k: v["macro"]["f1"] for k, v in results.state_baselines.items()}},
     }
+    if results.regions is not None:
+        out["regions"] = {
+            "level": results.regions["level"],
+            "predictors": {name: {sub: {h: {k: v[k] for k in ("windows", "coverage", "radius_m",
+                                                              "error_m", "radius_over_error")}
+                                        for h, v in per_h.items()}
+                                  for sub, per_h in subs.items()}
+                           for name, subs in results.regions["predictors"].items()}}
+    if results.anticipation is not None:
+        out["anticipation_f1_macro"] = {
+            name: {sub: {h: v["f1_macro"] for h, v in per_h.items()}
+                   for sub, per_h in subs.items()}
+            for name, subs in results.anticipation["predictors"].items()}
+    return out
 
 
 def headline(protocol: str, s: Mapping[str, Any]) -> dict[str, float]:
@@ -75,4 +90,8 @@ def headline(protocol: str, s: Mapping[str, Any]) -> dict[str, float]:
                 suffix = "" if subset == "all" else "_airborne"
                 out[f"{protocol}/{name}/fde_{h}{suffix}_m"] = float(v)
     out[f"{protocol}/model/f1_macro"] = float(s["f1_macro"]["model"])
+    for sub, per_h in s.get("regions", {}).get("predictors", {}).get("model", {}).items():
+        for h, v in per_h.items():
+            out[f"{protocol}/model/coverage_{h}_{sub}"] = float(v["coverage"]["estimate"])
+            out[f"{protocol}/model/radius_{h}_{sub}_m"] = float(v["radius_m"]["estimate"])
     return out

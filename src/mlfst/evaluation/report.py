@@ -10,15 +10,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
-from mlfst import STATES, atomic
+from mlfst import STATES
+from mlfst.evaluation import report_forecasts
 from mlfst.evaluation.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
 from mlfst.evaluation.generalise import PROTOCOLS
+from mlfst.evaluation.plotting import plt, save_figure
 from mlfst.evaluation.result import Evaluation
 
 # Palamas et al., Dataset-1: Table II (mean Euclidean error, m), Table III, Table IV.
@@ -60,12 +58,6 @@ def ci(iv: Mapping[str, float], fmt: str = ".2f") -> str:
     return f"{iv['estimate']:{fmt}} [{iv['low']:{fmt}}, {iv['high']:{fmt}}]"
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
-    atomic.write_with(path, lambda p: fig.savefig(p, format="png", dpi=110, bbox_inches="tight"))
-    plt.close(fig)
-    return path
-
-
 # ------------------------------------------------------------------------------------------
 # figures
 # ------------------------------------------------------------------------------------------
@@ -102,7 +94,7 @@ def error_cdf_figure(results: Evaluation, path: Path) -> Path:
     axes[0].set_ylabel("share of test windows")
     axes[-1].legend(loc="lower right", fontsize=7)
     fig.suptitle("Error CDF per horizon; dots: each predictor's 90th percentile", y=1.02)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def intervals_figure(results: Evaluation, path: Path) -> Path:
@@ -131,7 +123,7 @@ def intervals_figure(results: Evaluation, path: Path) -> Path:
     axes[0].set_yticks(y, [name(k) for k in keys])
     fig.suptitle("Mean error and 95 % interval (test flights resampled); shaded: MLF-ST",
                  y=1.03)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def confusion_figure(results: Evaluation, path: Path) -> Path:
@@ -148,7 +140,7 @@ def confusion_figure(results: Evaluation, path: Path) -> Path:
         ax.set_title(f"{s}\nF1 {results.states['per_class'][s]['f1']:.3f}")
     axes[0].set_ylabel("actual")
     fig.suptitle("Multilabel confusion matrices of MLF-ST (test windows)", y=1.06)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def typical_flight(results: Evaluation) -> int:
@@ -199,7 +191,7 @@ def flight_figure(results: Evaluation, path: Path, every: int = 10) -> Path:
     fig.colorbar(sc, ax=ax2, label=f"error at t + {_h(h)} (m)")
     fig.suptitle(f"Test flight {flight} (median 3-s error of the test flights): every "
                  f"{every}th window's prediction", y=0.98)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def figures(results: Evaluation, out_dir: Path) -> list[Path]:
@@ -208,7 +200,7 @@ def figures(results: Evaluation, out_dir: Path) -> list[Path]:
              confusion_figure(results, out_dir / "confusion.png")]
     if len(results.per_window.ends):
         paths.append(flight_figure(results, out_dir / "flight.png"))
-    return paths
+    return paths + report_forecasts.figures(results, out_dir)
 
 
 # ------------------------------------------------------------------------------------------
@@ -271,6 +263,7 @@ def summary(results: Evaluation) -> str:
             f"The {name(key)} reaches macro F1 {sb['macro']['f1']:.3f} (TURN "
             f"{sb['per_class']['TURN']['f1']:.3f}); the model is {how} (macro F1 difference "
             f"{d['estimate']:+.3f}, 95 % interval {d['low']:+.3f} to {d['high']:+.3f}).")
+    parts += report_forecasts.verdict(results)
     return " ".join(parts)
 
 
@@ -521,6 +514,7 @@ def markdown(results: Evaluation, title: str) -> str:
         "",
         "![confusion matrices](figures/confusion.png)",
         "",
+        *report_forecasts.section(results),
         "## How the baselines were fitted",
         "",
         "Hold, constant velocity (the measured ENU velocity at t), the finite-difference "

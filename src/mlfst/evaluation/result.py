@@ -49,6 +49,10 @@ class Evaluation:
     intervals: dict[str, Any]        # flight-bootstrap intervals: trajectory and states
     breakdowns: dict[str, Any]       # predictor -> window group -> member -> errors
     baselines_fitted: dict[str, Any]  # what fitting chose (empty without a fitted suite)
+    # the regions (mlfst.evaluation.forecasts.region_summary); None for an uncalibrated model
+    regions: dict[str, Any] | None = None
+    # state anticipation and onsets (forecasts.anticipation_summary, onset_summary)
+    anticipation: dict[str, Any] | None = None
     # the generalisation protocols side by side; only the evaluate stage adds them
     protocols: dict[str, Any] | None = None
 
@@ -72,6 +76,7 @@ class Evaluation:
     def to_json(self) -> dict[str, Any]:
         """The figures, JSON-ready, as results.json holds them (after its flat headline)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _NOT_JSON}
-        if self.protocols is None:
-            del out["protocols"]
+        for optional in ("regions", "anticipation", "protocols"):
+            if out[optional] is None:
+                del out[optional]
         return out

@@ -30,6 +30,7 @@ from mlfst.evaluation.evaluate import (
     headline,
     labelled_parameters,
     protocols,
+    reference_of,
     write_outputs,
 )
 from mlfst.evaluation.result import Evaluation
@@ -47,11 +48,12 @@ def run(cfg: Mapping[str, Any]) -> Evaluation:
     splits = {name: load_split(windows / name) for name in ("train", "val", "test")}
     params = labelled_parameters()
     suite = fit_suite(module, splits, cfg)
-    results = evaluate_test(module, splits, cfg, params, suite=suite)
+    reference = reference_of(module, splits["val"], cfg)
+    results = evaluate_test(module, splits, cfg, params, suite=suite, reference=reference)
     test_flights = json.loads(resolve("data/splits/splits.json").read_text())["test"]
     log.info("the test flights turned and mirrored")
     results = dataclasses.replace(results, protocols=protocols(
-        results, evaluate_transformed(module, suite, test_flights, cfg, params)))
+        results, evaluate_transformed(module, suite, test_flights, cfg, params, reference)))
     files = write_outputs(results, resolve("reports"), "test flights of the default split")
     train_info = json.loads(resolve("models/train.json").read_text())
     test = splits["test"]

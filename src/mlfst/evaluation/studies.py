@@ -32,9 +32,10 @@ from mlfst.paths import resolve
 log = logging.getLogger(__name__)
 
 EXPERIMENT = "mlfst-studies"
-# The loss weights of a single-task model: the other head is never trained.
-TASK_WEIGHTS = {"trajectory": {"w_traj": 1.0, "w_cls": 0.0},
-                "state": {"w_traj": 0.0, "w_cls": 1.0}}
+# The loss weights of a single-task model: the other task's heads are never trained. The
+# trajectory task includes its spread head (the regions), the state task its anticipation head.
+TASK_WEIGHTS = {"trajectory": {"w_traj": 1.0, "w_cls": 0.0, "w_ahead": 0.0, "w_spread": 1.0},
+                "state": {"w_traj": 0.0, "w_cls": 1.0, "w_ahead": 1.0, "w_spread": 0.0}}
 
 
 def single_task_config(cfg: Mapping[str, Any], task: str) -> dict[str, Any]:

@@ -25,7 +25,8 @@ import pandas as pd
 
 from mlfst import STATES, atomic, tracking
 from mlfst.data.windows import Scaling, build_windows, future_displacement, load_split
-from mlfst.evaluation.evaluate import evaluate_test, flight_parameters, predict
+from mlfst.evaluation.evaluate import evaluate_test, flight_parameters
+from mlfst.evaluation.forecasts import anticipation_summary, region_scores
 from mlfst.evaluation.metrics import state_metrics, trajectory_errors
 from mlfst.evaluation.report import ci, name, verdict
 from mlfst.evaluation.result import Evaluation
@@ -33,6 +34,7 @@ from mlfst.evaluation.studies import EXPERIMENT, seed_config, seed_dir, single_t
 from mlfst.evaluation.uncertainty import FlightBootstrap, f1_difference
 from mlfst.kinematics import horizon_steps
 from mlfst.model.module import MLFSTModule, load_model
+from mlfst.model.predict import forecast_windows
 from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
@@ -53,12 +55,13 @@ def multitask(joint: MLFSTModule, trajectory_only: MLFSTModule, state_only: MLFS
     boot = FlightBootstrap(np.asarray(test["flight"][ends]), int(cfg["evaluate"]["bootstrap"]),
                            int(cfg["seed"]))
     out: dict[str, Any] = {"windows": len(ends), "trajectory": {}, "states": {}}
-    preds = {}
+    preds, forecasts_ = {}, {}
     for key, module in (("joint", joint), ("trajectory_only", trajectory_only),
                         ("state_only", state_only)):
-        prob, traj = predict(module, test, ends, Scaling.from_dict(module.hparams.scaling),
+        f = forecast_windows(module, test, ends, Scaling.from_dict(module.hparams.scaling),
                              progress=False)
-        preds[key] = (prob, trajectory_errors(traj, true)["3d"])
+        forecasts_[key] = f
+        preds[key] = (f.probs, trajectory_errors(f.disp, true)["3d"])
     for key in ("joint", "trajectory_only"):
         err = preds[key][1]
         out["trajectory"][key] = {h: boot.mean(err[:, k]).to_dict() for h, k in steps.items()}
@@ -74,7 +77,45 @@ def multitask(joint: MLFSTModule, trajectory_only: MLFSTModule, state_only: MLFS
     out["states"]["joint_minus_single"] = {
         "macro_f1": f1_difference(boot, labels, on["joint"], on["state_only"]).to_dict(),
         "TURN_f1": f1_difference(boot, labels, on["joint"], on["state_only"], turn).to_dict()}
+    level = float(cfg["evaluate"].get("region_level", 0.9))
+    if joint.regions is not None and trajectory_only.regions is not None:
+        out["regions"] = regions_comparison(
+            {k: (preds[k][1], forecasts_[k].radius(m.regions, level))
+             for k, m in (("joint", joint), ("trajectory_only", trajectory_only))},
+            boot, steps, level)
+    if joint.ahead_steps and joint.ahead_steps == state_only.ahead_steps:
+        out["anticipation"] = anticipation_comparison(
+            test, ends, joint, forecasts_["joint"].ahead, forecasts_["state_only"].ahead, cfg)
     return out
+
+
+def regions_comparison(per_model: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                       boot: FlightBootstrap, steps: Mapping[str, int],
+                       level: float) -> dict[str, Any]:
+    """Coverage and mean radius of the joint and trajectory-only regions, and joint minus
+    single in interval score (paired)."""
+    scores = {k: region_scores(e, r, level) for k, (e, r) in per_model.items()}
+    out: dict[str, Any] = {"level": level}
+    for k, (_, radius) in per_model.items():
+        out[k] = {h: {"coverage": boot.mean(scores[k]["covered"][:, j]).to_dict(),
+                      "radius_m": boot.mean(radius[:, j]).to_dict()} for h, j in steps.items()}
+    out["joint_minus_single"] = {
+        h: boot.mean(scores["joint"]["interval_score"][:, j]
+                     - scores["trajectory_only"]["interval_score"][:, j]).to_dict()
+        for h, j in steps.items()}
+    return out
+
+
+def anticipation_comparison(test: Mapping[str, np.ndarray], ends: np.ndarray,
+                            joint: MLFSTModule, joint_ahead: np.ndarray,
+                            state_ahead: np.ndarray, cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """Anticipation macro F1 of the joint and state-only models, all and transition windows,
+    with joint minus single (paired)."""
+    return anticipation_summary(
+        np.asarray(test["labels"]), ends, np.asarray(test["flight"][ends]),
+        joint.hparams.anticipate_s, joint.ahead_steps,
+        {"model": joint_ahead, "state_only": state_ahead}, float(cfg["evaluate"]["threshold"]),
+        int(cfg["evaluate"]["bootstrap"]), int(cfg["seed"]))
 
 
 def seed_summary(results: Evaluation) -> dict[str, Any]:
@@ -137,6 +178,29 @@ def _seed_figure(per_seed: Mapping[int, Mapping[str, Any]], horizons: Sequence[s
     return path
 
 
+def forecast_rows(mt: Mapping[str, Any]) -> list[str]:
+    """Rows of the multi-task table for the regions and anticipation, when scored."""
+    rows = []
+    reg = mt.get("regions")
+    if reg:
+        for h, d in reg["joint_minus_single"].items():
+            j, s = reg["joint"][h], reg["trajectory_only"][h]
+            rows.append(
+                f"| regions | {reg['level']:.0%} coverage / mean radius t+{h[:-1]} s, interval "
+                f"score difference | {j['coverage']['estimate']:.3f} / "
+                f"{j['radius_m']['estimate']:.2f} m | {s['coverage']['estimate']:.3f} / "
+                f"{s['radius_m']['estimate']:.2f} m | {ci(d, '+.3f')} | joint {verdict(d)} |")
+    ant = mt.get("anticipation")
+    if ant:
+        for h, d in ant["model_minus"]["state_only"].get("transition", {}).items():
+            j = ant["predictors"]["model"]["transition"][h]["f1_macro"]["estimate"]
+            s = ant["predictors"]["state_only"]["transition"][h]["f1_macro"]["estimate"]
+            rows.append(f"| anticipation | macro F1 at t+{h[:-1]} s, transition windows | "
+                        f"{j:.3f} | {s:.3f} | {ci(d, '+.3f')} | joint "
+                        f"{verdict(d, lower_is_better=False)} |")
+    return rows
+
+
 def markdown(mt: Mapping[str, Any], per_seed: Mapping[int, Mapping[str, Any]],
              seeds: Mapping[str, Any], trained: Mapping[str, Mapping[str, Any]],
              default_seed: int, horizons: Sequence[str]) -> str:
@@ -167,6 +231,7 @@ def markdown(mt: Mapping[str, Any], per_seed: Mapping[int, Mapping[str, Any]],
             f"| state | {label} | {mt['states']['joint'][k]:.3f} | "
             f"{mt['states']['state_only'][k]:.3f} | "
             f"{ci(mt['states']['joint_minus_single'][k], '+.3f')} | joint {sv[k]} |")
+    lines += forecast_rows(mt)
     lines += ["", "Training (epochs until early stopping or max_epochs, best validation loss):",
               ""]
     for key, t in trained.items():
@@ -216,8 +281,13 @@ def headline(results: Mapping[str, Any]) -> dict[str, float]:
     mt, seeds = results["multitask"], results["seed_spread"]
     flat = {f"multitask/{task}_{h}": iv["estimate"]
             for task, d in (("traj_joint_minus_single", mt["trajectory"]["joint_minus_single"]),
-                            ("state_joint_minus_single", mt["states"]["joint_minus_single"]))
+                            ("state_joint_minus_single", mt["states"]["joint_minus_single"]),
+                            ("regions_joint_minus_single",
+                             mt.get("regions", {}).get("joint_minus_single", {})))
             for h, iv in d.items()}
+    for h, iv in (mt.get("anticipation", {}).get("model_minus", {}).get("state_only", {})
+                  .get("transition", {}).items()):
+        flat[f"multitask/ahead_joint_minus_single_transition_{h}"] = iv["estimate"]
     for h, v in seeds["model"].items():
         flat[f"seeds/model_fde_{h}_mean_m"] = v["mean"]
         flat[f"seeds/model_fde_{h}_sd_m"] = v["sd"]

@@ -16,7 +16,7 @@ import torch
 from sklearn.metrics import f1_score
 from torch import nn
 
-from mlfst.kinematics import horizon_steps
+from mlfst.kinematics import anticipation_steps, horizon_steps
 from mlfst.model.networks import build_net
 from mlfst.regions import Regions
 
@@ -30,16 +30,6 @@ class Forecast(NamedTuple):
     traj_m: torch.Tensor     # (B, HS, 3) the trajectory in the target space
     ahead: torch.Tensor      # (B, A, 5) the states at each anticipation horizon
     spread: torch.Tensor     # (B, HS) metres: the scale of the conformal regions
-
-
-def anticipation_steps(anticipate_s: Sequence[float], hz: float, hs: int) -> list[int]:
-    """Steps after t of each anticipation horizon (seconds), each within the HS future steps."""
-    steps = [int(round(float(a) * hz)) for a in anticipate_s]
-    bad = [a for a, k in zip(anticipate_s, steps, strict=True) if not 1 <= k <= hs]
-    if bad:
-        raise ValueError(f"windows.anticipate_s {list(anticipate_s)}: {bad} s is not between "
-                         f"one step and hs / resample_hz = {hs / hz:g} s")
-    return steps
 
 
 class MLFSTModule(pl.LightningModule):

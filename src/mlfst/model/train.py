@@ -17,8 +17,8 @@ from pytorch_lightning.loggers import MLFlowLogger
 from mlfst import atomic, tracking
 from mlfst.data.batches import WindowDataModule
 from mlfst.data.windows import load_split, mirror_probability
-from mlfst.kinematics import horizon_steps
-from mlfst.model.module import MLFSTModule, anticipation_steps, load_model
+from mlfst.kinematics import anticipation_steps, horizon_steps
+from mlfst.model.module import MLFSTModule, load_model
 from mlfst.model.predict import calibrate_regions, write_calibrated
 from mlfst.paths import resolve
 

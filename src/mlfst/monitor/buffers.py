@@ -1,9 +1,9 @@
 """A fleet's state as rows of arrays, and the rounds that advance many drones at once.
 
 `FleetBuffers` holds, for every drone (a slot), its last WS steps, its predictions awaiting their
-time and the state of its resampler. A push of rows is handled in rounds (`occurrence`,
-`rounds`): every drone's first row at once, then every second, ...; within a round no drone is
-twice, so a round is a few array operations whatever the fleet's size.
+time (position and region radius) and the state of its resampler. A push of rows is handled in
+rounds (`occurrence`, `rounds`): every drone's first row at once, then every second, ...; within
+a round no drone is twice, so a round is a few array operations whatever the fleet's size.
 """
 
 from __future__ import annotations
@@ -60,6 +60,7 @@ class FleetBuffers:
         self.origin: np.ndarray    # (drones, 3) first fix: lat, lon, alt
         self.pend_k: np.ndarray    # (drones, H, ring) target step of a pending prediction
         self.pend_pos: np.ndarray  # (drones, H, ring, 3) its ENU position
+        self.pend_rad: np.ndarray  # (drones, H, ring) its region's radius (NaN: none)
         # the resampler, per drone: its last accepted row (time, channels with the quaternion
         # sign-continuous, the quaternion as logged and the sign the chain gave it), the last
         # grid step emitted, its segment; where its window run and yaw unwrapping stand
@@ -84,6 +85,7 @@ class FleetBuffers:
                   "pos": ((2 * self.ws, 3), f64, 0.0), "origin": ((3,), f64, 0.0),
                   "pend_k": ((len(self.h), self.ring), i64, -1),
                   "pend_pos": ((len(self.h), self.ring, 3), f64, 0.0),
+                  "pend_rad": ((len(self.h), self.ring), f64, np.nan),
                   "t": ((), f64, -np.inf), "v": ((self.n_chan,), f64, 0.0),
                   "q_raw": ((4,), f64, 0.0), "sign": ((), f64, 1.0),
                   "last_k": ((), i64, -(1 << 62)), "segment": ((), i64, -1),
@@ -122,14 +124,20 @@ class FleetBuffers:
         return (np.take(self.steps.reshape(-1, self.n_step), idx, axis=0),
                 np.take(self.pos.reshape(-1, 3), idx, axis=0))
 
-    def score(self, slots: np.ndarray, k: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """(B, H): distance from `pos` to what was predicted for step k (NaN: nothing was)."""
+    def score(self, slots: np.ndarray, k: np.ndarray, pos: np.ndarray,
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """(B, H) each: the distance from `pos` to what was predicted for step k, and the radius
+        of the region predicted with it (NaN where nothing was predicted)."""
         h, r = np.arange(len(self.h))[None, :], (k % self.ring)[:, None]
-        dist = np.linalg.norm(self.pend_pos[slots[:, None], h, r] - pos[:, None, :], axis=-1)
-        return np.where(self.pend_k[slots[:, None], h, r] == k[:, None], dist, np.nan)
+        where = (slots[:, None], h, r)
+        dist = np.linalg.norm(self.pend_pos[where] - pos[:, None, :], axis=-1)
+        due = self.pend_k[where] == k[:, None]
+        return np.where(due, dist, np.nan), np.where(due, self.pend_rad[where], np.nan)
 
-    def expect(self, slots: np.ndarray, k: np.ndarray, at: np.ndarray) -> None:
-        """Predicted ENU positions (B, H, 3) for the steps k + horizon steps."""
+    def expect(self, slots: np.ndarray, k: np.ndarray, at: np.ndarray,
+               radius: np.ndarray) -> None:
+        """Predicted ENU positions (B, H, 3) and their regions' radii (B, H) for the steps
+        k + horizon steps."""
         targets = k[:, None] + self.h[None, :]
         where = (slots[:, None], np.arange(len(self.h))[None, :], targets % self.ring)
-        self.pend_k[where], self.pend_pos[where] = targets, at
+        self.pend_k[where], self.pend_pos[where], self.pend_rad[where] = targets, at, radius

@@ -17,8 +17,11 @@ handled in rounds of array operations: every drone's first row of the batch, the
   velocity rotated to ENU, yaw unwrapped within the segment (`kinematics.unwrap_steps`);
 - the windows of every drone that advanced become the model's features
   (`kinematics.window_features`), are scaled with the checkpoint's scaler and run in one
-  forward pass; predictions go back to latitude, longitude and altitude, and each is scored
-  against where the drone is when its time comes (1, 2, 3 s later).
+  forward pass; predictions go back to latitude, longitude and altitude, each with its region's
+  radius (the spread head's output times the conformal factor of `level`, as
+  `WindowForecast.radius` offline) and the anticipated states at its horizon; each is scored
+  against where the drone is when its time comes (1, 2, 3 s later), beside the radius given
+  with it (`--alert`: outside it).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ from mlfst.monitor.backends import Predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.records import RecordFormat, Steps, drone_json
 from mlfst.monitor.rows import COL, Row, RowBatch
+from mlfst.regions import Regions
 
 _I = {c: i for i, c in enumerate(RESAMPLED)}
 _FROM_ROW = np.array([COL[c] for c in ("position_y", "position_x", "position_z",
@@ -133,9 +137,10 @@ class Windows:
 class Monitor:
     """Per-drone streaming preparation and batched prediction; see the module docstring."""
 
-    def __init__(self, model: Predictor, alert_m: float | None = None) -> None:
+    def __init__(self, model: Predictor, alert_m: float | None = None, level: float = 0.9,
+                 alert: bool = False) -> None:
         meta = model.meta
-        self.model, self.meta, self.alert_m = model, meta, alert_m
+        self.model, self.meta, self.alert_m, self.level = model, meta, alert_m, level
         self.ws, self.hs, self.hz = meta.ws, meta.hs, meta.hz
         self.scaling = meta.scaling
         self.channels = list(self.scaling.channels)
@@ -150,13 +155,37 @@ class Monitor:
         self.horizons = [(int(h) if float(h).is_integer() else float(h), horizon_step(h, self.hz))
                          for h in horizons if 1 <= horizon_step(h, self.hz) <= self.hs]
         self.h_idx = np.array([s - 1 for _, s in self.horizons], dtype=int)
-        self.format = RecordFormat([h for h, _ in self.horizons], meta.threshold, alert_m)
+        self.factor = self._factor(meta.regions, level, alert)
+        # each horizon's anticipation head output (the one for the same step), or none
+        ahead = [horizon_step(a, self.hz) for a in meta.anticipate_s]
+        self.ahead_idx = [ahead.index(s) if s in ahead else None for _, s in self.horizons]
+        self.format = RecordFormat([h for h, _ in self.horizons], meta.threshold, alert_m,
+                                   [a is not None for a in self.ahead_idx], alert, level)
         self.drones: dict[str, int] = {}    # drone id -> slot
         self.names: list[str] = []          # slot -> drone id
         self._ids: list[bytes] = []         # slot -> drone id as JSON (ASCII)
         # the buffers hold each step's channels, unscaled, as the windows stage stores them; the
         # features, which depend on the window's last step, are computed per window
         self.buffers = FleetBuffers(self.ws, len(self.channels), [s for _, s in self.horizons])
+
+    def _factor(self, regions: Regions | None, level: float, alert: bool) -> np.ndarray | None:
+        """(H,) the conformal factor at `level` for each horizon's step (radius = factor *
+        spread); None for a model without regions. ValueError for an uncalibrated level."""
+        if regions is None:
+            if alert:
+                raise ValueError("--alert compares the drone with the regions predicted "
+                                 "earlier, and this model carries none (it was trained before "
+                                 "regions were calibrated: retrain it with the train stage)")
+            return None
+        factor = regions.factor(level)   # names the calibrated levels when `level` is not one
+        if len(factor) != self.hs:
+            raise ValueError(f"the model's regions cover {len(factor)} future steps, its "
+                             f"trajectory {self.hs}")
+        return factor[self.h_idx]
+
+    @property
+    def has_regions(self) -> bool:
+        return self.factor is not None
 
     # the public steps
 
@@ -326,12 +355,25 @@ class Monitor:
         return scale_inputs(window_features(w.x, w.pos, self.channels, self.scaling.features),
                             self.scaling)
 
+    def _outputs(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The network's output blocks (`ExportedMLFST`): state probabilities (B, 5), the
+        trajectory in the target space (B, HS, 3), the anticipated states (B, A, 5) and the
+        spread (B, HS)."""
+        out = np.asarray(self.model.run(x))
+        n, hs, b = len(STATES), self.hs, len(x)
+        if out.shape != (b, self.meta.output_width):
+            raise ValueError(f"the model gave outputs of shape {out.shape}, expected "
+                             f"({b}, {self.meta.output_width}): state probabilities, {hs} "
+                             f"trajectory steps, {len(self.meta.anticipate_s)} anticipation "
+                             f"horizons and {hs} spreads (export it again with this version)")
+        a0 = n + 3 * hs
+        a1 = a0 + n * len(self.meta.anticipate_s)
+        return (out[:, :n], out[:, n:a0].reshape(b, hs, 3).astype(np.float64),
+                out[:, a0:a1].reshape(b, -1, n), out[:, a1:].astype(np.float64))
+
     def _predict(self, w: Windows) -> Steps:
-        b = len(w)
-        out = np.asarray(self.model.run(self._inputs(w)))
-        probs = out[:, :len(STATES)]
-        traj = out[:, len(STATES):len(STATES) + 3 * self.hs].reshape(b, self.hs, 3)
-        traj = traj.astype(np.float64)
+        b, n_h = len(w), len(self.horizons)
+        probs, traj, ahead_all, spread = self._outputs(self._inputs(w))
         last = {"pos": w.pos[:, -1], "vel": w.vel, "yaw": w.yaw}
         disp = to_displacement(traj, last, np.arange(b), self.hz, self.meta.target,
                                self.scaling.frame)
@@ -339,11 +381,17 @@ class Monitor:
         origin = self.buffers.origin[w.slots][:, None, :]
         lat, lon, alt = pymap3d.enu2geodetic(at[..., 0], at[..., 1], at[..., 2], origin[..., 0],
                                              origin[..., 1], origin[..., 2])
+        radius = (spread[:, self.h_idx] * self.factor if self.factor is not None
+                  else np.full((b, n_h), np.nan))
+        ahead = np.full((b, n_h, len(STATES)), np.nan, np.float32)
+        for j, a in enumerate(self.ahead_idx):
+            if a is not None:
+                ahead[:, j] = ahead_all[:, a]
         # a drone's later steps in this push are scored against predictions made in it: one
         # step per drone at a time, in order
-        errors = np.empty((b, len(self.horizons)))
+        errors, given = np.empty((b, n_h)), np.empty((b, n_h))
         for m in rounds(w.occurrence):
-            errors[m] = self.buffers.score(w.slots[m], w.k[m], last["pos"][m])
-            self.buffers.expect(w.slots[m], w.k[m], at[m])
-        return Steps(w.slots, w.t, w.geo, probs, np.stack([lat, lon, alt], axis=-1), errors)
-
+            errors[m], given[m] = self.buffers.score(w.slots[m], w.k[m], last["pos"][m])
+            self.buffers.expect(w.slots[m], w.k[m], at[m], radius[m])
+        return Steps(w.slots, w.t, w.geo, probs, np.stack([lat, lon, alt], axis=-1), errors,
+                     radius, ahead, given)

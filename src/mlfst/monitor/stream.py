@@ -154,15 +154,24 @@ def run_stream(stream: IO[bytes], out: IO[str], err: IO[str], monitor: Monitor, 
 
 def monitor_main(source: str, model: str | None = None, backend: str = "auto",
                  speed: float | None = None, alert_m: float | None = None,
-                 id_column: str = "drone", threads: int | None = 1, bf16: bool = False) -> int:
+                 id_column: str = "drone", threads: int | None = 1, bf16: bool = False,
+                 level: float = 0.9, alert: bool = False) -> int:
     """`mlfst monitor FLIGHT.csv | -`: JSON lines on stdout, bad rows and a summary on stderr."""
     predictor = load_predictor(model, backend, threads, bf16=bf16)
-    monitor = Monitor(predictor, alert_m)
+    try:
+        monitor = Monitor(predictor, alert_m, level, alert)
+    except ValueError as exc:   # an uncalibrated --level, --alert without regions
+        print(f"error: {predictor.source}: {exc}", file=sys.stderr)
+        return 2
     # what is loaded by now (torch, mlflow, the model: ~500k objects) lives as long as the
     # process; frozen, the collector stops rescanning it while a fleet's records come and go
     gc.freeze()
     print(f"monitor: model {predictor.source} ({predictor.backend}), window "
           f"{predictor.meta.ws} steps at {predictor.meta.hz:g} Hz", file=sys.stderr, flush=True)
+    if not monitor.has_regions:
+        print(f"monitor: warning: {predictor.source} carries no calibrated prediction regions "
+              "(trained before the train stage calibrated them): every radius_m is null; "
+              "retrain or re-export it for regions", file=sys.stderr, flush=True)
     try:
         if source == "-":
             summary = run_stream(sys.stdin.buffer, sys.stdout, sys.stderr, monitor, "<stdin>",
