@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from mlfst.evaluation.forecasts import region_scores
+from mlfst.evaluation.forecasts import poisson_rate_interval, region_scores
 from mlfst.regions import LEVELS, Regions, conformal_quantile, unconditional
 
 
@@ -72,3 +72,10 @@ def test_region_scores_on_hand_made_errors():
     sigma = 1.0 / np.sqrt(chi2.ppf(0.9, 3))
     nll = 3 * np.log(sigma) + 1.5 * np.log(2 * np.pi) + errors ** 2 / (2 * sigma ** 2)
     np.testing.assert_allclose(s["nll"], nll)
+
+
+def test_poisson_rate_interval_is_garwoods():
+    # 3 events in 1 hour: the textbook exact interval 0.619 to 8.767
+    low, high = poisson_rate_interval(3, 1.0)
+    assert low == pytest.approx(0.619, abs=1e-3) and high == pytest.approx(8.767, abs=1e-3)
+    assert poisson_rate_interval(0, 2.0) == pytest.approx([0.0, 3.689 / 2], abs=1e-3)

@@ -149,6 +149,16 @@ def onset_signal(labels: np.ndarray, ends: np.ndarray, prob_ahead: np.ndarray, s
             hz / stride)
 
 
+def poisson_rate_interval(events: int, hours: float, level: float = 0.95) -> list[float]:
+    """The exact (Garwood) interval of a Poisson rate per hour: few false alarms in a few
+    flight-hours say little about the rate."""
+    if hours <= 0:
+        return [float("nan"), float("nan")]
+    tail = (1 - level) / 2
+    low = chi2.ppf(tail, 2 * events) / 2 if events else 0.0
+    return [float(low / hours), float(chi2.ppf(1 - tail, 2 * events + 2) / 2 / hours)]
+
+
 def onset_summary(val: tuple[np.ndarray, np.ndarray, np.ndarray],
                   test: tuple[np.ndarray, np.ndarray, np.ndarray], hz: float,
                   cfg: Mapping[str, Any]) -> dict[str, Any]:
@@ -173,6 +183,8 @@ def onset_summary(val: tuple[np.ndarray, np.ndarray, np.ndarray],
             entry.update(onsets=s.n_onsets, detected=s.n_detected, alarms=s.n_alarms,
                          false_alarms=s.n_false_alarms, hours=s.hours,
                          median_lead_s=s.median_lead_s, false_per_hour=s.false_per_hour,
+                         false_per_hour_interval=poisson_rate_interval(s.n_false_alarms,
+                                                                       s.hours),
                          recall=s.recall, precision=s.precision,
                          lead_p25_s=float(np.percentile(s.leads_s, 25)) if s.n_detected
                          else float("nan"),

@@ -116,15 +116,17 @@ def _anticipation_table(ant: Mapping[str, Any]) -> list[str]:
 
 def _onset_table(onsets: Mapping[str, Any]) -> list[str]:
     lines = ["| state | threshold | onsets | detected | median lead (s) | lead p25-p75 (s) | "
-             "false alarms / h | precision |", "|---|---|---|---|---|---|---|---|"]
+             "false alarms (flight-hours) | false alarms / h [95 % Poisson] | precision |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for state, o in onsets["states"].items():
         if o.get("threshold") is None:
-            lines.append(f"| {state} | none within the limit | | | | | | |")
+            lines.append(f"| {state} | none within the limit | | | | | | | |")
             continue
         lines.append(f"| {state} | {o['threshold']:.2f} | {o['onsets']} | {o['detected']} | "
                      f"{o['median_lead_s']:.2f} | {o['lead_p25_s']:.2f} to "
-                     f"{o['lead_p75_s']:.2f} | {o['false_per_hour']:.2f} | "
-                     f"{o['precision']:.3f} |")
+                     f"{o['lead_p75_s']:.2f} | {o['false_alarms']} ({o['hours']:.2f} h) | "
+                     f"{o['false_per_hour']:.2f} [{o['false_per_hour_interval'][0]:.2f}, "
+                     f"{o['false_per_hour_interval'][1]:.2f}] | {o['precision']:.3f} |")
     return lines
 
 
