@@ -1,8 +1,11 @@
-"""MLflow tracking in the project's own store: sqlite:///mlflow.db at the repository root."""
+"""MLflow tracking: the project's own store (sqlite:///mlflow.db at the repository root), or the
+team's server named by MLFLOW_TRACKING_URI (and MLFLOW_REGISTRY_URI), with its credentials in
+MLFLOW_TRACKING_USERNAME / MLFLOW_TRACKING_PASSWORD, which MLflow's client reads itself."""
 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import threading
@@ -13,18 +16,41 @@ from typing import Any
 
 import mlflow
 import yaml
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from mlfst.config import flatten
 from mlfst.paths import repo_root
 
 DEFAULT_EXPERIMENT = "mlfst"
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
 
 
 def tracking_uri() -> str:
+    """MLFLOW_TRACKING_URI when set (a team's server), else the project's sqlite file."""
     # timeout: a writer waits up to 60 s for another process's lock on mlflow.db (a concurrent
     # train, evaluate or tune) instead of failing after sqlite's default 5 s.
-    return f"sqlite:///{repo_root() / 'mlflow.db'}?timeout=60"
+    return (os.environ.get("MLFLOW_TRACKING_URI")
+            or f"sqlite:///{repo_root() / 'mlflow.db'}?timeout=60")
+
+
+def registry_uri() -> str:
+    """MLFLOW_REGISTRY_URI when set, else the tracking store (MLflow's own default)."""
+    return os.environ.get("MLFLOW_REGISTRY_URI") or tracking_uri()
+
+
+def is_server(uri: str) -> bool:
+    return uri.startswith(("http://", "https://"))
+
+
+def client() -> MlflowClient:
+    return MlflowClient(tracking_uri(), registry_uri())
+
+
+def use_store() -> None:
+    """Point the fluent API (mlflow.start_run, log_model, register) at the project's store."""
+    mlflow.set_tracking_uri(tracking_uri())
+    mlflow.set_registry_uri(registry_uri())
 
 
 def artifact_root() -> str:
@@ -32,12 +58,26 @@ def artifact_root() -> str:
 
 
 def experiment_id(name: str = DEFAULT_EXPERIMENT) -> str:
-    """The experiment's id, created with an explicit artifact location beside mlflow.db."""
-    client = MlflowClient(tracking_uri())
-    exp = client.get_experiment_by_name(name)
-    if exp is not None:
-        return exp.experiment_id
-    return client.create_experiment(name, artifact_location=f"{artifact_root()}/{name}")
+    """The experiment's id, created (once, even by workers racing) when it is missing.
+
+    On a server the server picks the artefact location (its proxied --artifacts-destination),
+    so artefacts go through it; a local store keeps them beside mlflow.db in mlartifacts/.
+    The experimentKind tag makes MLflow's UI open the experiment on its runs, not GenAI views.
+    """
+    c = client()
+    exp = c.get_experiment_by_name(name)
+    if exp is None:
+        location = None if is_server(tracking_uri()) else f"{artifact_root()}/{name}"
+        try:
+            return c.create_experiment(name, artifact_location=location, tags=EXPERIMENT_TAGS)
+        except MlflowException as exc:
+            exp = c.get_experiment_by_name(name)  # another process created it meanwhile
+            if exp is None:
+                raise exc
+    for k, v in EXPERIMENT_TAGS.items():
+        if exp.tags.get(k) != v:  # an experiment made before the tag was set
+            c.set_experiment_tag(exp.experiment_id, k, v)
+    return exp.experiment_id
 
 
 def git_commit() -> str:
@@ -88,7 +128,7 @@ def mlflow_run(stage: str, run_name: str | None = None, run_id: str | None = Non
     SIGTERM (kill, a timeout) becomes a SystemExit inside the run, so it ends FAILED too rather
     than RUNNING; only SIGKILL still leaves a run RUNNING.
     """
-    mlflow.set_tracking_uri(tracking_uri())
+    use_store()
     exp_id = experiment_id(experiment)
     run = mlflow.start_run(run_id=run_id, experiment_id=None if run_id else exp_id,
                            run_name=run_name)

@@ -71,15 +71,15 @@ def onnx_predictor(path: str | Path, threads: int | None = None,
 
 @contextmanager
 def _mlflow_store(uri: str | None) -> Iterator[None]:
-    """The project's MLflow store (or `uri`) for tracking and registry, restored afterwards."""
+    """The project's MLflow store (MLFLOW_TRACKING_URI / MLFLOW_REGISTRY_URI, else mlflow.db), or
+    `uri` for both, for tracking and registry; restored afterwards."""
     import mlflow
 
     from mlfst import tracking
 
     before = mlflow.get_tracking_uri(), mlflow.get_registry_uri()
-    target = uri or tracking.tracking_uri()
-    mlflow.set_tracking_uri(target)
-    mlflow.set_registry_uri(target)
+    mlflow.set_tracking_uri(uri or tracking.tracking_uri())
+    mlflow.set_registry_uri(uri or tracking.registry_uri())
     try:
         yield
     finally:
