@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
-import shutil
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import optuna
 import pytest
 from mlflow.tracking import MlflowClient
+from optuna.storages.journal import JournalFileBackend, JournalStorage
 from optuna.trial import TrialState
 
 from mlfst import tune
@@ -24,12 +21,8 @@ from mlfst.paths import repo_root
 from mlfst.tune import cache
 from mlfst.tune.context import compose, require_inputs
 from mlfst.tune.space import SearchParam, baseline_point, config_values, parse_space
-from mlfst.tune.storage import FINISHED
+from mlfst.tune.storage import FINISHED, is_journal
 
-sys.path.insert(0, str(Path(__file__).parent))  # tests/synthetic.py
-from synthetic import write_dataset
-
-REPO = Path(__file__).resolve().parents[1]
 MLFLOW_PARENT = "mlflow.parentRunId"
 # A tiny model and short trials; two window sizes, one below HS and one not.
 TINY = ["model.hidden=16", "model.head_hidden=8", "model.state_hidden=8", "train.max_epochs=2",
@@ -40,28 +33,8 @@ TINY = ["model.hidden=16", "model.head_hidden=8", "model.state_hidden=8", "train
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
-    """A project root with conf/ and the prepare, label and split outputs of synthetic flights."""
-    from mlfst.data import labels, prepare, split
-
-    root = tmp_path_factory.mktemp("tune_root")
-    shutil.copytree(REPO / "conf", root / "conf", ignore=shutil.ignore_patterns("tuned.yaml"))
-    write_dataset(root / "data" / "raw", n_flights=6)
-    old = os.environ.get("MLFST_ROOT")
-    os.environ["MLFST_ROOT"] = str(root)
-    repo_root.cache_clear()
-    try:
-        cfg = as_dict(compose_config())
-        prepare.run(cfg)
-        labels.run(cfg)
-        split.run(cfg)
-        yield root
-    finally:
-        if old is None:
-            os.environ.pop("MLFST_ROOT", None)
-        else:
-            os.environ["MLFST_ROOT"] = old
-        repo_root.cache_clear()
+def root(tune_root: Path) -> Path:
+    return tune_root
 
 
 def settings(n: int, study: str, storage: str | None = None, workers: int = 1,
@@ -70,8 +43,13 @@ def settings(n: int, study: str, storage: str | None = None, workers: int = 1,
                          overrides=(*TINY, *extra))
 
 
+def journal(path: Path) -> JournalStorage:
+    return JournalStorage(JournalFileBackend(str(path)))
+
+
 def load(study: str, storage: str) -> optuna.Study:
-    return optuna.load_study(study_name=study, storage=storage)
+    return optuna.load_study(study_name=study, storage=journal(Path(storage))
+                             if is_journal(storage) else storage)
 
 
 def children(parent: str) -> list:
@@ -81,20 +59,17 @@ def children(parent: str) -> list:
                               filter_string=f"tags.mlflow.parentRunId = '{parent}'")
 
 
-def progress(db: Path) -> tuple[int, list[int]]:
-    """(finished, numbers running with an MLflow run) read straight from the sqlite file.
-
-    Read-only: opening it through Optuna could create its tables while the tuner does.
-    """
-    query = ("SELECT t.number, t.state, EXISTS (SELECT 1 FROM trial_user_attributes a WHERE "
-             "a.trial_id = t.trial_id AND a.key = 'mlflow_run_id') FROM trials t")
-    try:
-        with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as con:
-            rows = con.execute(query).fetchall()
-    except sqlite3.Error:
+def progress(study: str, storage: str) -> tuple[int, list[int]]:
+    """(finished, numbers running with an MLflow run); (0, []) before the study exists."""
+    if is_journal(storage) and not Path(storage).exists():
         return 0, []
-    finished = sum(state in ("COMPLETE", "PRUNED") for _, state, _ in rows)
-    return finished, [n for n, state, has_run in rows if state == "RUNNING" and has_run]
+    try:
+        trials = load(study, storage).get_trials(deepcopy=False)
+    except KeyError:
+        return 0, []
+    finished = sum(t.state in FINISHED for t in trials)
+    return finished, [t.number for t in trials
+                      if t.state == TrialState.RUNNING and "mlflow_run_id" in t.user_attrs]
 
 
 def finished_numbers(study: optuna.Study) -> list[int]:
@@ -169,7 +144,7 @@ def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> N
                                               real_build(cfg, out, fp)))
     summary = tune.run_study(settings(3, "three"))
 
-    study = load("three", f"sqlite:///{root / 'optuna.db'}")  # the default storage
+    study = load("three", str(root / "optuna-journal.log"))  # the default storage
     assert (summary["finished"], len(study.trials)) == (3, 3)
     # The first trial is the untuned config, the reference the summary reports.
     assert study.trials[0].user_attrs["baseline"] and study.trials[0].params == {
@@ -213,7 +188,7 @@ def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> N
 
 def test_rerun_continues_the_study(root: Path, tmp_path: Path) -> None:
     """Two trials, then the same study to four: two more, under the same parent run."""
-    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    storage = str(tmp_path / "optuna.log")
     first = tune.run_study(settings(2, "again", storage))
     second = tune.run_study(settings(4, "again", storage))
     assert (first["finished"], second["finished"]) == (2, 4)
@@ -226,7 +201,7 @@ def test_rerun_continues_the_study(root: Path, tmp_path: Path) -> None:
 
 def test_killed_study_resumes_without_duplicates(root: Path, tmp_path: Path) -> None:
     """Run, kill -9 after two trials (in the third), rerun: four finished, none lost or repeated."""
-    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    storage = str(tmp_path / "optuna.log")
     cmd = [sys.executable, "-m", "mlfst.cli", "tune", "--n-trials", "4", "--study", "resume",
            "--storage", storage, "--", *TINY]
     proc = subprocess.Popen(cmd, env={**os.environ, "MLFST_ROOT": str(root)},
@@ -236,7 +211,7 @@ def test_killed_study_resumes_without_duplicates(root: Path, tmp_path: Path) -> 
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.1)
-            finished, running = progress(tmp_path / "optuna.db")
+            finished, running = progress("resume", storage)
             if finished >= 2 and running:
                 break
     finally:
@@ -260,7 +235,7 @@ def test_killed_study_resumes_without_duplicates(root: Path, tmp_path: Path) -> 
 
 
 def test_two_workers_share_one_study(root: Path, tmp_path: Path) -> None:
-    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    storage = str(tmp_path / "optuna.log")
     # Trials of a few seconds, so that a worker that starts a little later still gets some.
     summary = tune.run_study(settings(4, "parallel", storage, workers=2,
                                       extra=("tune.trial.windows.stride_train=2",)))

@@ -13,9 +13,10 @@ study: default
 # continues until there are this many; raise it to extend a finished study.
 n_trials: 24
 workers: 1
-# Optuna storage: a relative sqlite path is under the repository root. Any SQLAlchemy URL works,
-# e.g. postgresql://user@host/optuna for workers on several machines.
-storage: sqlite:///optuna.db
+# Optuna storage: a path is a journal file (Optuna's JournalFileBackend; relative to the
+# repository root) for workers on this machine; a database URL, e.g.
+# postgresql+psycopg://user:password@host/optuna (the `postgres` extra), for workers on several.
+storage: optuna-journal.log
 seed: ${seed}
 mlflow_experiment: mlfst-tune
 # Windows per (WS, HS, strides), built by the windows stage's code once and reused by later trials.
@@ -38,8 +39,9 @@ pruner:               # median of the completed trials' value at the same epoch
   n_startup_trials: 4
   n_warmup_steps: 0
   interval_steps: 1
-# Stale-trial detection for workers that die (kill -9) on another machine; on this machine a
-# dead worker's trial is failed at once (its pid is gone).
+# Database storage: each running trial beats every heartbeat_s; one whose worker died (kill -9,
+# a lost machine) is failed once its beat is grace_s old, and retried with the same parameters.
+# With a journal file (one host) a dead worker's trial is failed at once (its pid is gone).
 heartbeat_s: 10
 grace_s: 60
 

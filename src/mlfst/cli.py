@@ -180,7 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-trials", type=int, help="the study's total of finished trials")
     p.add_argument("--study", help="study name (a rerun continues it)")
     p.add_argument("--workers", type=int, help="worker processes on the study")
-    p.add_argument("--storage", help="Optuna storage URL (default sqlite:///optuna.db)")
+    p.add_argument("--storage", help="Optuna storage: a journal file (default optuna-journal.log)"
+                                     " or a database URL (postgresql+psycopg://...)")
     p.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     p.add_argument("overrides", nargs="*", help="Hydra overrides: tune.* or the base config")
     p.set_defaults(func=_tune)

@@ -1,9 +1,11 @@
 """`mlfst tune` (make tune): an Optuna study over the loss weights, window size and learning rate.
 
-The study lives in an Optuna storage (sqlite:///optuna.db at the repository root by default), so
-rerunning with the same study name continues it, and worker processes share it. `n_trials` is
-the study's total of finished (complete or pruned) trials: workers stop when that many are
-finished or running, and a trial that finds it would be one too many gives its place back.
+The study lives in an Optuna storage (the journal file optuna-journal.log at the repository root
+by default; a PostgreSQL URL for workers on several machines), so rerunning with the same study
+name continues it, and worker processes, on this machine or others, share it. `n_trials` is the
+study's total of finished (complete or pruned) trials: a worker starts a trial only while fewer
+are finished or running, waits while others' running trials claim the rest, and a trial that
+finds it would be one too many gives its place back.
 
 Every trial is an MLflow child run under the study's parent run (experiment `mlfst-tune`), trained
 by `train.fit` on windows built by the windows stage's code and cached per (WS, HS, strides).
@@ -21,12 +23,10 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from mlflow.tracking import MlflowClient
-
 from mlfst import tracking
 from mlfst.tune.context import Settings, build_context, require_inputs, shown_url
 from mlfst.tune.retry import with_retry
-from mlfst.tune.storage import claimed, open_study
+from mlfst.tune.storage import claimed, create_or_open, open_study
 from mlfst.tune.summary import parent_run, print_summary, summarise
 from mlfst.tune.workers import die_with_parent, quiet_logs, reap_dead, run_worker, spawn_workers
 
@@ -38,10 +38,10 @@ def run_study(settings: Settings) -> dict[str, Any]:
     require_inputs()
     quiet_logs()
     ctx = build_context(settings)
-    client = MlflowClient(tracking.tracking_uri())
-    study = open_study(ctx, create=True)
-    parent = parent_run(ctx, study, client)
-    reap_dead(study)
+    client = tracking.client()
+    study, created = create_or_open(ctx)
+    parent = parent_run(ctx, study, client, created)
+    reap_dead(study, ctx)
     print(f"[tune] study '{ctx.study}' ({shown_url(ctx.storage)}): {claimed(study)} of "
           f"{ctx.n_trials} trials finished or running, {ctx.workers} worker(s); "
           f"MLflow experiment {ctx.tune['mlflow_experiment']}, parent run {parent}", flush=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from hydra import compose as hydra_compose
@@ -19,7 +20,6 @@ from mlfst.config import as_dict
 from mlfst.data.schema import DataError
 from mlfst.kinematics import horizon_steps
 from mlfst.paths import repo_root, resolve
-from mlfst.tune.retry import with_retry
 from mlfst.tune.space import SearchParam, parse_space
 
 INPUTS = ("data/labelled/steps.parquet", "data/splits/splits.json")
@@ -43,7 +43,7 @@ class Context:
     study: str
     n_trials: int
     workers: int
-    storage: str                  # absolute URL
+    storage: str                  # a database URL, or a journal file's absolute path
     tune: dict[str, Any]
     space: list[SearchParam]
     base_overrides: list[str]     # the user's overrides of the pipeline config
@@ -85,21 +85,19 @@ def compose(overrides: Sequence[str] = (), values: Mapping[str, Any] | None = No
 
 
 def storage_url(url: str) -> str:
-    """A relative sqlite path is under the repository root, not the current directory."""
-    prefix = "sqlite:///"
-    if url.startswith(prefix) and not url[len(prefix):].startswith("/"):
-        return f"{prefix}{repo_root() / url[len(prefix):]}"
-    return url
+    """A journal file (a path, no scheme) relative to the repository root, not the current
+    directory; a database URL as it is."""
+    return str(repo_root() / url) if "://" not in url else url
 
 
 def shown_url(url: str) -> str:
-    """The URL without its password, and a sqlite file under the root as a relative path
+    """A database URL without its password, a journal file under the root as a relative path
     (what a committed tuned.yaml or a shared MLflow store should name)."""
     from sqlalchemy.engine import make_url
 
-    prefix, root = "sqlite:///", f"{repo_root()}/"
-    if url.startswith(prefix + root):
-        return prefix + url[len(prefix + root):]
+    if "://" not in url:
+        path = Path(url)
+        return str(path.relative_to(repo_root())) if path.is_relative_to(repo_root()) else url
     return make_url(url).render_as_string(hide_password=True)
 
 
@@ -114,7 +112,7 @@ def build_context(settings: Settings) -> Context:
         storage=storage_url(settings.storage or str(tune["storage"])),
         tune=tune, space=parse_space(tune["space"]), base_overrides=base_ov,
         base=compose(base_ov),
-        experiment_id=with_retry(tracking.experiment_id, str(tune["mlflow_experiment"])),
+        experiment_id=tracking.experiment_id(str(tune["mlflow_experiment"])),
         run_tags=tracking.run_tags("tune"),
     )
 

@@ -76,14 +76,13 @@ class TrialReporter(Callback):
 class Objective:
     def __init__(self, ctx: Context, parent_run_id: str, worker: int) -> None:
         self.ctx, self.parent_run_id, self.worker = ctx, parent_run_id, worker
-        self.client = MlflowClient(tracking.tracking_uri())
+        self.client = tracking.client()
         self.cache_root = resolve(str(ctx.tune["cache_dir"]))
 
     def __call__(self, trial: optuna.Trial) -> float:
         if claimed(trial.study, before=trial.number) >= self.ctx.n_trials:
             # Another worker took the last place at the same moment: give this one back.
             trial.set_user_attr("surplus", True)
-            trial.study.stop()
             return float("nan")
         trial.set_user_attr("worker", {"host": socket.gethostname(), "pid": os.getpid(),
                                        "index": self.worker})

@@ -2,44 +2,56 @@
 
 from __future__ import annotations
 
-import contextlib
-import sqlite3
+import time
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import optuna
+from optuna.storages import BaseStorage, RetryFailedTrialCallback
+from optuna.storages.journal import JournalFileBackend, JournalStorage
 from optuna.trial import FrozenTrial, TrialState
 
 from mlfst.tune.context import Context
-from mlfst.tune.retry import with_retry
 from mlfst.tune.space import baseline_point
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
+# A trial whose worker died is run again with the same parameters, at most this many times
+# (a trial that kills every worker it runs on, e.g. out of memory, is not retried for ever).
+MAX_RETRY = 2
 
 
-def make_storage(ctx: Context) -> optuna.storages.RDBStorage:
-    engine_kwargs: dict[str, Any] = {}
-    if ctx.storage.startswith("sqlite:///"):
-        path = Path(ctx.storage[len("sqlite:///"):].split("?")[0])
-        path.parent.mkdir(parents=True, exist_ok=True)
-        # WAL: readers do not block the writer; the timeout makes writers wait for each other.
-        with contextlib.closing(sqlite3.connect(path, timeout=60)) as db:
-            db.execute("PRAGMA journal_mode=WAL")
-        engine_kwargs = {"connect_args": {"timeout": 120}}
+def retry_failed() -> RetryFailedTrialCallback:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return RetryFailedTrialCallback(max_retry=MAX_RETRY)
+
+
+def is_journal(url: str) -> bool:
+    """A path (no scheme) is an Optuna journal file; anything else an SQLAlchemy URL."""
+    return "://" not in url
+
+
+def make_storage(ctx: Context) -> BaseStorage:
+    """A journal file on one host; a database (PostgreSQL) for workers on several machines.
+
+    Only the database has heartbeats: a running trial whose worker stopped beating for grace_s
+    is failed by the next worker that looks, and retried. A journal's workers share one host, so
+    a dead one is found by its pid (workers.reap_dead).
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        if is_journal(ctx.storage):
+            Path(ctx.storage).parent.mkdir(parents=True, exist_ok=True)
+            return JournalStorage(JournalFileBackend(ctx.storage))
         return optuna.storages.RDBStorage(
-            ctx.storage, engine_kwargs=engine_kwargs,
-            heartbeat_interval=int(ctx.tune["heartbeat_s"]), grace_period=int(ctx.tune["grace_s"]))
+            ctx.storage, heartbeat_interval=int(ctx.tune["heartbeat_s"]),
+            grace_period=int(ctx.tune["grace_s"]), failed_trial_callback=retry_failed())
 
 
 class BaselineFirst(optuna.samplers.BaseSampler):
-    """TPE, except that a trial marked `baseline` takes the base config's values.
-
-    Not enqueue_trial: on sqlite two workers can pop the same waiting trial and both run it.
-    """
+    """TPE, except that a trial marked `baseline` takes the base config's values."""
 
     def __init__(self, inner: optuna.samplers.BaseSampler, baseline: Mapping[str, Any]) -> None:
         self.inner, self.baseline = inner, dict(baseline)
@@ -75,17 +87,35 @@ def make_sampler(ctx: Context, seed: int) -> BaselineFirst:
     return BaselineFirst(tpe, baseline_point(ctx.space, ctx.base) or {})
 
 
-def open_study(ctx: Context, create: bool = False) -> optuna.Study:
+def _study_kwargs(ctx: Context) -> dict[str, Any]:
     p = ctx.tune["pruner"]
     pruner = optuna.pruners.MedianPruner(n_startup_trials=int(p["n_startup_trials"]),
                                          n_warmup_steps=int(p["n_warmup_steps"]),
                                          interval_steps=int(p["interval_steps"]))
-    kwargs = {"study_name": ctx.study, "storage": make_storage(ctx), "pruner": pruner,
-              "sampler": make_sampler(ctx, int(ctx.tune["seed"]))}
-    if create:
-        return with_retry(optuna.create_study, direction="minimize", load_if_exists=True,
-                          **kwargs)
-    return with_retry(optuna.load_study, **kwargs)
+    return {"study_name": ctx.study, "storage": make_storage(ctx), "pruner": pruner,
+            "sampler": make_sampler(ctx, int(ctx.tune["seed"]))}
+
+
+def open_study(ctx: Context) -> optuna.Study:
+    return optuna.load_study(**_study_kwargs(ctx))
+
+
+def create_or_open(ctx: Context) -> tuple[optuna.Study, bool]:
+    """(the study, whether this call created it). Creating is atomic in the storage (a unique
+    name), so of several machines starting at once exactly one creates the study."""
+    kwargs = _study_kwargs(ctx)
+    try:
+        return optuna.create_study(direction="minimize", **kwargs), True
+    except optuna.exceptions.DuplicatedStudyError:
+        return optuna.load_study(**kwargs), False
+
+
+def wait_user_attr(study: optuna.Study, key: str, timeout_s: float) -> Any:
+    """The study's user attribute `key`, waiting up to timeout_s for another process to set it."""
+    deadline = time.monotonic() + timeout_s
+    while (value := study.user_attrs.get(key)) is None and time.monotonic() < deadline:
+        time.sleep(0.5)
+    return value
 
 
 def reseed(study: optuna.Study, ctx: Context, worker: int) -> None:
@@ -100,6 +130,10 @@ def claimed(study: optuna.Study, before: int | None = None) -> int:
         running = t.state == TrialState.RUNNING and (before is None or t.number < before)
         n += t.state in FINISHED or running
     return n
+
+
+def finished(study: optuna.Study) -> int:
+    return len(study.get_trials(deepcopy=False, states=FINISHED))
 
 
 def wants_baseline(study: optuna.Study, ctx: Context) -> bool:

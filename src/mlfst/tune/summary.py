@@ -29,13 +29,24 @@ from mlfst.tune.context import Context, compose, shown_url
 from mlfst.tune.objective import OBJECTIVE_TEXT
 from mlfst.tune.retry import with_retry
 from mlfst.tune.space import config_values
+from mlfst.tune.storage import wait_user_attr
 
 log = logging.getLogger(__name__)
+PARENT_ATTR = "mlflow_parent_run_id"
+PARENT_WAIT_S = 60.0
 
 
-def parent_run(ctx: Context, study: optuna.Study, client: MlflowClient) -> str:
-    """The study's MLflow parent run, reopened on a rerun (its id is kept in the study)."""
-    rid = study.user_attrs.get("mlflow_parent_run_id")
+def parent_run(ctx: Context, study: optuna.Study, client: MlflowClient,
+               created: bool = True) -> str:
+    """The study's MLflow parent run, kept as a user attribute of the study, so that every
+    machine on the same storage finds it; reopened on a rerun.
+
+    Only the process that created the study creates it: one that found the study waits for the
+    creator to record it (a creator that died first leaves that to the next to arrive).
+    """
+    rid = study.user_attrs.get(PARENT_ATTR)
+    if rid is None and not created:
+        rid = wait_user_attr(study, PARENT_ATTR, PARENT_WAIT_S)
     if rid:
         with contextlib.suppress(MlflowException):
             if client.get_run(rid).info.lifecycle_stage == "active":
@@ -49,7 +60,7 @@ def parent_run(ctx: Context, study: optuna.Study, client: MlflowClient) -> str:
     params = {"study": ctx.study, "storage": shown_url(ctx.storage), "direction": "minimize",
               "objective": OBJECTIVE_TEXT, "base_overrides": " ".join(ctx.base_overrides)}
     with_retry(client.log_batch, rid, params=[Param(k, v[:6000]) for k, v in params.items()])
-    study.set_user_attr("mlflow_parent_run_id", rid)
+    study.set_user_attr(PARENT_ATTR, rid)
     return rid
 
 

@@ -1,8 +1,11 @@
-"""Worker processes on one study: each runs trials until the study's budget is claimed.
+"""Worker processes on one study: each runs trials until the study has n_trials finished.
 
 `mlfst tune` with one worker runs the trials itself; with more it starts them as
-`mlfst tune --worker I` subprocesses and waits. A worker that dies (even by kill -9) leaves a
-RUNNING trial: on this host it is failed as soon as its pid is gone, elsewhere by heartbeat.
+`mlfst tune --worker I` subprocesses and waits; other machines run `mlfst tune` on the same
+storage and study. A worker that dies (even by kill -9) leaves a RUNNING trial: with a database
+it is failed once its heartbeat is grace_s old, with a journal file (one host) as soon as its pid
+is gone; either way it is retried with the same parameters (storage.retry_failed). A worker
+whose budget is taken by others' running trials waits until they finish or fail.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -25,7 +29,8 @@ from optuna.trial import FrozenTrial, TrialState
 from mlfst.paths import repo_root
 from mlfst.tune.context import Context, Settings
 from mlfst.tune.objective import Objective
-from mlfst.tune.storage import claimed, open_study, reseed
+from mlfst.tune.storage import claimed, finished, is_journal, open_study, reseed, retry_failed
+from mlfst.tune.summary import PARENT_ATTR
 
 MAX_CONSECUTIVE_FAILURES = 3
 
@@ -42,21 +47,21 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
-def reap_dead(study: optuna.Study) -> list[int]:
-    """Fail the running trials whose worker is gone: on this host by pid, elsewhere by heartbeat.
-
-    Their places in the budget free up; their MLflow runs are closed as failed in the summary.
-    """
-    dead = []
+def reap_dead(study: optuna.Study, ctx: Context) -> None:
+    """Fail (and retry) the running trials whose worker is gone: by heartbeat on a database,
+    by pid on a journal file. Their MLflow runs are closed as failed in the summary."""
+    if not is_journal(ctx.storage):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)  # runs the storage's retry callback
+        return
+    retry = retry_failed()
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         w = t.user_attrs.get("worker") or {}
         if w.get("host") == socket.gethostname() and w.get("pid") and not pid_alive(w["pid"]):
-            study.tell(t.number, state=TrialState.FAIL, skip_if_finished=True)
-            dead.append(t.number)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        optuna.storages.fail_stale_trials(study)
-    return dead
+            with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
+                study.tell(t.number, state=TrialState.FAIL)
+                retry(study, t)
 
 
 def progress_line(t: FrozenTrial, worker: int | None = None) -> str:
@@ -79,7 +84,7 @@ def progress_line(t: FrozenTrial, worker: int | None = None) -> str:
 
 
 class AfterTrial:
-    """Per finished trial: a progress line, the next seed, and the budget check."""
+    """Per finished trial: a progress line and the count of failures in a row."""
 
     def __init__(self, ctx: Context, worker: int) -> None:
         self.ctx, self.worker, self.failures = ctx, worker, 0
@@ -89,13 +94,13 @@ class AfterTrial:
             return
         print(progress_line(t, self.worker if self.ctx.workers > 1 else None), flush=True)
         self.failures = self.failures + 1 if t.state == TrialState.FAIL else 0
-        if self.failures >= MAX_CONSECUTIVE_FAILURES:
+        if self.gave_up:
             print(f"[tune] {self.failures} trials in a row failed: this worker stops",
                   file=sys.stderr, flush=True)
-            study.stop()
-        reseed(study, self.ctx, self.worker)
-        if claimed(study) >= self.ctx.n_trials:
-            study.stop()
+
+    @property
+    def gave_up(self) -> bool:
+        return self.failures >= MAX_CONSECUTIVE_FAILURES
 
 
 def quiet_logs() -> None:
@@ -109,21 +114,30 @@ def quiet_logs() -> None:
 
 
 def run_worker(ctx: Context, worker: int = 0) -> int:
-    """Trials until the study has n_trials finished or running; 1 if it gave up on failures."""
+    """Trials until the study has n_trials finished; 1 if it gave up on failures.
+
+    Before each trial the budget is counted: while the others' running trials claim the rest,
+    this worker waits (and fails those whose worker died), so the study ends with exactly
+    n_trials finished even when a worker is killed on its last trial.
+    """
     quiet_logs()
     study = open_study(ctx)
-    parent = study.user_attrs.get("mlflow_parent_run_id")
+    parent = study.user_attrs.get(PARENT_ATTR)
     if parent is None:
         raise RuntimeError(f"study {ctx.study} has no MLflow parent run: start it with "
                            "`mlfst tune`, not --worker")
-    reap_dead(study)
-    if claimed(study) >= ctx.n_trials:
-        return 0
-    reseed(study, ctx, worker)
-    after = AfterTrial(ctx, worker)
-    study.optimize(Objective(ctx, parent, worker), callbacks=[after], catch=(Exception,),
-                   gc_after_trial=True)
-    return int(after.failures >= MAX_CONSECUTIVE_FAILURES)
+    objective, after = Objective(ctx, parent, worker), AfterTrial(ctx, worker)
+    while not after.gave_up:
+        reap_dead(study, ctx)
+        if finished(study) >= ctx.n_trials:
+            break
+        if claimed(study) >= ctx.n_trials:
+            time.sleep(float(ctx.tune["heartbeat_s"]))
+            continue
+        reseed(study, ctx, worker)
+        study.optimize(objective, n_trials=1, callbacks=[after], catch=(Exception,),
+                       gc_after_trial=True)
+    return int(after.gave_up)
 
 
 def die_with_parent() -> None:
