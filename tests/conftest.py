@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -35,3 +36,71 @@ def cfg(_composed_cfg: dict[str, Any]) -> dict[str, Any]:
 def synthetic_raw(tmp_path: Path) -> Path:
     """raw/flights/1..4.csv on route R1 plus ground test 5 on route A1, and parameters.csv."""
     return write_dataset(tmp_path / "raw", n_flights=4, ground_tests=1)
+
+
+@pytest.fixture(scope="module")
+def tune_root(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """A project root (MLFST_ROOT) with conf/ and the prepare, label and split outputs of six
+    synthetic flights: what `mlfst tune` trains on."""
+    import os
+    import shutil
+
+    from mlfst.config import as_dict, compose_config
+    from mlfst.data import labels, prepare, split
+    from mlfst.paths import repo_root
+
+    root = tmp_path_factory.mktemp("tune_root")
+    shutil.copytree(REPO_ROOT / "conf", root / "conf", ignore=shutil.ignore_patterns("tuned.yaml"))
+    write_dataset(root / "data" / "raw", n_flights=6)
+    old = os.environ.get("MLFST_ROOT")
+    os.environ["MLFST_ROOT"] = str(root)
+    repo_root.cache_clear()
+    try:
+        cfg = as_dict(compose_config())
+        prepare.run(cfg)
+        labels.run(cfg)
+        split.run(cfg)
+        yield root
+    finally:
+        if old is None:
+            os.environ.pop("MLFST_ROOT", None)
+        else:
+            os.environ["MLFST_ROOT"] = old
+        repo_root.cache_clear()
+
+
+@pytest.fixture(autouse=True)
+def _own_mlflow_store(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Tests use the project's (temporary) store, never a server the shell points at."""
+    for name in ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI", "MLFLOW_TRACKING_USERNAME",
+                 "MLFLOW_TRACKING_PASSWORD"):
+        monkeypatch.delenv(name, raising=False)
+
+
+@pytest.fixture(scope="session")
+def postgres() -> Iterator[Any]:
+    """A PostgreSQL 15 server of this test session (tests/services.py), on a loopback port.
+
+    Skipped where PostgreSQL is not installed, except in CI (CI=true), where .ci/run installs
+    it and its absence is a failure.
+    """
+    import os
+
+    import services
+
+    if services.pg_bindir() is None:
+        if os.environ.get("CI"):
+            pytest.fail("PostgreSQL is not installed: .ci/run installs postgresql")
+        pytest.skip("PostgreSQL is not installed (apt-get install postgresql)")
+    with services.postgres_server() as pg:
+        yield pg
+
+
+@pytest.fixture(scope="session")
+def mlflow_server(postgres: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    """`mlflow server --app-name basic-auth` on the session's PostgreSQL; .env() gives a
+    client's variables (URI, user, password)."""
+    import services
+
+    with services.mlflow_server(postgres, tmp_path_factory.mktemp("mlflow_server")) as server:
+        yield server
