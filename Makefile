@@ -10,7 +10,8 @@ EXPERIMENT ?=
 OVERRIDES ?=
 PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
-.PHONY: help install data params repro studies test lint ui bench bench-monitor data-download clean
+.PHONY: help install data params repro studies test lint ui server dashboard bench bench-monitor \
+	data-download clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -44,7 +45,27 @@ lint: $(STAMP)  ## ruff
 	$(BIN)/ruff check src tests
 
 ui: $(STAMP)  ## the MLflow UI over this project's runs, on http://127.0.0.1:5000
+	@echo "runs: http://127.0.0.1:5000/#/experiments?workflowType=machine_learning"
 	$(BIN)/mlflow ui --backend-store-uri sqlite:///$(abspath mlflow.db) --host 127.0.0.1 --port 5000
+
+# make server: the team's MLflow server (README "Team setup"). BACKEND_STORE: its PostgreSQL
+# database; ARTIFACTS: where it keeps the artefacts it proxies (a folder, or s3://bucket/path);
+# HOST=0.0.0.0 (with ALLOWED_HOSTS=name:port) to serve other machines; AUTH=basic-auth for
+# MLflow's users and passwords (MLFLOW_AUTH_CONFIG_PATH, MLFLOW_FLASK_SERVER_SECRET_KEY).
+BACKEND_STORE ?= postgresql+psycopg://mlflow@127.0.0.1:5432/mlflow
+ARTIFACTS ?= $(abspath mlartifacts-server)
+HOST ?= 127.0.0.1
+PORT ?= 5000
+ALLOWED_HOSTS ?=
+AUTH ?=
+
+server: $(STAMP)  ## a team MLflow server on PostgreSQL (BACKEND_STORE, ARTIFACTS, HOST, PORT, AUTH)
+	$(BIN)/mlflow server --backend-store-uri '$(BACKEND_STORE)' --artifacts-destination \
+		'$(ARTIFACTS)' --host $(HOST) --port $(PORT) $(if $(ALLOWED_HOSTS),--allowed-hosts \
+		'$(ALLOWED_HOSTS)') $(if $(AUTH),--app-name $(AUTH))
+
+dashboard: $(STAMP)  ## optuna-dashboard over the tuning studies (STORAGE), on http://127.0.0.1:8080
+	$(BIN)/optuna-dashboard '$(or $(STORAGE),optuna-journal.log)' --host 127.0.0.1 --port 8080
 
 bench: data  ## stage wall time and peak memory, training throughput, and bench-monitor: see BENCHMARKS.md
 	$(BIN)/python -m mlfst.bench
