@@ -147,14 +147,14 @@ def mlflow_server(pg: Postgres, tmp: Path) -> Iterator[MlflowServer]:
                                 stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
     try:
-        wait_http(f"{url}/health", proc, 120, log)
+        wait_http(f"{url}/health", proc, 300, log)  # minutes on a loaded 2-core machine
         yield MlflowServer(url, artifacts, backend)
     finally:
         # The server's own process group (its web workers): only what this fixture started.
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, 15)
         try:
-            proc.wait(20)
+            proc.wait(5)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, 9)
             proc.wait()

@@ -33,7 +33,7 @@ TINY = ["model.hidden=16", "model.head_hidden=8", "model.state_hidden=8",
         "train.batch_size=64", "train.num_threads=1", "tune.trial.train.max_epochs=2",
         "tune.trial.windows.stride_train=2", "tune.trial.windows.stride_val=4",
         "tune.space.ws.choices=[10,30]", "tune.sampler.n_startup_trials=2",
-        "tune.pruner.n_startup_trials=1", "tune.heartbeat_s=1", "tune.grace_s=4"]
+        "tune.pruner.n_startup_trials=1", "tune.heartbeat_s=1", "tune.grace_s=6"]
 
 
 def get(url: str, user: str | None = None, password: str | None = None) -> int:

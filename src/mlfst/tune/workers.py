@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 import warnings
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -57,11 +58,19 @@ def reap_dead(study: optuna.Study, ctx: Context) -> None:
         return
     retry = retry_failed()
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        w = t.user_attrs.get("worker") or {}
-        if w.get("host") == socket.gethostname() and w.get("pid") and not pid_alive(w["pid"]):
+        if worker_gone(t, float(ctx.tune["grace_s"])):
             with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
                 study.tell(t.number, state=TrialState.FAIL)
                 retry(study, t)
+
+
+def worker_gone(t: FrozenTrial, grace_s: float) -> bool:
+    """The running trial's worker, on this host, is dead (journal storage)."""
+    w = t.user_attrs.get("worker")
+    if not w:  # killed before it recorded itself, which a live worker does at once
+        started = t.datetime_start
+        return started is not None and (datetime.now() - started).total_seconds() > grace_s
+    return w.get("host") == socket.gethostname() and not pid_alive(int(w["pid"]))
 
 
 def progress_line(t: FrozenTrial, worker: int | None = None) -> str:
@@ -127,13 +136,19 @@ def run_worker(ctx: Context, worker: int = 0) -> int:
         raise RuntimeError(f"study {ctx.study} has no MLflow parent run: start it with "
                            "`mlfst tune`, not --worker")
     objective, after = Objective(ctx, parent, worker), AfterTrial(ctx, worker)
+    waiting = False
     while not after.gave_up:
         reap_dead(study, ctx)
         if finished(study) >= ctx.n_trials:
             break
         if claimed(study) >= ctx.n_trials:
+            if not waiting:
+                print(f"[tune] worker {worker}: the last trials run in other workers; waiting "
+                      "for them to finish (or fail and be retried)", flush=True)
+            waiting = True
             time.sleep(float(ctx.tune["heartbeat_s"]))
             continue
+        waiting = False
         reseed(study, ctx, worker)
         study.optimize(objective, n_trials=1, callbacks=[after], catch=(Exception,),
                        gc_after_trial=True)
