@@ -54,7 +54,10 @@ ui: $(STAMP)  ## the MLflow UI over this project's runs, on http://127.0.0.1:500
 # MLflow's users and passwords (MLFLOW_AUTH_CONFIG_PATH, MLFLOW_FLASK_SERVER_SECRET_KEY).
 BACKEND_STORE ?= postgresql+psycopg://mlflow@127.0.0.1:5432/mlflow
 ARTIFACTS ?= $(abspath mlartifacts-server)
-HOST ?= 127.0.0.1
+# Only `make server HOST=...` opens it to other machines, never a HOST the shell happens to export.
+ifneq ($(origin HOST),command line)
+HOST := 127.0.0.1
+endif
 PORT ?= 5000
 ALLOWED_HOSTS ?=
 AUTH ?=

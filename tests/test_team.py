@@ -48,6 +48,27 @@ def get(url: str, user: str | None = None, password: str | None = None) -> int:
         return int(exc.code)
 
 
+def test_the_store_follows_mlflows_variables(tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """mlflow.db at the root by default; MLFLOW_TRACKING_URI and MLFLOW_REGISTRY_URI when set,
+    for the stages (use_store) and the monitor's model loading alike."""
+    from mlfst.monitor.backends import _mlflow_store
+
+    monkeypatch.setenv("MLFST_ROOT", str(tmp_path))
+    repo_root.cache_clear()
+    try:
+        assert tracking.tracking_uri() == f"sqlite:///{tmp_path / 'mlflow.db'}?timeout=60"
+        assert tracking.registry_uri() == tracking.tracking_uri()
+        monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://127.0.0.1:9")
+        assert tracking.registry_uri() == tracking.tracking_uri() == "http://127.0.0.1:9"
+        monkeypatch.setenv("MLFLOW_REGISTRY_URI", f"sqlite:///{tmp_path / 'registry.db'}")
+        with _mlflow_store(None):
+            assert mlflow.get_tracking_uri() == "http://127.0.0.1:9"
+            assert mlflow.get_registry_uri() == f"sqlite:///{tmp_path / 'registry.db'}"
+    finally:
+        repo_root.cache_clear()
+
+
 def test_the_server_refuses_a_request_without_credentials(mlflow_server) -> None:
     import services
 
