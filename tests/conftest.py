@@ -69,12 +69,29 @@ def tune_root(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
         repo_root.cache_clear()
 
 
-@pytest.fixture(autouse=True)
-def _own_mlflow_store(monkeypatch: pytest.MonkeyPatch) -> None:
+MLFLOW_VARS = ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI", "MLFLOW_TRACKING_USERNAME",
+               "MLFLOW_TRACKING_PASSWORD")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _no_mlflow_server_from_the_shell() -> None:
     """Tests use the project's (temporary) store, never a server the shell points at."""
-    for name in ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI", "MLFLOW_TRACKING_USERNAME",
-                 "MLFLOW_TRACKING_PASSWORD"):
+    import os
+
+    for name in MLFLOW_VARS:
+        os.environ.pop(name, None)
+
+
+@pytest.fixture(autouse=True)
+def _own_mlflow_store(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    """No test sees another's MLflow variables (a test that sets them uses monkeypatch)."""
+    import os
+
+    for name in MLFLOW_VARS:
         monkeypatch.delenv(name, raising=False)
+    yield
+    for name in MLFLOW_VARS:
+        os.environ.pop(name, None)
 
 
 @pytest.fixture(scope="session")

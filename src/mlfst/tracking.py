@@ -23,6 +23,7 @@ from mlfst.config import flatten
 from mlfst.paths import repo_root
 
 DEFAULT_EXPERIMENT = "mlfst"
+ENV_VARS = ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI")
 EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
 
 
@@ -47,10 +48,25 @@ def client() -> MlflowClient:
     return MlflowClient(tracking_uri(), registry_uri())
 
 
+def set_uris(tracking: str, registry: str) -> None:
+    """mlflow.set_tracking_uri, set_registry_uri, leaving os.environ as the user set it.
+
+    MLflow's setter also exports MLFLOW_TRACKING_URI; left there, it would read back as the
+    user's choice (tracking_uri()) after the project root changed, or in a subprocess.
+    """
+    before = {k: os.environ.get(k) for k in ENV_VARS}
+    mlflow.set_tracking_uri(tracking)
+    mlflow.set_registry_uri(registry)
+    for k, v in before.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 def use_store() -> None:
     """Point the fluent API (mlflow.start_run, log_model, register) at the project's store."""
-    mlflow.set_tracking_uri(tracking_uri())
-    mlflow.set_registry_uri(registry_uri())
+    set_uris(tracking_uri(), registry_uri())
 
 
 def artifact_root() -> str:

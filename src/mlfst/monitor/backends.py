@@ -78,13 +78,11 @@ def _mlflow_store(uri: str | None) -> Iterator[None]:
     from mlfst import tracking
 
     before = mlflow.get_tracking_uri(), mlflow.get_registry_uri()
-    mlflow.set_tracking_uri(uri or tracking.tracking_uri())
-    mlflow.set_registry_uri(uri or tracking.registry_uri())
+    tracking.set_uris(uri or tracking.tracking_uri(), uri or tracking.registry_uri())
     try:
         yield
     finally:
-        mlflow.set_tracking_uri(before[0])
-        mlflow.set_registry_uri(before[1])
+        tracking.set_uris(*before)
 
 
 def mlflow_uri(source: str) -> str | None:
