@@ -19,6 +19,19 @@ data:
     lon:
     - -80.5
     - -79.0
+    alt:
+    - 0.0
+    - 1500.0
+  plausibility:
+    max_speed_mps: 40.0
+    max_jump_speed_mps: 60.0
+    max_acceleration_mps2: 50.0
+    max_angular_rate_rps: 10.0
+    height_m:
+    - -50.0
+    - 500.0
+    max_glitch_fraction: 0.01
+  on_glitch: drop_row
 labels:
   smooth_s: 1.0
   centred: true

@@ -718,15 +718,21 @@ def test_bad_rows_are_reported_and_skipped(ckpt: Path, tmp_path: Path):
     assert [(r["drone"], r["t"]) for r in records] == [(r["drone"], r["t"]) for r in clean]
 
 
+DRIFT_MPS = 55.0  # under data.plausibility.max_jump_speed_mps: a drift, not a position glitch
+
+
 def jumped(path: Path, at_s: float, east_m: float) -> Path:
-    """The flight with every row from `at_s` on moved east: the drone is not where planned."""
+    """The flight pushed east from `at_s` on, at DRIFT_MPS until it is `east_m` off (its
+    logged velocity unchanged): the drone is not where planned. (A teleport would be a glitch
+    row that the monitor skips.)"""
     df = pd.read_csv(path)
     late = df["time"] >= at_s
     lat, lon, alt = (df.loc[late, c].to_numpy() for c in ("position_y", "position_x",
                                                           "position_z"))
     lat0, lon0, alt0 = df.loc[0, ["position_y", "position_x", "position_z"]]
     e, n, u = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, alt0)
-    lat, lon, alt = pymap3d.enu2geodetic(e + east_m, n, u, lat0, lon0, alt0)
+    off = np.minimum(east_m, DRIFT_MPS * (df.loc[late, "time"].to_numpy() - at_s))
+    lat, lon, alt = pymap3d.enu2geodetic(e + off, n, u, lat0, lon0, alt0)
     df.loc[late, "position_y"], df.loc[late, "position_x"], df.loc[late, "position_z"] = \
         lat, lon, alt
     out = path.with_name(f"jump_{path.name}")
@@ -739,13 +745,12 @@ def test_alert_when_the_drone_is_far_from_its_prediction(ckpt: Path, tmp_path: P
     records, _ = replay(Monitor(load_predictor(str(ckpt), threads=1), alert_m=50.0),
                         path.read_text())
     alerts = [r for r in records if "alert" in r]
-    assert alerts, "no alert after a 200 m jump"
+    assert alerts, "no alert after drifting 200 m"
     assert all(r["t"] >= 45.0 for r in alerts)
     first = alerts[0]
-    assert first["t"] == pytest.approx(45.0, abs=0.25)
+    # 1 s after the drift starts the drone is 55 m from where it was predicted
+    assert 45.0 + 50.0 / DRIFT_MPS <= first["t"] <= 46.5
     assert first["alert"]["threshold_m"] == 50.0 and first["alert"]["error_m"] > 50.0
-    # (a grid step between the last row before the jump and the first after is half way)
-    assert max(r["alert"]["error_m"] for r in alerts[:3]) > 190.0
     assert first["alert"]["in_s"] == 1
     no_alerts, _ = replay(Monitor(load_predictor(str(ckpt), threads=1)), path.read_text())
     assert not any("alert" in r for r in no_alerts)

@@ -13,9 +13,9 @@ import pandas as pd
 import pytest
 
 from mlfst.cli import main
+from mlfst.data.problems import MAX_ROWS_PER_CHECK
 from mlfst.data.schema import PARAMETER_COLUMNS, DataError
 from mlfst.data.validate import (
-    MAX_ROWS_PER_CHECK,
     FlightRules,
     Problem,
     check_flight,

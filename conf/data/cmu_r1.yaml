@@ -16,9 +16,31 @@ airborne:
 # A flight that fails a check (mlfst validate lists them all) is skipped and recorded in
 # reports/data_quality.json (skip), or stops the stage with the file, row and column (error).
 on_bad_flight: skip
-# Where the flights are (the CMU take-off site near Pittsburgh, with a wide margin): a fix outside
-# is an error, reported as "latitude and longitude swapped" when it lies inside exchanged.
-# null: no site check (the checks of the coordinate ranges remain).
+# Where the flights are (the CMU take-off site near Pittsburgh, with a wide margin): a flight whose
+# fixes lie mostly outside is an error, reported as "latitude and longitude swapped" when they lie
+# inside exchanged; a few fixes outside are glitch rows (on_glitch). alt: position_z (m) the site's
+# flights log (the real ones: 258 to 377 m). null: no site check (the checks of the coordinate
+# ranges and the plausibility checks remain).
 site:
   lat: [40.0, 41.0]
   lon: [-80.5, -79.0]
+  alt: [0.0, 1500.0]
+# Physically impossible telemetry (a DJI M100 flies at up to about 18-22 m/s). Generous: the
+# largest values in the 182 CMU flights with a GPS fix are in brackets, and no real flight comes
+# near a limit. A row beyond one is a glitch.
+plausibility:
+  max_speed_mps: 40.0          # |logged velocity| (12.9 m/s)
+  # distance between consecutive fixes over the time between them; GNSS jitter over the 0.06 to
+  # 0.1 s between rows reaches 35 m/s
+  max_jump_speed_mps: 60.0
+  max_acceleration_mps2: 50.0  # |logged linear acceleration|, gravity included (20.4 m/s^2)
+  max_angular_rate_rps: 10.0   # |logged angular velocity| (3.8 rad/s)
+  height_m: [-50.0, 500.0]     # altitude relative to the first good fix (-13.8 to 107.7 m)
+  # More glitch rows than this fraction of a flight's rows: the flight is bad (on_bad_flight),
+  # a column is wrong rather than a row or two.
+  max_glitch_fraction: 0.01
+# A glitch row (a single GNSS spike is common in real logs): drop_row drops it (prepare records
+# every dropped row in reports/data_quality.json; the resampler interpolates across the 0.1 s it
+# leaves, as across any row spacing under max_gap_s), skip_flight skips the flight (recorded),
+# error stops the stage. mlfst validate reports glitch rows as errors whatever this says.
+on_glitch: drop_row

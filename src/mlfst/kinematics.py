@@ -206,6 +206,11 @@ def step_channels(grid: Mapping[str, np.ndarray], origin: Sequence[Any],
 # Per-window input features
 # --------------------------------------------------------------------------------------------
 
+# Step columns relative to the flight's first fix (the ENU origin): as features taken as they
+# are, they say where the drone is from where its log starts (take-off, when it starts on the
+# ground). The features relative to t (rel_*) do not depend on the origin.
+ORIGIN_RELATIVE = frozenset({"e", "n", "u", "height"})
+
 # Features computed per window: the per-step columns (channels) each one is made of. The
 # positions (e, n, u) travel beside the channels, in float64. A feature not named here is a
 # channel of the labelled steps taken as it is (battery, body-frame rates and accelerations,

@@ -119,13 +119,15 @@ def run_tags(stage: str) -> dict[str, str]:
 
 
 def log_data_quality(path: Path | None = None) -> None:
-    """What prepare skipped and why (reports/data_quality.json), on the active run."""
+    """What prepare skipped or dropped and why (reports/data_quality.json), on the active run."""
     path = path or repo_root() / "reports" / "data_quality.json"
     if not path.exists():
         return
-    skipped = json.loads(path.read_text()).get("skipped", [])
+    quality = json.loads(path.read_text())
+    skipped = quality.get("skipped", [])
     mlflow.log_artifact(str(path))
     mlflow.log_metric("data/skipped_flights", len(skipped))
+    mlflow.log_metric("data/dropped_rows", len(quality.get("dropped_rows", [])))
     if skipped:
         mlflow.set_tag("data.skipped_flights", "; ".join(
             f"{d['file']}: {d['reason']}" for d in skipped)[:5000])

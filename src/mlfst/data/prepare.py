@@ -18,6 +18,7 @@ from scipy.ndimage import median_filter
 from tqdm import tqdm
 
 from mlfst import atomic
+from mlfst.data.plausibility import glitch_policy
 from mlfst.data.schema import DataError
 
 # segment_bounds and uniform_grid live in validate: its length check lays the same grid as the
@@ -99,6 +100,7 @@ class Quality:
 
     on_bad_flight: str
     routes: list[str] | None
+    on_glitch: str = "drop_row"
     flights_found: int = 0
     flights_selected: int = 0
     flights_used: int = 0
@@ -106,25 +108,41 @@ class Quality:
     warnings: list[dict[str, Any]] = field(default_factory=list)
     not_selected: list[int] = field(default_factory=list)   # on other routes: left out by design
     other_problems: list[dict[str, Any]] = field(default_factory=list)  # of flights not selected
+    # every glitch row dropped under on_glitch = drop_row: flight, file, row, reason
+    dropped_rows: list[dict[str, Any]] = field(default_factory=list)
     error: str | None = None
 
     def bad(self, problems: list[Problem], flight: int | None, file: str) -> None:
-        """Record a flight (or file) as skipped; under `error`, raise its first problem instead."""
+        """Record a flight (or file) as skipped; under `error`, raise its first problem instead.
+
+        A flight whose errors are all glitch rows goes by on_glitch (skip_flight, error), any
+        other by on_bad_flight."""
         errors = [p for p in problems if p.severity == "error"]
-        if self.on_bad_flight == "error":
+        glitches = all(p.kind == "glitch" for p in errors)
+        setting = "on_glitch" if glitches else "on_bad_flight"
+        if (self.on_glitch if glitches else self.on_bad_flight) == "error":
             first, n = errors[0], len(errors) - 1
             more = f"; {n} more problem(s): mlfst validate {first.file}" if n else ""
-            raise DataError(first.file, f"{first.problem} (data.on_bad_flight is error{more})",
+            raise DataError(first.file, f"{first.problem} (data.{setting} is error{more})",
                             row=first.row, column=first.column)
         log.warning("skipping %s: %s", file, errors[0].describe())
         self.skipped.append({"flight": flight, "file": _rel(file), "reason": errors[0].describe(),
                              "problems": [_record(p) for p in errors]})
 
+    def drop(self, dropped: dict[int, str], flight: int, file: str) -> None:
+        """Record the glitch rows dropped from a flight that is used."""
+        log.warning("%s: dropped %d glitch row(s) (data.on_glitch = drop_row), first row %d: %s",
+                    file, len(dropped), min(dropped), dropped[min(dropped)])
+        self.dropped_rows += [{"flight": flight, "file": _rel(file), "row": row, "reason": why}
+                              for row, why in sorted(dropped.items())]
+
     def to_dict(self) -> dict[str, Any]:
-        return {"on_bad_flight": self.on_bad_flight, "routes": self.routes,
+        return {"on_bad_flight": self.on_bad_flight, "on_glitch": self.on_glitch,
+                "routes": self.routes,
                 "flights_found": self.flights_found, "flights_selected": self.flights_selected,
                 "flights_used": self.flights_used, "flights_skipped": len(self.skipped),
-                "warnings_count": len(self.warnings), "skipped": self.skipped,
+                "warnings_count": len(self.warnings), "rows_dropped": len(self.dropped_rows),
+                "skipped": self.skipped, "dropped_rows": self.dropped_rows,
                 "warnings": self.warnings, "not_selected": self.not_selected,
                 "other_problems": self.other_problems, "error": self.error}
 
@@ -150,6 +168,7 @@ def prepare_checked(raw_dir: Path, data_cfg: Mapping[str, Any],
     """All flights of a raw folder (flights/*.csv and parameters.csv, or CSVs directly), checked.
 
     A bad flight is skipped with a record or raises, as data.on_bad_flight says (default skip);
+    a glitch row is dropped with a record, or costs its flight, as data.on_glitch says;
     a folder that cannot be read as a whole (unknown parameters.csv header, no CSV, a route
     filter that selects nothing, no usable flight left) always raises. With `report`, the
     record is written there (reports/data_quality.json) even when it raises.
@@ -157,8 +176,9 @@ def prepare_checked(raw_dir: Path, data_cfg: Mapping[str, Any],
     policy = str(data_cfg.get("on_bad_flight", "skip"))
     if policy not in POLICIES:
         raise ValueError(f"data.on_bad_flight is {policy!r}: expected one of {', '.join(POLICIES)}")
+    on_glitch = glitch_policy(data_cfg)
     rules = rules or FlightRules(float(data_cfg["max_gap_s"]), float(data_cfg["resample_hz"]))
-    q = Quality(policy, list(routes) if routes is not None else None)
+    q = Quality(policy, list(routes) if routes is not None else None, on_glitch)
     try:
         plan = plan_folder(raw_dir, routes)
         q.flights_found, q.flights_selected = len(plan.files), len(plan.selected)
@@ -176,11 +196,13 @@ def prepare_checked(raw_dir: Path, data_cfg: Mapping[str, Any],
         frames = []
         for f in tqdm(plan.chosen, desc="prepare", unit="flight", disable=not progress):
             path = plan.files[f]
-            checked = check_flight(path, rules)
+            checked = check_flight(path, rules, drop_glitches=on_glitch == "drop_row")
             q.warnings += [_record(p) for p in checked.warnings]
             if not checked.ok:
                 q.bad(checked.problems, f, str(path))
                 continue
+            if checked.dropped:
+                q.drop(checked.dropped, f, str(path))
             assert checked.table is not None
             steps = prepare_flight(checked.table, f, data_cfg)
             if steps.empty:

@@ -8,83 +8,47 @@ cross-checks a folder against its parameters.csv, and `validate_paths` is `mlfst
 stage use the same checks, so they never disagree.
 
 Severity "error" makes a file unusable; "warning" (a gap in time) does not, prepare splits the
-flight into segments there. Row numbers are file lines: the header is line 1.
+flight into segments there. An error of kind "glitch" is one physically impossible row
+(`mlfst.data.plausibility`): validate rejects the file, prepare may drop the row instead
+(data.on_glitch). Trailing blank lines are harmless and accepted; a blank line between rows is
+an error. Row numbers are file lines: the header is line 1.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import itertools
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from mlfst.data.plausibility import (
+    Check,
+    Limits,
+    failing,
+    height_glitches,
+    height_message,
+    jump_column,
+    jump_glitches,
+    jump_message,
+    row_checks,
+)
+from mlfst.data.problems import (
+    Checked,
+    Problem,
+    Rows,
+    capped,
+    check_header,
+    is_blank,
+    read_rows,
+    row_shape,
+)
 from mlfst.data.schema import FLIGHT_COLUMNS, PARAMETER_COLUMNS, DataError, flight_id
 
-# Rows reported one by one per check and column; the rest are counted in one more record, so a
-# corrupt column of 5000 rows gives six lines, not 5000.
-MAX_ROWS_PER_CHECK = 5
-OTHER_DELIMITERS = (";", "\t", "|")
 NAN_WORDS = {"nan", "-nan", "+nan", "na", "n/a", "null", "none"}
-
-Severity = Literal["error", "warning"]
-
-
-@dataclass(frozen=True)
-class Problem:
-    """One thing wrong with one file, where it is (row = file line), and what was expected."""
-
-    file: str
-    problem: str
-    row: int | None = None
-    column: str | None = None
-    severity: Severity = "error"
-    flight: int | None = None
-
-    @property
-    def where(self) -> str:
-        parts = ([f"row {self.row}"] if self.row is not None else []) + (
-            [f"column '{self.column}'"] if self.column is not None else [])
-        return ", ".join(parts)
-
-    def describe(self) -> str:
-        """The problem with its row and column, without the file."""
-        return f"{self.where}: {self.problem}" if self.where else self.problem
-
-    def __str__(self) -> str:
-        return f"{self.file}, {self.describe()}" if self.where else f"{self.file}: {self.problem}"
-
-    def error(self) -> DataError:
-        return DataError(self.file, self.problem, row=self.row, column=self.column)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-@dataclass
-class Checked:
-    """A checked file: its table (None when it has errors) and every problem found."""
-
-    file: Path
-    table: pd.DataFrame | None
-    problems: list[Problem] = field(default_factory=list)
-
-    @property
-    def errors(self) -> list[Problem]:
-        return [p for p in self.problems if p.severity == "error"]
-
-    @property
-    def warnings(self) -> list[Problem]:
-        return [p for p in self.problems if p.severity == "warning"]
-
-    @property
-    def ok(self) -> bool:
-        return not self.errors
 
 
 @dataclass(frozen=True)
@@ -92,21 +56,24 @@ class FlightRules:
     """What a usable flight is, from the config (defaults: the checks that need no config).
 
     min_steps: one window plus horizon (windows.ws + windows.hs) on the resample_hz grid.
-    site: {"lat": [lo, hi], "lon": [lo, hi]}, the area the flights are expected in (data.site);
-    it is what tells latitude and longitude swapped from plausible coordinates elsewhere.
+    site: {"lat": [lo, hi], "lon": [lo, hi], "alt": [lo, hi] (optional)}, the area the flights
+    are expected in (data.site); it is what tells latitude and longitude swapped from plausible
+    coordinates elsewhere. limits: data.plausibility, the physically possible.
     """
 
     max_gap_s: float = 1.0
     hz: float = 10.0
     min_steps: int | None = None
     site: Mapping[str, Sequence[float]] | None = None
+    limits: Limits = field(default_factory=Limits)
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any], use_site: bool = True) -> FlightRules:
         data, win = cfg["data"], cfg.get("windows")
         return cls(max_gap_s=float(data["max_gap_s"]), hz=float(data["resample_hz"]),
                    min_steps=int(win["ws"]) + int(win["hs"]) if win else None,
-                   site=data.get("site") if use_site else None)
+                   site=data.get("site") if use_site else None,
+                   limits=Limits.from_config(data))
 
 
 # --- the time axis (shared with prepare's resampling) -----------------------------------------
@@ -142,93 +109,6 @@ def uniform_grid(t0: float, t1: float, hz: float) -> np.ndarray:
     return np.arange(int(k0[0]), int(k1[0]) + 1) / hz
 
 
-# --- reading text -------------------------------------------------------------------------------
-
-Rows = list[tuple[int, list[str]]]
-
-
-def read_rows(path: Path) -> tuple[list[str] | None, Rows, list[Problem]]:
-    """The header and (file line, fields) rows of a CSV, or the problem that stops reading it."""
-    f = str(path)
-    if not path.exists():
-        return None, [], [Problem(f, "file not found")]
-    data = path.read_bytes()
-    if not data:
-        return None, [], [Problem(f, "empty file: expected a header and rows")]
-    try:
-        # utf-8-sig: tolerate the byte-order mark that spreadsheet tools add
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        return None, [], [Problem(f, f"not UTF-8 text (byte {exc.start}): a corrupted or "
-                                     "binary file? expected a CSV", row=line)]
-    reader = csv.reader(io.StringIO(text, newline=""))
-    rows: Rows = []
-    try:
-        header = next(reader, None)
-        for fields in reader:
-            rows.append((reader.line_num, fields))
-    except csv.Error as exc:
-        return None, [], [Problem(f, f"not a readable CSV ({exc})", row=reader.line_num)]
-    if not header:
-        return None, [], [Problem(f, "no header: line 1 is blank, expected a comma-separated "
-                                     "header")]
-    return [c.strip() for c in header], rows, []
-
-
-def _capped(file: str, rows: Iterable[int], column: str | None, message: Any,
-            severity: Severity = "error") -> list[Problem]:
-    """One record per row for the first MAX_ROWS_PER_CHECK rows, then one counting the rest.
-
-    `message(i, row)` gives the text for the i-th offending row.
-    """
-    rows = list(rows)
-    out = [Problem(file, message(i, r), row=r, column=column, severity=severity)
-           for i, r in enumerate(rows[:MAX_ROWS_PER_CHECK])]
-    if len(rows) > MAX_ROWS_PER_CHECK:
-        rest = rows[MAX_ROWS_PER_CHECK:]
-        out.append(Problem(file, f"and {len(rest)} more row(s) like these, up to row {rest[-1]}",
-                           row=rest[0], column=column, severity=severity))
-    return out
-
-
-def check_header(file: str, header: list[str], expected: tuple[str, ...]
-                 ) -> tuple[list[Problem], bool]:
-    """Problems of a header, and whether reading on is hopeless (one column: wrong delimiter)."""
-    if len(header) == 1 and len(expected) > 1:
-        delim = next((d for d in OTHER_DELIMITERS if d in header[0]), None)
-        what = (f"the header is separated by {delim!r}" if delim
-                else f"one column '{header[0]}' only")
-        return [Problem(file, f"{what}: expected a comma-separated header with "
-                              f"{', '.join(expected)}")], True
-    problems = []
-    missing = [c for c in expected if c not in header]
-    extra = [c for c in header if c not in expected]
-    hint = f" (found unexpected {', '.join(repr(c) for c in extra)}: renamed?)" if extra else ""
-    problems += [Problem(file, f"missing column: expected {c}{hint}", column=c) for c in missing]
-    problems += [Problem(file, f"unexpected column: expected only {', '.join(expected)}",
-                         column=c) for c in extra]
-    problems += [Problem(file, "the column appears more than once: expected it once", column=c)
-                 for c in sorted({c for c in header if header.count(c) > 1})]
-    return problems, False
-
-
-def _row_shape(file: str, header: list[str], rows: Rows) -> tuple[Rows, list[Problem]]:
-    """Rows with as many fields as the header; blank and ragged rows become problems."""
-    good: Rows = []
-    blank, ragged = [], []
-    for line, fields in rows:
-        if not fields or all(not v.strip() for v in fields):
-            blank.append(line)
-        elif len(fields) != len(header):
-            ragged.append((line, len(fields)))
-        else:
-            good.append((line, fields))
-    problems = _capped(file, blank, None, lambda i, r: "blank line: expected a row of numbers")
-    problems += _capped(file, [r for r, _ in ragged], None,
-                        lambda i, r: f"{ragged[i][1]} fields: expected {len(header)} as in the "
-                                     "header (a different delimiter, or a cut line?)")
-    return good, problems
 
 
 def _numeric_column(file: str, name: str, text: pd.Series, lines: np.ndarray
@@ -248,7 +128,7 @@ def _numeric_column(file: str, name: str, text: pd.Series, lines: np.ndarray
             return f"'{cell}' is NaN: expected a finite number"
         return f"'{cell}' is not a number: expected a finite number"
 
-    return values, _capped(file, lines[bad].tolist(), name, message)
+    return values, capped(file, lines[bad].tolist(), name, message)
 
 
 def _check_time(file: str, t: np.ndarray, lines: np.ndarray, max_gap_s: float) -> list[Problem]:
@@ -256,14 +136,14 @@ def _check_time(file: str, t: np.ndarray, lines: np.ndarray, max_gap_s: float) -
     later = lines[1:]
     repeat, back, gap = (np.flatnonzero(dt == 0), np.flatnonzero(dt < 0),
                          np.flatnonzero(dt > max_gap_s))
-    out = _capped(file, later[repeat].tolist(), "time",
+    out = capped(file, later[repeat].tolist(), "time",
                   lambda i, r: f"time {t[repeat[i] + 1]:g} repeats the previous row's timestamp "
                                "(a duplicate timestamp): expected strictly increasing time")
-    out += _capped(file, later[back].tolist(), "time",
+    out += capped(file, later[back].tolist(), "time",
                    lambda i, r: f"time {t[back[i] + 1]:g} goes back in time from "
                                 f"{t[back[i]]:g} (row {lines[back[i]]}): expected strictly "
                                 "increasing time")
-    out += _capped(file, later[gap].tolist(), "time",
+    out += capped(file, later[gap].tolist(), "time",
                    lambda i, r: f"gap of {dt[gap[i]]:.2f} s after time {t[gap[i]]:g} (over "
                                 f"data.max_gap_s = {max_gap_s:g} s): a new segment starts here",
                    severity="warning")
@@ -298,19 +178,19 @@ def _check_position(file: str, lon: np.ndarray, lat: np.ndarray, lines: np.ndarr
         return [Problem(file, "no GPS fix: latitude and longitude are 0 in every row (a ground "
                               "test such as A1 to A3?): expected GPS positions")]
     bad_lat = np.flatnonzero(bad_latitude(lat))
-    out = _capped(file, lines[bad_lat].tolist(), "position_y",
+    out = capped(file, lines[bad_lat].tolist(), "position_y",
                   lambda i, r: f"latitude {lat[bad_lat[i]]:g} is outside [-90, 90]"
                                + (f"; position_x = {lon[bad_lat[i]]:g} would be a latitude: "
                                   "latitude and longitude swapped? (position_y is latitude, "
                                   "position_x longitude)" if abs(lon[bad_lat[i]]) <= 90 else ""))
     bad_lon = np.flatnonzero(bad_longitude(lon))
-    out += _capped(file, lines[bad_lon].tolist(), "position_x",
+    out += capped(file, lines[bad_lon].tolist(), "position_x",
                    lambda i, r: f"longitude {lon[bad_lon[i]]:g} is outside [-180, 180]")
     if site is None or out:
         return out
     inside = _in(lat, site["lat"]) & _in(lon, site["lon"])
     swapped = ~inside & _in(lon, site["lat"]) & _in(lat, site["lon"])
-    box = f"data.site: latitude {list(site['lat'])}, longitude {list(site['lon'])}"
+    box = _site_box(site)
     if swapped.sum() * 2 > len(lat):
         i = int(np.flatnonzero(swapped)[0])
         return [Problem(file, f"latitude and longitude are swapped: position_y = {lat[i]:g} and "
@@ -318,9 +198,71 @@ def _check_position(file: str, lon: np.ndarray, lat: np.ndarray, lines: np.ndarr
                               "expected position_x = longitude, position_y = latitude",
                         row=int(lines[i]), column="position_y")]
     outside = np.flatnonzero(~inside)
-    return out + _capped(file, lines[outside].tolist(), "position_y",
-                         lambda i, r: f"fix (latitude {lat[outside[i]]:g}, longitude "
-                                      f"{lon[outside[i]]:g}) is outside the expected site ({box})")
+    if len(outside) * 2 <= len(lat):  # a few fixes elsewhere: glitches (_check_plausibility)
+        return out
+    return out + capped(file, lines[outside].tolist(), "position_y",
+                        lambda i, r: f"fix (latitude {lat[outside[i]]:g}, longitude "
+                                     f"{lon[outside[i]]:g}) is outside the expected site ({box})",
+                        kind="site")
+
+
+def _site_box(site: Mapping[str, Sequence[float]]) -> str:
+    return f"data.site: latitude {list(site['lat'])}, longitude {list(site['lon'])}"
+
+
+def _check_plausibility(file: str, cols: Mapping[str, np.ndarray], lines: np.ndarray,
+                        rules: FlightRules, time_ok: bool) -> list[tuple[int, str, str]]:
+    """(file line, column, problem) of every physically impossible row, in the order found.
+
+    Only rows whose numbers and coordinates are valid are judged (the others are errors of
+    their own). The first fix that passes every check is the reference of the height limit,
+    so a glitch in the first row does not condemn the rest of the flight.
+    """
+    lat, lon = cols["position_y"], cols["position_x"]
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(np.column_stack([cols[c] for c in FLIGHT_COLUMNS])).all(axis=1)
+              & ~bad_latitude(lat) & ~bad_longitude(lon) & ~no_fix(lat, lon))
+    idx = np.flatnonzero(ok)
+    sub = {c: cols[c][idx] for c in FLIGHT_COLUMNS}
+    limits, site = rules.limits, rules.site
+    checks = row_checks(sub, limits, site.get("alt") if site else None)
+    if site is not None:
+        la, lo = sub["position_y"], sub["position_x"]
+        outside = ~(_in(la, site["lat"]) & _in(lo, site["lon"]))
+        if outside.sum() * 2 <= len(la):  # most outside: the flight is elsewhere (a site error)
+            checks.append(Check("position_y", outside, lambda i: (
+                f"fix (latitude {la[i]:g}, longitude {lo[i]:g}) is outside the expected site "
+                f"({_site_box(site)}): a glitch")))
+    found = [(int(lines[idx[i]]), c.column, c.describe(int(i)))
+             for c in checks for i in np.flatnonzero(c.bad)]
+    keep = np.flatnonzero(~failing(checks, len(idx)))
+    t, lat, lon, alt = (sub[c] for c in ("time", "position_y", "position_x", "position_z"))
+    if time_ok:  # the jump check needs time strictly increasing
+        jumps = jump_glitches(t[keep], lat[keep], lon[keep], alt[keep],
+                              limits.max_jump_speed_mps)
+        for j in jumps:
+            row, ref = keep[j.row], keep[j.ref]
+            column = jump_column(lat[ref], lon[ref], alt[ref], lat[row], lon[row], alt[row])
+            found.append((int(lines[idx[row]]), column, jump_message(
+                j.speed, abs(float(t[row] - t[ref])), int(lines[idx[ref]]),
+                limits.max_jump_speed_mps, column)))
+        keep = np.delete(keep, [j.row for j in jumps])
+    if len(keep):
+        alt0, line0 = float(alt[keep[0]]), int(lines[idx[keep[0]]])
+        for i in keep[height_glitches(alt[keep], alt0, limits.height_m)]:
+            found.append((int(lines[idx[i]]), "position_z",
+                          height_message(float(alt[i]), alt0, line0, limits.height_m)))
+    return found
+
+
+def _glitch_problems(file: str, found: list[tuple[int, str, str]]) -> list[Problem]:
+    """The glitch rows as problems, capped per column as every other check is."""
+    out = []
+    for column in dict.fromkeys(c for _, c, _ in found):
+        mine = sorted((r, m) for r, c, m in found if c == column)
+        out += capped(file, [r for r, _ in mine], column, lambda i, r, mine=mine: mine[i][1],
+                       kind="glitch")
+    return out
 
 
 def longest_segment_steps(t: np.ndarray, max_gap_s: float, hz: float) -> int:
@@ -336,10 +278,10 @@ def check_flight_rows(file: str | Path, header: list[str], rows: Rows,
     problems, hopeless = check_header(f, header, FLIGHT_COLUMNS)
     if hopeless:
         return Checked(Path(file), None, problems)
-    if not rows:
+    if all(is_blank(fields) for _, fields in rows):
         return Checked(Path(file), None, [*problems, Problem(
             f, "header only: expected at least one data row")])
-    good, shape = _row_shape(f, header, rows)
+    good, shape = row_shape(f, header, rows)
     problems += shape
     lines = np.array([line for line, _ in good], dtype=int)
     text = pd.DataFrame([fields for _, fields in good], columns=range(len(header)), dtype=str)
@@ -348,15 +290,24 @@ def check_flight_rows(file: str | Path, header: list[str], rows: Rows,
         if name in header:
             cols[name], cell_problems = _numeric_column(f, name, text[header.index(name)], lines)
             problems += cell_problems
+    time_ok = False
     if "time" in cols:
         ok = np.isfinite(cols["time"])
-        problems += _check_time(f, cols["time"][ok], lines[ok], rules.max_gap_s)
+        time_problems = _check_time(f, cols["time"][ok], lines[ok], rules.max_gap_s)
+        time_ok = not any(p.severity == "error" for p in time_problems)
+        problems += time_problems
     if "position_x" in cols and "position_y" in cols:
         lon, lat = cols["position_x"], cols["position_y"]
         ok = np.isfinite(lon) & np.isfinite(lat)
         problems += _check_position(f, lon[ok], lat[ok], lines[ok], rules.site)
+    glitches: dict[int, str] = {}
+    if len(cols) == len(FLIGHT_COLUMNS):
+        found = _check_plausibility(f, cols, lines, rules, time_ok)
+        problems += _glitch_problems(f, found)
+        for row, column, message in sorted(found):
+            glitches.setdefault(row, f"column '{column}': {message}")
     if any(p.severity == "error" for p in problems):
-        return Checked(Path(file), None, problems)
+        return Checked(Path(file), None, problems, glitches)
     if rules.min_steps:
         n = longest_segment_steps(cols["time"], rules.max_gap_s, rules.hz)
         if n < rules.min_steps:
@@ -368,13 +319,31 @@ def check_flight_rows(file: str | Path, header: list[str], rows: Rows,
     return Checked(Path(file), pd.DataFrame({c: cols[c] for c in FLIGHT_COLUMNS}), problems)
 
 
-def check_flight(path: str | Path, rules: FlightRules = FlightRules()) -> Checked:
-    """Read and check one flight CSV."""
+def check_flight(path: str | Path, rules: FlightRules = FlightRules(),
+                 drop_glitches: bool = False) -> Checked:
+    """Read and check one flight CSV. With `drop_glitches`, a flight whose only errors are a
+    few glitch rows (data.plausibility.max_glitch_fraction) is checked again without them: its
+    table leaves them out and `dropped` lists them."""
     path = Path(path)
     header, rows, problems = read_rows(path)
     if header is None:
         return Checked(path, None, problems)
-    return check_flight_rows(path, header, rows, rules)
+    checked = check_flight_rows(path, header, rows, rules)
+    glitches = checked.glitches
+    if (not drop_glitches or checked.ok or not glitches
+            or any(p.kind != "glitch" for p in checked.errors)):
+        return checked
+    most = rules.limits.max_glitch_rows(len(rows))
+    if len(glitches) > most:
+        fraction = rules.limits.max_glitch_fraction
+        checked.problems.append(Problem(
+            str(path), f"{len(glitches)} rows are physically impossible, more than "
+                       f"data.plausibility.max_glitch_fraction = {fraction:g} of its {len(rows)} "
+                       f"rows allows to drop ({most}): a column is wrong, not a row or two"))
+        return checked
+    again = check_flight_rows(path, header, [r for r in rows if r[0] not in glitches], rules)
+    again.dropped = dict(glitches)
+    return again
 
 
 # --- parameters.csv ----------------------------------------------------------------------------
@@ -388,7 +357,7 @@ def check_parameter_rows(file: str | Path, header: list[str], rows: Rows) -> Che
     problems, hopeless = check_header(f, header, PARAMETER_COLUMNS)
     if hopeless or problems:
         return Checked(Path(file), None, problems)
-    good, problems = _row_shape(f, header, rows)
+    good, problems = row_shape(f, header, rows)
     table = pd.DataFrame([fields for _, fields in good], columns=header, dtype=str)
     table = table.apply(lambda s: s.str.strip())
     table["_row"] = [line for line, _ in good]

@@ -50,6 +50,7 @@ from mlfst.kinematics import (
 )
 from mlfst.monitor.backends import Predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
+from mlfst.monitor.checks import RowChecks, StartCheck
 from mlfst.monitor.records import RecordFormat, Steps, drone_json
 from mlfst.monitor.rows import COL, Row, RowBatch
 from mlfst.regions import Regions
@@ -150,6 +151,10 @@ class Monitor:
                              f"telemetry; the monitor computes {sorted(STREAMABLE)}")
         data = meta.config["data"]
         self.max_gap_s = float(data["max_gap_s"])
+        self.checks = RowChecks(data)
+        self.start_check = StartCheck(list(self.scaling.features), meta.target, data)
+        # (line, text) of warnings that are not about a skipped row; the caller reports them
+        self.warnings: list[tuple[int, str]] = []
         horizons = meta.config.get("evaluate", {}).get("horizons_s", [1, 2, 3])
         # (seconds ahead, as an int when whole; steps ahead), those the model predicts
         self.horizons = [(int(h) if float(h).is_integer() else float(h), horizon_step(h, self.hz))
@@ -213,18 +218,22 @@ class Monitor:
 
     # resampling
 
-    def _slots(self, drones: Sequence[str], chans: np.ndarray) -> np.ndarray:
+    def _slots(self, batch: RowBatch, chans: np.ndarray) -> np.ndarray:
         """Each row's drone slot; a drone seen for the first time gets one at its first row."""
-        get = self.drones.get
+        drones, get = batch.drones, self.drones.get
         slots = [get(d, -1) for d in drones]
         if -1 in slots:
             for i, d in enumerate(drones):
                 if slots[i] < 0:
-                    slots[i] = self.drones[d] if d in self.drones else self._add(d, chans[i])
+                    slots[i] = self.drones[d] if d in self.drones else self._add(
+                        d, chans[i], batch.values[i], batch.lines[i])
         return np.array(slots, dtype=np.int64)
 
-    def _add(self, drone: str, chans: np.ndarray) -> int:
+    def _add(self, drone: str, chans: np.ndarray, row: np.ndarray, line: int) -> int:
         # the ENU origin is the drone's first fix; its sign chain starts at its first row
+        warning = self.start_check.warning(drone, float(row[COL["battery_current"]]))
+        if warning:
+            self.warnings.append((line, warning))
         slot = self.buffers.add(chans[:3], chans[_QI])
         self.drones[drone] = slot
         self.names.append(drone)
@@ -238,16 +247,27 @@ class Monitor:
         in rounds: every drone's first row in the batch at once, then every second, ...; the
         interpolation of every step at once.
         """
+        # a glitch row is skipped before it can become a drone's first fix
+        plausible, skipped = self.checks.on_their_own(batch.values)
+        bad = [(batch.lines[i], why) for i, why in skipped]
+        if skipped:
+            batch = batch.take(np.flatnonzero(plausible))
         chans = interp_channels(batch.values)
-        slots = self._slots(batch.drones, chans)
+        slots = self._slots(batch, chans)
+        high = self.checks.height(chans[:, 2], self.buffers.origin[slots, 2])
+        if high.any():
+            bad += [(batch.lines[i], self.checks.height_reason(chans[i, 2],
+                                                               self.buffers.origin[slots[i], 2]))
+                    for i in np.flatnonzero(high)]
+            keep = np.flatnonzero(~high)
+            batch, chans, slots = batch.take(keep), chans[keep], slots[keep]
         times = batch.values[:, COL["time"]]
         parts, late = [], []
         for rows in rounds(occurrence(slots)):
-            part, skipped = self._accept(rows, slots[rows], times[rows], chans[rows])
+            part, skipped_rows = self._accept(rows, slots[rows], times[rows], chans[rows])
             parts.append(part)
-            late += skipped
-        bad = [(batch.lines[i], f"time {t} is not after drone {batch.drones[i]}'s previous row "
-                                f"({prev})") for i, t, prev in sorted(late)]
+            late += skipped_rows
+        bad += [(batch.lines[i], why.format(drone=batch.drones[i])) for i, why in sorted(late)]
         if not parts:
             return Samples(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
                            np.zeros((0, len(RESAMPLED)))), bad
@@ -260,15 +280,24 @@ class Monitor:
         return Samples(a.slots[which], a.segment[which], k, values), bad
 
     def _accept(self, rows: np.ndarray, slots: np.ndarray, t: np.ndarray, chans: np.ndarray,
-                ) -> tuple[Accepted, list[tuple[int, float, float]]]:
-        """One round (no drone twice): the rows whose time is after their drone's last, the
-        interval each interpolates over, and the drones' state moved on to them; (row, time,
-        previous time) of those that are not."""
+                ) -> tuple[Accepted, list[tuple[int, str]]]:
+        """One round (no drone twice): the rows whose time is after their drone's last and
+        whose fix it can reach from its last (data.plausibility.max_jump_speed_mps), the
+        interval each interpolates over, and the drones' state moved on to them; (row, reason
+        with a {drone} to fill in) of the others."""
         b = self.buffers
         prev_t = b.t[slots]
         late = t <= prev_t
-        skipped = list(zip(rows[late].tolist(), t[late].tolist(), prev_t[late].tolist(),
-                           strict=True))
+        skipped = [(r, f"time {now} is not after drone {{drone}}'s previous row ({prev})")
+                   for r, now, prev in zip(rows[late].tolist(), t[late].tolist(),
+                                           prev_t[late].tolist(), strict=True)]
+        seen = np.isfinite(prev_t) & ~late
+        speed = self.checks.jumps(prev_t, b.v[slots, :3], t, chans[:, :3])
+        jump = seen & ~(speed <= self.checks.limits.max_jump_speed_mps)
+        skipped += [(int(rows[i]), self.checks.jump_reason(
+            float(speed[i]), float(t[i] - prev_t[i]), b.v[slots[i], :3], chans[i, :3]))
+            for i in np.flatnonzero(jump)]
+        late |= jump
         if late.any():
             ok = ~late
             rows, slots, t, chans, prev_t = rows[ok], slots[ok], t[ok], chans[ok], prev_t[ok]

@@ -51,6 +51,11 @@ class RowBatch:
     def part(self, a: int, b: int) -> RowBatch:
         return RowBatch(self.drones[a:b], self.values[a:b], self.lines[a:b])
 
+    def take(self, idx: np.ndarray) -> RowBatch:
+        """The rows at the indices `idx`, in their order."""
+        return RowBatch([self.drones[i] for i in idx.tolist()], self.values[idx],
+                        [self.lines[i] for i in idx.tolist()])
+
     @classmethod
     def of(cls, rows: Sequence[Row]) -> RowBatch:
         values = np.array([r.values for r in rows], dtype=np.float64)

@@ -103,6 +103,9 @@ class StreamRun:
         for line, why in sorted(bad):
             print(f"{self.source}: line {line}: {why}; skipped", file=self.err, flush=True)
         self.summary.bad += len(bad)
+        for line, text in self.monitor.warnings:
+            print(f"{self.source}: line {line}: warning: {text}", file=self.err, flush=True)
+        self.monitor.warnings.clear()
 
     def _parse(self, lines: Sequence[str]) -> tuple[RowBatch, list[tuple[int, str]]] | None:
         """The rows among the lines and (line, reason) of those skipped; None before the

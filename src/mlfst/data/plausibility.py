@@ -1,0 +1,213 @@
+"""Physically impossible telemetry: the limits (data.plausibility) and the rows that break them.
+
+A glitch is one row that no DJI M100 could have logged: a speed, acceleration or angular rate
+beyond the limits, an altitude outside data.site.alt or too far from the first fix, or a fix
+that the previous one could not reach in the time between them. Real GNSS logs have the odd
+such row; it is one row that is wrong, not the flight.
+
+Pure functions of arrays. `row_checks` needs nothing but the row (validate, and the monitor
+before a row can become a drone's first fix); `jump_glitches` (a whole file) and `jump_speed`
+(one row on, the monitor) compare a fix with the last good one; `height_glitches` compares the
+altitude with the first good fix. validate reports them, prepare drops them (data.on_glitch),
+the monitor skips them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+# what a glitch row costs: the row (prepare drops it and records it), the flight, or the stage
+GLITCH_POLICIES = ("drop_row", "skip_flight", "error")
+EARTH_RADIUS_M = 6_371_008.8  # mean radius: a jump's length needs metres, not millimetres
+
+
+@dataclass(frozen=True)
+class Limits:
+    """data.plausibility. The defaults are those of conf/data (they apply without a project)."""
+
+    max_speed_mps: float = 40.0           # |logged velocity|
+    max_jump_speed_mps: float = 60.0      # distance between fixes / the time between them
+    max_acceleration_mps2: float = 50.0   # |logged linear acceleration|, gravity included
+    max_angular_rate_rps: float = 10.0    # |logged angular velocity|
+    height_m: tuple[float, float] = (-50.0, 500.0)  # altitude relative to the first fix
+    max_glitch_fraction: float = 0.01     # more glitch rows than this: the flight is bad
+
+    @classmethod
+    def from_config(cls, data: Mapping[str, Any]) -> Limits:
+        """From the data config; keys it lacks (an older checkpoint's) keep the defaults."""
+        p = dict(data.get("plausibility") or {})
+        if "height_m" in p:
+            p["height_m"] = tuple(float(v) for v in p["height_m"])
+        unknown = set(p) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"data.plausibility has unknown key(s) {sorted(unknown)}: expected "
+                             f"{', '.join(cls.__dataclass_fields__)}")
+        return cls(**p)
+
+    def max_glitch_rows(self, rows: int) -> int:
+        """The most glitch rows prepare drops from a flight of `rows` rows (at least one)."""
+        return max(1, int(self.max_glitch_fraction * rows))
+
+
+def glitch_policy(data: Mapping[str, Any]) -> str:
+    policy = str(data.get("on_glitch", "drop_row"))
+    if policy not in GLITCH_POLICIES:
+        raise ValueError(f"data.on_glitch is {policy!r}: expected one of "
+                         f"{', '.join(GLITCH_POLICIES)}")
+    return policy
+
+
+class Check(NamedTuple):
+    """One plausibility check over many rows: where it fails, and what to say about row i."""
+
+    column: str
+    bad: np.ndarray                   # (N,) bool
+    describe: Callable[[int], str]    # the message for row index i (where bad[i])
+
+
+# (columns, the Limits field, unit, what it is), the norm of each vector against one limit
+VECTORS: tuple[tuple[tuple[str, ...], str, str, str], ...] = (
+    (("velocity_x", "velocity_y", "velocity_z"), "max_speed_mps", "m/s", "speed"),
+    (("linear_acceleration_x", "linear_acceleration_y", "linear_acceleration_z"),
+     "max_acceleration_mps2", "m/s^2", "acceleration"),
+    (("angular_x", "angular_y", "angular_z"), "max_angular_rate_rps", "rad/s", "angular rate"),
+)
+
+
+def _vector_check(cols: Mapping[str, np.ndarray], names: tuple[str, ...], limit: float,
+                  field_name: str, unit: str, what: str) -> list[Check]:
+    v = np.column_stack([cols[c] for c in names])
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.sqrt(np.sum(v * v, axis=1))
+    bad = ~(norm <= limit)  # NaN or an overflow to inf fails too
+    if not bad.any():
+        return []
+    # blamed on the component that carries it, so the message names the column to look at
+    biggest = np.argmax(np.abs(np.nan_to_num(v, nan=np.inf)), axis=1)
+    by_column = []
+    for j, name in enumerate(names):
+        mask = bad & (biggest == j)
+        if mask.any():
+            by_column.append(Check(name, mask, lambda i, name=name: (
+                f"{what} {norm[i]:.4g} {unit} ({name} = {cols[name][i]:.4g}) is over "
+                f"data.plausibility.{field_name} = {limit:g} {unit}: physically impossible "
+                "for the drone, a glitch")))
+    return by_column
+
+
+def row_checks(cols: Mapping[str, np.ndarray], limits: Limits,
+               alt_range: Sequence[float] | None = None) -> list[Check]:
+    """The checks a row passes or fails on its own (`cols`: the FLIGHT_COLUMNS as arrays);
+    `alt_range` is data.site.alt, the altitudes (position_z, m) the site's flights lie in."""
+    out: list[Check] = []
+    for names, field_name, unit, what in VECTORS:
+        out += _vector_check(cols, names, float(getattr(limits, field_name)), field_name, unit,
+                             what)
+    if alt_range is not None:
+        alt = cols["position_z"]
+        lo, hi = float(alt_range[0]), float(alt_range[1])
+        bad = ~((alt >= lo) & (alt <= hi))
+        if bad.any():
+            out.append(Check("position_z", bad, lambda i: (
+                f"altitude {alt[i]:.6g} m is outside data.site.alt [{lo:g}, {hi:g}] m: "
+                "a glitch")))
+    return out
+
+
+def failing(checks: Sequence[Check], n: int) -> np.ndarray:
+    """(n,) bool: rows that fail any of the checks."""
+    bad = np.zeros(n, dtype=bool)
+    for c in checks:
+        bad |= c.bad
+    return bad
+
+
+def first_failure(checks: Sequence[Check], i: int) -> str:
+    """The message of the first check that row i fails, with its column."""
+    c = next(c for c in checks if c.bad[i])
+    return f"column '{c.column}': {c.describe(i)}"
+
+
+def ground_distance(lat0: np.ndarray, lon0: np.ndarray, lat1: np.ndarray, lon1: np.ndarray,
+                    ) -> np.ndarray:
+    """Metres between fixes on a sphere (haversine): exact enough for a limit."""
+    p0, p1 = np.deg2rad(lat0), np.deg2rad(lat1)
+    h = (np.sin((p1 - p0) / 2) ** 2
+         + np.cos(p0) * np.cos(p1) * np.sin(np.deg2rad(lon1 - lon0) / 2) ** 2)
+    return 2 * EARTH_RADIUS_M * np.arcsin(np.sqrt(np.clip(h, 0.0, 1.0)))
+
+
+def jump_speed(t0: np.ndarray, lat0: np.ndarray, lon0: np.ndarray, alt0: np.ndarray,
+               t1: np.ndarray, lat1: np.ndarray, lon1: np.ndarray, alt1: np.ndarray,
+               ) -> np.ndarray:
+    """Speed (m/s) that moving from fix 0 to fix 1 in the time between them takes."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return np.hypot(ground_distance(lat0, lon0, lat1, lon1), alt1 - alt0) / (t1 - t0)
+
+
+class Jump(NamedTuple):
+    row: int        # index of the glitch row
+    ref: int        # index of the good row it was compared with
+    speed: float    # m/s
+
+
+def jump_glitches(t: np.ndarray, lat: np.ndarray, lon: np.ndarray, alt: np.ndarray,
+                  max_speed: float) -> list[Jump]:
+    """Fixes that the last good fix before them could not reach at max_speed (t strictly
+    increasing). A fix that fails is not the next one's reference, so a single bad row is one
+    record, not two; the first row is the glitch when it alone disagrees with the next two."""
+    n = len(t)
+    if n < 2:
+        return []
+    step = jump_speed(t[:-1], lat[:-1], lon[:-1], alt[:-1], t[1:], lat[1:], lon[1:], alt[1:])
+    if (step <= max_speed).all():  # every real flight: no scan
+        return []
+    out, last = [], 0
+    if not step[0] <= max_speed and (n < 3 or step[1] <= max_speed):
+        out.append(Jump(0, 1, float(step[0])))
+        last = 1
+    for i in range(last + 1, n):
+        s = float(jump_speed(t[last], lat[last], lon[last], alt[last], t[i], lat[i], lon[i],
+                             alt[i])) if i != last + 1 else float(step[i - 1])
+        if s <= max_speed:
+            last = i
+        else:
+            out.append(Jump(i, last, s))
+    return out
+
+
+def jump_column(lat0: float, lon0: float, alt0: float, lat1: float, lon1: float,
+                alt1: float) -> str:
+    """The position column a jump is mostly in: position_z (altitude), position_y (latitude)
+    or position_x (longitude)."""
+    up = abs(alt1 - alt0)
+    north = float(ground_distance(lat0, lon0, lat1, lon0))
+    east = float(ground_distance(lat1, lon0, lat1, lon1))
+    return max((up, "position_z"), (north, "position_y"), (east, "position_x"))[1]
+
+
+def jump_message(speed: float, dt: float, ref_line: int, limit: float, column: str) -> str:
+    metres = speed * dt if math.isfinite(speed) else math.inf
+    what = {"position_z": "altitude", "position_y": "latitude", "position_x": "longitude"}[column]
+    return (f"the fix jumps {metres:.4g} m ({what} mostly) in {dt:.3g} s from row {ref_line} "
+            f"({speed:.4g} m/s, over data.plausibility.max_jump_speed_mps = {limit:g} m/s): a "
+            "position glitch")
+
+
+def height_glitches(alt: np.ndarray, alt0: float, height_m: Sequence[float]) -> np.ndarray:
+    """(N,) bool: altitudes outside height_m of the first fix's altitude alt0."""
+    u = alt - alt0
+    return ~((u >= height_m[0]) & (u <= height_m[1]))
+
+
+def height_message(alt: float, alt0: float, ref_line: int | None, height_m: Sequence[float]
+                   ) -> str:
+    where = f" (row {ref_line})" if ref_line is not None else ""
+    return (f"altitude {alt:.6g} m is {alt - alt0:.4g} m from the first fix's {alt0:.6g} m"
+            f"{where}, outside data.plausibility.height_m [{height_m[0]:g}, {height_m[1]:g}] m:"
+            " a glitch")

@@ -1,0 +1,90 @@
+"""The monitor's plausibility checks on live rows (data.plausibility), and its warnings.
+
+A glitch row (`mlfst.data.plausibility`) is skipped with its reason, and the drone's state stays
+as the last good row left it. The checks a row passes on its own run before it can become a
+drone's first fix; the height above the first fix and the jump from the last good fix need the
+drone's state. No site check: a drone the monitor watches may fly anywhere.
+
+A stream that starts in the air makes its first fix, the ENU origin, a point above ground;
+`StartCheck` says so when the model's inputs depend on that origin.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from mlfst.data.plausibility import (
+    Limits,
+    failing,
+    first_failure,
+    height_glitches,
+    jump_column,
+    jump_speed,
+    row_checks,
+)
+from mlfst.data.schema import FLIGHT_COLUMNS
+from mlfst.kinematics import ORIGIN_RELATIVE
+
+
+class RowChecks:
+    """data.plausibility of a model's configuration, on arrays of rows (the 21 FLIGHT_COLUMNS)."""
+
+    def __init__(self, data_cfg: Mapping[str, Any]) -> None:
+        self.limits = Limits.from_config(data_cfg)
+
+    def on_their_own(self, values: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
+        """(N,) bool of the rows that pass the checks needing nothing else, and (index,
+        reason) of those that do not."""
+        cols = {c: values[:, i] for i, c in enumerate(FLIGHT_COLUMNS)}
+        checks = row_checks(cols, self.limits)
+        bad = failing(checks, len(values))
+        return ~bad, [(int(i), f"{first_failure(checks, int(i))}; the drone's state is kept")
+                      for i in np.flatnonzero(bad)]
+
+    def height(self, alt: np.ndarray, alt0: np.ndarray) -> np.ndarray:
+        """(N,) bool: altitudes outside data.plausibility.height_m of the first fixes alt0."""
+        return height_glitches(alt, alt0, self.limits.height_m)
+
+    def height_reason(self, alt: float, alt0: float) -> str:
+        lo, hi = self.limits.height_m
+        return (f"column 'position_z': altitude {alt:.6g} m is {alt - alt0:.4g} m from the "
+                f"drone's first fix ({alt0:.6g} m), outside data.plausibility.height_m "
+                f"[{lo:g}, {hi:g}] m: a glitch; the drone's state is kept")
+
+    def jumps(self, t0: np.ndarray, fix0: np.ndarray, t1: np.ndarray, fix1: np.ndarray,
+              ) -> np.ndarray:
+        """(N,) the speed from the last good fixes (lat, lon, alt rows) to the new ones."""
+        return jump_speed(t0, fix0[:, 0], fix0[:, 1], fix0[:, 2], t1, fix1[:, 0], fix1[:, 1],
+                          fix1[:, 2])
+
+    def jump_reason(self, speed: float, dt: float, fix0: np.ndarray, fix1: np.ndarray) -> str:
+        column = jump_column(*fix0.tolist(), *fix1.tolist())
+        return (f"column '{column}': the fix jumps {speed * dt:.4g} m in {dt:.3g} s from the "
+                f"drone's last good row ({speed:.4g} m/s, over "
+                f"data.plausibility.max_jump_speed_mps = {self.limits.max_jump_speed_mps:g} "
+                "m/s): a position glitch; the drone's state is kept")
+
+
+class StartCheck:
+    """Whether a drone's first row is in the air, when that matters to the model's inputs."""
+
+    def __init__(self, features: list[str], target: str, data_cfg: Mapping[str, Any]) -> None:
+        # inputs relative to the first fix (height above take-off, e/n/u); an absolute target
+        # is a position relative to it too
+        self.depends = [f for f in features if f in ORIGIN_RELATIVE] + (
+            ["the trajectory target (absolute)"] if target == "absolute" else [])
+        self.lift_a = float(data_cfg.get("airborne", {}).get("min_current_a", 10.0))
+
+    def warning(self, drone: str, current_a: float) -> str | None:
+        """The warning for a drone whose first row draws lifting current, else None."""
+        if not self.depends or not current_a >= self.lift_a:
+            return None
+        return (f"drone {drone}'s stream starts with the motors lifting (battery current "
+                f"{current_a:.3g} A >= data.airborne.min_current_a = {self.lift_a:g} A): it is "
+                "in the air or taking off, and its first fix, the ENU origin, may be above the "
+                f"ground; the model's {', '.join(self.depends)} "
+                f"{'is' if len(self.depends) == 1 else 'are'} relative to that origin, so "
+                "its predictions may be off")
