@@ -12,6 +12,8 @@ stages:
       - src/mlfst/data/__init__.py
       - src/mlfst/data/prepare.py
       - src/mlfst/data/schema.py
+      - src/mlfst/data/plausibility.py
+      - src/mlfst/data/problems.py
       - src/mlfst/data/validate.py
       - src/mlfst/kinematics.py
       - src/mlfst/paths.py
@@ -135,6 +137,8 @@ stages:
       - src/mlfst/data/prepare.py
       - src/mlfst/data/schema.py
       - src/mlfst/data/split.py
+      - src/mlfst/data/plausibility.py
+      - src/mlfst/data/problems.py
       - src/mlfst/data/validate.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
@@ -191,6 +195,8 @@ stages:
       - src/mlfst/data/prepare.py
       - src/mlfst/data/schema.py
       - src/mlfst/data/split.py
+      - src/mlfst/data/plausibility.py
+      - src/mlfst/data/problems.py
       - src/mlfst/data/validate.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py

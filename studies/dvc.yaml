@@ -95,6 +95,8 @@ stages:
       - src/mlfst/data/prepare.py
       - src/mlfst/data/schema.py
       - src/mlfst/data/split.py
+      - src/mlfst/data/plausibility.py
+      - src/mlfst/data/problems.py
       - src/mlfst/data/validate.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import yaml
 from mlflow.tracking import MlflowClient
@@ -169,10 +170,21 @@ def test_train_and_evaluate_are_one_mlflow_run_with_params_metrics_and_model(
 @pytest.mark.slow
 def test_mlfst_evaluate_on_a_folder_of_new_flights_prints_the_table(
         tiny_project: Path, tmp_path: Path) -> None:
-    flights = write_dataset(tmp_path / "mine", n_flights=2, first_id=100)
+    flights = write_dataset(tmp_path / "mine", n_flights=3, first_id=100)
     (flights / "parameters.csv").unlink()  # optional for a user's own flights
-    out = _run(["mlfst", "evaluate", "--flights", str(flights)], tiny_project).stdout
+    # flight 102 flown 3 degrees further north than the site (data.site)
+    elsewhere = flights / "flights" / "102.csv"
+    df = pd.read_csv(elsewhere)
+    df["position_y"] += 3.0
+    df.to_csv(elsewhere, index=False)
+    proc = _run(["mlfst", "evaluate", "--flights", str(flights)], tiny_project)
+    out = proc.stdout
     assert "constant velocity" in out and "MLF-ST" in out and "macro F1" in out
+    assert "flight 102" in proc.stderr and "outside the site" in proc.stderr
+    assert "--any-site" in proc.stderr and " 2 flights;" in out
+    anywhere = _run(["mlfst", "evaluate", "--flights", str(flights), "--any-site",
+                     "--no-mlflow"], tiny_project)
+    assert "outside the site" not in anywhere.stderr and " 3 flights;" in anywhere.stdout
     client = MlflowClient(f"sqlite:///{tiny_project / 'mlflow.db'}")
     exp = client.get_experiment_by_name("mlfst-evaluate")
     assert exp is not None and len(client.search_runs([exp.experiment_id])) == 1

@@ -12,6 +12,7 @@ import pytest
 from mlfst import STATES
 from mlfst.data.labels import LABEL_COLUMNS, label_steps
 from mlfst.data.prepare import prepare_folder
+from mlfst.data.validate import FlightRules, validate_paths
 
 RAW = Path(__file__).resolve().parents[1] / "data" / "raw"
 FLIGHTS = (10, 109, 200)  # 109 has a logging gap over 1 s in the air
@@ -73,3 +74,14 @@ def test_labels_show_every_state_and_mostly_airborne_flight(labelled: pd.DataFra
     air = labelled[labelled["airborne"]]
     assert air.loc[air["state_ASCEND"] == 1, "vu"].mean() > 0.5
     assert air.loc[air["state_DESCEND"] == 1, "vu"].mean() < -0.5
+
+
+def test_no_real_flight_breaks_a_plausibility_limit() -> None:
+    """data.plausibility is generous: every flight of data/raw passes (glitches are damage)."""
+    from mlfst.config import as_dict, compose_config
+
+    cfg = as_dict(compose_config(conf_dir=RAW.parents[1] / "conf"))
+    results = validate_paths([RAW], FlightRules.from_config(cfg))
+    assert len(results) > 150
+    glitches = [str(p) for problems in results.values() for p in problems if p.kind]
+    assert glitches == []

@@ -80,7 +80,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         return run_stage(args)
     from mlfst.evaluation.evaluate import evaluate_folder
 
-    evaluate_folder(args.flights, args.model, log_mlflow=not args.no_mlflow)
+    evaluate_folder(args.flights, args.model, log_mlflow=not args.no_mlflow,
+                    any_site=args.any_site)
     return 0
 
 
@@ -153,8 +154,13 @@ def _validate(args: argparse.Namespace) -> int:
         source = "params.yaml"
     except (RuntimeError, FileNotFoundError):
         pass  # outside a project: the checks that need no configuration
+    lim = rules.limits
     print(f"checks from {source}: gaps over {rules.max_gap_s:g} s, at least "
-          f"{rules.min_steps or 1} steps at {rules.hz:g} Hz, site {rules.site or 'any'}")
+          f"{rules.min_steps or 1} steps at {rules.hz:g} Hz, site {rules.site or 'any'}; "
+          f"plausible: speed <= {lim.max_speed_mps:g} m/s, between fixes <= "
+          f"{lim.max_jump_speed_mps:g} m/s, acceleration <= {lim.max_acceleration_mps2:g} "
+          f"m/s^2, angular rate <= {lim.max_angular_rate_rps:g} rad/s, height "
+          f"{list(lim.height_m)} m from the first fix")
     text, ok = format_report(validate_paths(args.paths, rules, args.routes))
     print(text)
     return 0 if ok else 1
@@ -175,6 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      "(flights/*.csv or *.csv, parameters.csv optional)")
     p.add_argument("--model", help="checkpoint (default models/model.ckpt)")
     p.add_argument("--no-mlflow", action="store_true", help="do not record an MLflow run")
+    p.add_argument("--any-site", action="store_true",
+                   help="with --flights: also evaluate flights outside the model's data.site "
+                        "(left out with a warning otherwise)")
     p.set_defaults(func=_evaluate, stage="evaluate")
     p = sub.add_parser("tune", help="Optuna study over loss weights and window sizes (make tune)")
     p.add_argument("--n-trials", type=int, help="the study's total of finished trials")

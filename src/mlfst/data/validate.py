@@ -228,11 +228,14 @@ def _check_plausibility(file: str, cols: Mapping[str, np.ndarray], lines: np.nda
     checks = row_checks(sub, limits, site.get("alt") if site else None)
     if site is not None:
         la, lo = sub["position_y"], sub["position_x"]
-        outside = ~(_in(la, site["lat"]) & _in(lo, site["lon"]))
-        if outside.sum() * 2 <= len(la):  # most outside: the flight is elsewhere (a site error)
-            checks.append(Check("position_y", outside, lambda i: (
-                f"fix (latitude {la[i]:g}, longitude {lo[i]:g}) is outside the expected site "
-                f"({_site_box(site)}): a glitch")))
+        lat_out, lon_out = ~_in(la, site["lat"]), ~_in(lo, site["lon"])
+        if (lat_out | lon_out).sum() * 2 <= len(la):  # most outside: a site error instead
+            def where(i: int) -> str:
+                return (f"fix (latitude {la[i]:g}, longitude {lo[i]:g}) is outside the expected "
+                        f"site ({_site_box(site)}): a glitch")
+
+            checks += [Check("position_y", lat_out, where),
+                       Check("position_x", lon_out & ~lat_out, where)]
     found = [(int(lines[idx[i]]), c.column, c.describe(int(i)))
              for c in checks for i in np.flatnonzero(c.bad)]
     keep = np.flatnonzero(~failing(checks, len(idx)))
@@ -336,7 +339,7 @@ def check_flight(path: str | Path, rules: FlightRules = FlightRules(),
     most = rules.limits.max_glitch_rows(len(rows))
     if len(glitches) > most:
         fraction = rules.limits.max_glitch_fraction
-        checked.problems.append(Problem(
+        checked.problems.insert(0, Problem(  # first: the reason the flight is skipped
             str(path), f"{len(glitches)} rows are physically impossible, more than "
                        f"data.plausibility.max_glitch_fraction = {fraction:g} of its {len(rows)} "
                        f"rows allows to drop ({most}): a column is wrong, not a row or two"))

@@ -482,22 +482,35 @@ def pipeline_suite(module: MLFSTModule, cfg: Mapping[str, Any],
     return fit_suite(module, splits, cfg), reference_of(module, splits["val"], cfg)
 
 
+def site_warnings(skipped: list[dict[str, Any]], site: Any) -> list[str]:
+    """A warning per flight left out because it lies outside data.site (not for a swap)."""
+    return [f"flight {d['flight']} ({d['file']}) lies outside the site the model was trained "
+            f"at (data.site: latitude {site['lat']}, longitude {site['lon']}; "
+            f"{d['reason']}): left out; --any-site evaluates it"
+            for d in skipped if any(p.get("kind") == "site" for p in d.get("problems", []))]
+
+
 def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
-                    log_mlflow: bool = True) -> Evaluation:
+                    log_mlflow: bool = True, any_site: bool = False) -> Evaluation:
     """A trained model and the baselines on any folder of CMU-format flights; prints the table.
 
     Preparation and labelling use the configuration the model was trained with (stored in its
-    checkpoint); every flight of the folder is a test flight. The fitted baselines need the
+    checkpoint); every flight of the folder is a test flight. A flight outside the model's
+    data.site is left out with a warning, unless `any_site`. The fitted baselines need the
     pipeline's training windows; without them only constant velocity is compared.
     """
     module = load_model(model_path or resolve("models/model.ckpt"))
     cfg = _project_config(module)
     scaling = Scaling.from_dict(module.hparams.scaling)
     ws, hs = module.hparams.ws, module.hparams.hs
-    # the pipeline's rules, the site check (data.site) and the window length included
-    prepared = prepare_checked(Path(folder), cfg["data"], routes=None,
-                               rules=FlightRules.from_config(cfg))
+    # the pipeline's rules, the site check (data.site, unless any_site), the plausibility
+    # checks and the window length included
+    rules = FlightRules.from_config(cfg, use_site=not any_site)
+    prepared = prepare_checked(Path(folder), cfg["data"], routes=None, rules=rules)
     steps, dropped = prepared.steps, prepared.dropped
+    elsewhere = site_warnings(prepared.quality.skipped, rules.site) if rules.site else []
+    for text in elsewhere:
+        log.warning("%s", text)
     for d in dropped:
         log.warning("flight %s left out: %s", d["flight"], d["reason"])
     labelled = label_steps(steps, float(cfg["data"]["resample_hz"]), cfg["labels"])
