@@ -30,6 +30,18 @@ data:
     height_m:
     - -50.0
     - 500.0
+    quaternion_norm:
+    - 0.5
+    - 1.5
+    battery_voltage_v:
+    - 0.0
+    - 35.0
+    battery_current_a:
+    - -50.0
+    - 200.0
+    wind_speed_mps:
+    - 0.0
+    - 60.0
     max_glitch_fraction: 0.01
   on_glitch: drop_row
 labels:

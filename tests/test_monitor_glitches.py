@@ -4,6 +4,7 @@ nothing else; a stream that starts in the air is warned about when the inputs de
 from __future__ import annotations
 
 import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ GLITCHES = {
     "velocity": ("velocity_x", "velocity_x", lambda v: 400.0),
     "acceleration": ("linear_acceleration_z", "linear_acceleration_z", lambda v: -300.0),
     "angular rate": ("angular_y", "angular_y", lambda v: 40.0),
+    "battery": ("battery_current", "battery_current", lambda v: 1e5),
 }
 
 
@@ -127,3 +129,16 @@ def test_row_checks_never_pass_a_non_finite_or_huge_row(cfg) -> None:
     assert ok.tolist() == [True, False, False, False]
     assert [i for i, _ in bad] == [1, 2, 3]
 
+
+
+def test_a_position_glitch_in_the_first_fix_is_recovered_from(ckpt, flight, clean) -> None:
+    first = flight.iloc[[0]].copy()
+    first["time"] -= 0.05
+    first["position_y"] += 0.01  # 1.1 km north of where the drone is
+    records, err = replay(ckpt, pd.concat([first, flight]).to_csv(index=False))
+    assert "first fix was a glitch" in err and "starts again here" in err
+    # only the rows before the new first fix are lost, not the 18 s a 1.1 km jump takes at
+    # the jump limit
+    assert len(clean[0]) - 3 <= len(records) <= len(clean[0])
+    assert records[-1] == clean[0][-1] or json.loads(records[-1])["t"] == json.loads(
+        clean[0][-1])["t"]

@@ -38,10 +38,6 @@ def flight() -> pd.DataFrame:
 
 
 # kind -> (the column it damages, the column validate must name, how it damages it)
-def _spike(col: str, sign: float):
-    return lambda v, size: v + sign * size
-
-
 GLITCHES = {
     "altitude up": ("position_z", "position_z", lambda v, s: v + 1000.0 * s),
     "altitude down": ("position_z", "position_z", lambda v, s: v - 400.0 * s),
@@ -50,6 +46,9 @@ GLITCHES = {
     "velocity": ("velocity_x", "velocity_x", lambda v, s: 41.0 * s),
     "acceleration": ("linear_acceleration_y", "linear_acceleration_y", lambda v, s: -51.0 * s),
     "angular rate": ("angular_z", "angular_z", lambda v, s: 10.5 * s),
+    "quaternion": ("orientation_w", "orientation_w", lambda v, s: 2.0 * s),
+    "battery voltage": ("battery_voltage", "battery_voltage", lambda v, s: v + 20.0 * s),
+    "wind speed": ("wind_speed", "wind_speed", lambda v, s: -v - s),
 }
 KINDS = sorted(GLITCHES)
 

@@ -36,6 +36,10 @@ plausibility:
   max_acceleration_mps2: 50.0  # |logged linear acceleration|, gravity included (20.4 m/s^2)
   max_angular_rate_rps: 10.0   # |logged angular velocity| (3.8 rad/s)
   height_m: [-50.0, 500.0]     # altitude relative to the first good fix (-13.8 to 107.7 m)
+  quaternion_norm: [0.5, 1.5]  # the logged quaternion's length (1 +- 2e-7); zero: no attitude
+  battery_voltage_v: [0.0, 35.0]     # a 6S pack (18.8 to 25.9 V)
+  battery_current_a: [-50.0, 200.0]  # (-0.3 to 47.2 A)
+  wind_speed_mps: [0.0, 60.0]        # the anemometer (0 to 18.1 m/s)
   # More glitch rows than this fraction of a flight's rows: the flight is bad (on_bad_flight),
   # a column is wrong rather than a row or two.
   max_glitch_fraction: 0.01

@@ -35,14 +35,20 @@ class Limits:
     max_acceleration_mps2: float = 50.0   # |logged linear acceleration|, gravity included
     max_angular_rate_rps: float = 10.0    # |logged angular velocity|
     height_m: tuple[float, float] = (-50.0, 500.0)  # altitude relative to the first fix
+    # the logged quaternion's length (a zero one has no orientation; renormalised otherwise)
+    quaternion_norm: tuple[float, float] = (0.5, 1.5)
+    battery_voltage_v: tuple[float, float] = (0.0, 35.0)
+    battery_current_a: tuple[float, float] = (-50.0, 200.0)
+    wind_speed_mps: tuple[float, float] = (0.0, 60.0)
     max_glitch_fraction: float = 0.01     # more glitch rows than this: the flight is bad
 
     @classmethod
     def from_config(cls, data: Mapping[str, Any]) -> Limits:
         """From the data config; keys it lacks (an older checkpoint's) keep the defaults."""
         p = dict(data.get("plausibility") or {})
-        if "height_m" in p:
-            p["height_m"] = tuple(float(v) for v in p["height_m"])
+        for key, value in p.items():
+            if isinstance(value, Sequence) and not isinstance(value, str):
+                p[key] = tuple(float(v) for v in value)
         unknown = set(p) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"data.plausibility has unknown key(s) {sorted(unknown)}: expected "
@@ -100,6 +106,26 @@ def _vector_check(cols: Mapping[str, np.ndarray], names: tuple[str, ...], limit:
     return by_column
 
 
+# (column, the Limits field, unit, what it is): a logged value against a range
+RANGES: tuple[tuple[str, str, str, str], ...] = (
+    ("battery_voltage", "battery_voltage_v", "V", "battery voltage"),
+    ("battery_current", "battery_current_a", "A", "battery current"),
+    ("wind_speed", "wind_speed_mps", "m/s", "wind speed"),
+)
+QUATERNION = ("orientation_x", "orientation_y", "orientation_z", "orientation_w")
+
+
+def _range_check(column: str, values: np.ndarray, bounds: Sequence[float], field_name: str,
+                 unit: str, what: str) -> list[Check]:
+    lo, hi = float(bounds[0]), float(bounds[1])
+    bad = ~((values >= lo) & (values <= hi))
+    if not bad.any():
+        return []
+    return [Check(column, bad, lambda i: (
+        f"{what} {values[i]:.6g} {unit} is outside data.plausibility.{field_name} "
+        f"[{lo:g}, {hi:g}] {unit}: physically impossible, a glitch"))]
+
+
 def row_checks(cols: Mapping[str, np.ndarray], limits: Limits,
                alt_range: Sequence[float] | None = None) -> list[Check]:
     """The checks a row passes or fails on its own (`cols`: the FLIGHT_COLUMNS as arrays);
@@ -108,6 +134,14 @@ def row_checks(cols: Mapping[str, np.ndarray], limits: Limits,
     for names, field_name, unit, what in VECTORS:
         out += _vector_check(cols, names, float(getattr(limits, field_name)), field_name, unit,
                              what)
+    q = np.column_stack([cols[c] for c in QUATERNION])
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.sqrt(np.sum(q * q, axis=1))
+    out += _range_check("orientation_w", norm, limits.quaternion_norm, "quaternion_norm", "",
+                        "the orientation quaternion's length")
+    for column, field_name, unit, what in RANGES:
+        out += _range_check(column, cols[column], getattr(limits, field_name), field_name, unit,
+                            what)
     if alt_range is not None:
         alt = cols["position_z"]
         lo, hi = float(alt_range[0]), float(alt_range[1])

@@ -5,6 +5,12 @@ as the last good row left it. The checks a row passes on its own run before it c
 drone's first fix; the height above the first fix and the jump from the last good fix need the
 drone's state. No site check: a drone the monitor watches may fly anywhere.
 
+A glitch in a drone's first fix would make every later row look like a jump from it: when the
+next rows agree with each other and not with it (FIRST_FIX_ROWS of them), the first fix was the
+glitch, and the drone's stream starts again from the latest row, its new first fix. Likewise,
+when RELOCATE_ROWS rows in a row agree with each other but not with the last good fix, the
+drone is where they say (a GNSS receiver that re-converged): a new segment starts there.
+
 A stream that starts in the air makes its first fix, the ENU origin, a point above ground;
 `StartCheck` says so when the model's inputs depend on that origin.
 """
@@ -12,6 +18,7 @@ A stream that starts in the air makes its first fix, the ENU origin, a point abo
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -28,12 +35,79 @@ from mlfst.data.plausibility import (
 from mlfst.data.schema import FLIGHT_COLUMNS
 from mlfst.kinematics import ORIGIN_RELATIVE
 
+FIRST_FIX_ROWS = 2    # rows that disagree with a drone's first fix, and not with each other
+RELOCATE_ROWS = 10    # rows (1 to 2 s) that disagree with the last good fix, not each other
+
+
+@dataclass
+class Restarts:
+    """The rows of a round where a drone's stream starts again, and why."""
+
+    first: np.ndarray                  # (R,) bool: a new first fix (the ENU origin moves)
+    text: list[tuple[int, str]] = field(default_factory=list)
+
 
 class RowChecks:
-    """data.plausibility of a model's configuration, on arrays of rows (the 21 FLIGHT_COLUMNS)."""
+    """data.plausibility of a model's configuration, on arrays of rows (the 21 FLIGHT_COLUMNS),
+    and, per drone slot, the run of rejected fixes that agree with each other."""
 
     def __init__(self, data_cfg: Mapping[str, Any]) -> None:
         self.limits = Limits.from_config(data_cfg)
+        self.first_only: set[int] = set()   # slots whose only good row is their first fix
+        # slot -> (time, fix, count) of its latest rejected fixes that agree with each other
+        self._runs: dict[int, tuple[float, np.ndarray, int]] = {}
+
+    def positions(self, slots: np.ndarray, prev_t: np.ndarray, prev_fix: np.ndarray,
+                  origin: np.ndarray, t: np.ndarray, fix: np.ndarray, live: np.ndarray,
+                  ) -> tuple[np.ndarray, list[tuple[int, str]], np.ndarray, Restarts]:
+        """One round (no slot twice) of fixes (lat, lon, alt) checked against each drone's
+        state: the glitch rows with their reasons, and the rows where a drone starts again.
+        `live`: rows still in play (not late)."""
+        seen = np.isfinite(prev_t) & live
+        speed = self.jumps(prev_t, prev_fix, t, fix)
+        jump = seen & ~(speed <= self.limits.max_jump_speed_mps)
+        high = seen & ~jump & self.height(fix[:, 2], origin[:, 2])
+        bad = jump | high
+        restart = np.zeros(len(slots), dtype=bool)
+        first = np.zeros(len(slots), dtype=bool)
+        notes = Restarts(first)
+        reasons = []
+        for i in np.flatnonzero(bad).tolist():
+            slot, n = int(slots[i]), self._agreeing(int(slots[i]), float(t[i]), fix[i])
+            if slot in self.first_only and n >= FIRST_FIX_ROWS:
+                restart[i] = first[i] = True
+                notes.text.append((i, f"drone {{drone}}'s first fix was a glitch: {n} rows "
+                                      "agree with each other and not with it; its stream starts "
+                                      "again here, this row its first fix"))
+            elif jump[i] and n >= RELOCATE_ROWS:
+                restart[i] = True
+                notes.text.append((i, f"drone {{drone}} is {n} rows in a row away from its "
+                                      "last good fix, and they agree with each other: it is "
+                                      "there; a new segment starts here"))
+            elif jump[i]:
+                reasons.append((i, self.jump_reason(float(speed[i]), float(t[i] - prev_t[i]),
+                                                    prev_fix[i], fix[i])))
+            else:
+                reasons.append((i, self.height_reason(float(fix[i, 2]), float(origin[i, 2]))))
+        for slot in slots[restart].tolist():
+            self._runs.pop(slot, None)
+        good = seen & ~bad  # a first row (nothing seen before) leaves its slot first-only
+        if self._runs or self.first_only:
+            for slot in slots[good].tolist():
+                self._runs.pop(slot, None)
+                self.first_only.discard(slot)
+        return bad & ~restart, reasons, restart, notes
+
+    def _agreeing(self, slot: int, t: float, fix: np.ndarray) -> int:
+        """How many rejected fixes in a row, this one included, agree with each other."""
+        run = self._runs.get(slot)
+        n = 1
+        if run is not None:
+            t0, fix0, count = run
+            agrees = self.jumps(np.array([t0]), fix0[None], np.array([t]), fix[None])[0]
+            n = count + 1 if agrees <= self.limits.max_jump_speed_mps else 1
+        self._runs[slot] = (t, fix.copy(), n)
+        return n
 
     def on_their_own(self, values: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
         """(N,) bool of the rows that pass the checks needing nothing else, and (index,

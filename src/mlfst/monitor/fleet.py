@@ -235,6 +235,7 @@ class Monitor:
         if warning:
             self.warnings.append((line, warning))
         slot = self.buffers.add(chans[:3], chans[_QI])
+        self.checks.first_only.add(slot)
         self.drones[drone] = slot
         self.names.append(drone)
         self._ids.append(drone_json(drone))
@@ -254,20 +255,17 @@ class Monitor:
             batch = batch.take(np.flatnonzero(plausible))
         chans = interp_channels(batch.values)
         slots = self._slots(batch, chans)
-        high = self.checks.height(chans[:, 2], self.buffers.origin[slots, 2])
-        if high.any():
-            bad += [(batch.lines[i], self.checks.height_reason(chans[i, 2],
-                                                               self.buffers.origin[slots[i], 2]))
-                    for i in np.flatnonzero(high)]
-            keep = np.flatnonzero(~high)
-            batch, chans, slots = batch.take(keep), chans[keep], slots[keep]
         times = batch.values[:, COL["time"]]
-        parts, late = [], []
+        parts, late, notes = [], [], []
         for rows in rounds(occurrence(slots)):
-            part, skipped_rows = self._accept(rows, slots[rows], times[rows], chans[rows])
+            part, skipped_rows, restarts = self._accept(rows, slots[rows], times[rows],
+                                                        chans[rows])
             parts.append(part)
             late += skipped_rows
+            notes += restarts
         bad += [(batch.lines[i], why.format(drone=batch.drones[i])) for i, why in sorted(late)]
+        self.warnings += [(batch.lines[i], why.format(drone=batch.drones[i]))
+                          for i, why in sorted(notes)]
         if not parts:
             return Samples(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
                            np.zeros((0, len(RESAMPLED)))), bad
@@ -280,24 +278,25 @@ class Monitor:
         return Samples(a.slots[which], a.segment[which], k, values), bad
 
     def _accept(self, rows: np.ndarray, slots: np.ndarray, t: np.ndarray, chans: np.ndarray,
-                ) -> tuple[Accepted, list[tuple[int, str]]]:
+                ) -> tuple[Accepted, list[tuple[int, str]], list[tuple[int, str]]]:
         """One round (no drone twice): the rows whose time is after their drone's last and
-        whose fix it can reach from its last (data.plausibility.max_jump_speed_mps), the
-        interval each interpolates over, and the drones' state moved on to them; (row, reason
-        with a {drone} to fill in) of the others."""
+        whose fix is plausible from its state (`RowChecks.positions`), the interval each
+        interpolates over, and the drones' state moved on to them; (row, reason with a {drone}
+        to fill in) of the others, and of the rows where a drone's stream starts again."""
         b = self.buffers
         prev_t = b.t[slots]
         late = t <= prev_t
         skipped = [(r, f"time {now} is not after drone {{drone}}'s previous row ({prev})")
                    for r, now, prev in zip(rows[late].tolist(), t[late].tolist(),
                                            prev_t[late].tolist(), strict=True)]
-        seen = np.isfinite(prev_t) & ~late
-        speed = self.checks.jumps(prev_t, b.v[slots, :3], t, chans[:, :3])
-        jump = seen & ~(speed <= self.checks.limits.max_jump_speed_mps)
-        skipped += [(int(rows[i]), self.checks.jump_reason(
-            float(speed[i]), float(t[i] - prev_t[i]), b.v[slots[i], :3], chans[i, :3]))
-            for i in np.flatnonzero(jump)]
-        late |= jump
+        glitch, reasons, restart, notes = self.checks.positions(
+            slots, prev_t, b.v[slots, :3], b.origin[slots], t, chans[:, :3], ~late)
+        skipped += [(int(rows[i]), why) for i, why in reasons]
+        restarts = [(int(rows[i]), why) for i, why in notes.text]
+        if restart.any():  # the stream starts again at these rows: a new segment
+            prev_t = np.where(restart, -np.inf, prev_t)
+            b.origin[slots[notes.first]] = chans[notes.first, :3]
+        late |= glitch
         if late.any():
             ok = ~late
             rows, slots, t, chans, prev_t = rows[ok], slots[ok], t[ok], chans[ok], prev_t[ok]
@@ -317,7 +316,7 @@ class Monitor:
                        np.where(between[:, None], b.v[slots], fixed), t, fixed)
         b.t[slots], b.v[slots], b.q_raw[slots], b.sign[slots] = t, fixed, q, sign
         b.last_k[slots] = np.where(k1 >= k0, k1, b.last_k[slots])
-        return out, skipped
+        return out, skipped, restarts
 
     # the step channels, as prepare_flight computes them
 
