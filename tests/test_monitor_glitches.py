@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 import torch
 
+from mlfst.data.schema import FLIGHT_COLUMNS
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.checks import RowChecks, StartCheck
 from mlfst.monitor.fleet import Monitor
@@ -122,6 +123,8 @@ def test_the_start_warning_only_when_the_inputs_depend_on_the_origin(cfg) -> Non
 def test_row_checks_never_pass_a_non_finite_or_huge_row(cfg) -> None:
     checks = RowChecks(cfg["data"])
     rows = np.zeros((4, 21))
+    rows[:, FLIGHT_COLUMNS.index("orientation_w")] = 1.0  # level, facing east
+    rows[:, FLIGHT_COLUMNS.index("battery_voltage")] = 24.0
     rows[1, 12] = np.nan
     rows[2, 15] = np.inf
     rows[3, 19] = 1e300  # its norm overflows
