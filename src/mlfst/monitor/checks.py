@@ -24,6 +24,9 @@ from typing import Any
 import numpy as np
 
 from mlfst.data.plausibility import (
+    QUATERNION,
+    RANGES,
+    VECTORS,
     Limits,
     failing,
     first_failure,
@@ -52,7 +55,19 @@ class RowChecks:
     and, per drone slot, the run of rejected fixes that agree with each other."""
 
     def __init__(self, data_cfg: Mapping[str, Any]) -> None:
-        self.limits = Limits.from_config(data_cfg)
+        self.limits = lim = Limits.from_config(data_cfg)
+        # the usual batch, all plausible, in a few array operations (squared norms, a hair
+        # inside the limits so that only `row_checks` decides a row at a limit)
+        col = {c: i for i, c in enumerate(FLIGHT_COLUMNS)}
+        inside = 1.0 - 1e-9
+        self._vec = np.array([[col[c] for c in names] for names, _, _, _ in VECTORS])
+        self._vec_max = np.array([getattr(lim, f) ** 2 * inside for _, f, _, _ in VECTORS])
+        self._quat = np.array([col[c] for c in QUATERNION])
+        self._quat_range = (lim.quaternion_norm[0] ** 2 / inside,
+                            lim.quaternion_norm[1] ** 2 * inside)
+        self._ranged = np.array([col[c] for c, _, _, _ in RANGES])
+        bounds = np.array([getattr(lim, f) for _, f, _, _ in RANGES], dtype=float)
+        self._lo, self._hi = bounds[:, 0], bounds[:, 1]
         self.first_only: set[int] = set()   # slots whose only good row is their first fix
         # slot -> (time, fix, count) of its latest rejected fixes that agree with each other
         self._runs: dict[int, tuple[float, np.ndarray, int]] = {}
@@ -112,6 +127,16 @@ class RowChecks:
     def on_their_own(self, values: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
         """(N,) bool of the rows that pass the checks needing nothing else, and (index,
         reason) of those that do not."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            v = values[:, self._vec]
+            q = values[:, self._quat]
+            qq = np.einsum("ij,ij->i", q, q)
+            r = values[:, self._ranged]
+            ok = ((np.einsum("ijk,ijk->ij", v, v) <= self._vec_max).all(axis=1)
+                  & (qq >= self._quat_range[0]) & (qq <= self._quat_range[1])
+                  & ((r >= self._lo) & (r <= self._hi)).all(axis=1))
+        if ok.all():
+            return ok, []
         cols = {c: values[:, i] for i, c in enumerate(FLIGHT_COLUMNS)}
         checks = row_checks(cols, self.limits)
         bad = failing(checks, len(values))
