@@ -21,7 +21,7 @@ from mlfst.monitor.rows import BadRow, RowParser
 from synthetic import make_flight
 
 SITE = {"lat": [40.0, 41.0], "lon": [-80.5, -79.0], "alt": [0.0, 1500.0]}
-FUZZ = settings(max_examples=30, deadline=None,
+FUZZ = settings(max_examples=30, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
                                        HealthCheck.too_slow])
 
@@ -131,7 +131,7 @@ def test_row_parser_raises_only_bad_row(parser: RowParser, flight_text: str, dat
     for _ in range(data.draw(st.integers(1, 5))):
         r = data.draw(st.integers(0, len(rows) - 1))
         row = list(rows[r])
-        if data.draw(st.booleans()):
+        if row and data.draw(st.booleans()):
             row[data.draw(st.integers(0, len(row) - 1))] = data.draw(CELLS)
         else:
             row = row[:data.draw(st.integers(0, len(row)))] + data.draw(

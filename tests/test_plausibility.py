@@ -27,7 +27,7 @@ from synthetic import make_flight, write_dataset
 
 SITE = {"lat": [40.0, 41.0], "lon": [-80.5, -79.0], "alt": [0.0, 1500.0]}
 RULES = FlightRules(site=SITE)
-FAST = settings(max_examples=15, deadline=None,
+FAST = settings(max_examples=15, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
