@@ -223,6 +223,7 @@ stages:
       - src/mlfst/monitor/__init__.py
       - src/mlfst/monitor/backends.py
       - src/mlfst/monitor/buffers.py
+      - src/mlfst/monitor/checks.py
       - src/mlfst/monitor/fleet.py
       - src/mlfst/monitor/records.py
       - src/mlfst/monitor/rows.py
