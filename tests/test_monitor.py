@@ -771,10 +771,11 @@ def test_alert_fires_exactly_when_the_drone_leaves_an_earlier_region(ckpt: Path,
             assert r["alert"]["outside"] == [{"in_s": h, "error_m": e, "radius_m": g,
                                               "by_m": round(e - g, 3)} for h, e, g in left]
             assert "threshold_m" not in r["alert"]   # --alert-m was not asked for
-    # the 200 m jump leaves all three regions, predicted 1, 2 and 3 s before it, by far
-    jump = [r for r in records if 45.0 <= r["t"] < 45.3]
+    # 1 s into the drift the drone is 55 m from where the regions predicted 1, 2 and 3 s
+    # before it put it (before the drift): it has left all three, by far
+    jump = [r for r in records if 46.0 <= r["t"] < 46.3]
     assert jump and all([o["in_s"] for o in r["alert"]["outside"]] == [1, 2, 3] for r in jump)
-    assert max(o["by_m"] for r in jump for o in r["alert"]["outside"]) > 150.0
+    assert max(o["by_m"] for r in jump for o in r["alert"]["outside"]) > 40.0
     assert "outside the 90 % region predicted 3 s earlier by" in jump[0]["alert"]["message"]
 
 
