@@ -98,15 +98,15 @@ def load_mlflow_model(uri: str, tracking_uri: str | None = None) -> tuple[Any, M
     """The network and metadata of a served model (`serving.MonitorModel`) in MLflow."""
     import mlflow
 
-    from mlfst.monitor.serving import MonitorModel
-
     with _mlflow_store(tracking_uri):
         model = mlflow.pyfunc.load_model(uri)
     try:
         served = model.unwrap_python_model()
     except mlflow.exceptions.MlflowException:
         served = None
-    if not isinstance(served, MonitorModel):
+    # what a served model carries once loaded (not an isinstance check: serving imports this
+    # module, and importing it back would make a circle)
+    if not (isinstance(getattr(served, "meta", None), ModelMeta) and hasattr(served, "net")):
         raise ValueError(f"{uri} is not an mlfst monitor model: log it with the evaluate stage "
                          "of this version (monitor.serving.log_model)")
     return served.net, served.meta
