@@ -104,6 +104,7 @@ stages:
       - src/mlfst/data/windows.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
+      - src/mlfst/model/distributed.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
       - src/mlfst/model/predict.py
@@ -115,6 +116,7 @@ stages:
       - seed
       - model
       - train
+      - trainer
       - evaluate.threshold
     outs:
       - models
@@ -157,6 +159,7 @@ stages:
       - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
+      - src/mlfst/model/distributed.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
       - src/mlfst/model/predict.py
@@ -170,6 +173,7 @@ stages:
       - windows
       - model
       - train
+      - trainer
       - labels
       - evaluate
     outs:

@@ -114,8 +114,14 @@ train:
   w_ahead: 1.0
   w_spread: 1.0
   num_threads: 2
-  precision: 32-true
   resume: false
+trainer:
+  accelerator: auto
+  devices: 1
+  strategy: auto
+  sync_batchnorm: true
+  num_nodes: 1
+  precision: 32-true
 evaluate:
   horizons_s:
   - 1

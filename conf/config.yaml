@@ -7,6 +7,7 @@ defaults:
   - windows: default
   - model: mlfst
   - train: default
+  - trainer: default
   - evaluate: default
   - studies: default
   - _self_

@@ -26,6 +26,7 @@ stages:
         - src/mlfst/evaluation/studies.py
         - src/mlfst/kinematics.py
         - src/mlfst/model/__init__.py
+        - src/mlfst/model/distributed.py
         - src/mlfst/model/module.py
         - src/mlfst/model/networks.py
         - src/mlfst/model/predict.py
@@ -37,6 +38,7 @@ stages:
         - seed
         - model
         - train
+        - trainer
         - evaluate.threshold
       outs:
         - studies/single_task/${item}
@@ -61,6 +63,7 @@ stages:
         - src/mlfst/evaluation/studies.py
         - src/mlfst/kinematics.py
         - src/mlfst/model/__init__.py
+        - src/mlfst/model/distributed.py
         - src/mlfst/model/module.py
         - src/mlfst/model/networks.py
         - src/mlfst/model/predict.py
@@ -73,6 +76,7 @@ stages:
         - windows
         - model
         - train
+        - trainer
         - evaluate.threshold
       outs:
         - studies/seeds/${item}
@@ -116,6 +120,7 @@ stages:
       - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
+      - src/mlfst/model/distributed.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
       - src/mlfst/model/predict.py

@@ -21,8 +21,5 @@ w_ahead: 1.0
 # how far off the trajectory head tends to be without changing what the trunk learns.
 w_spread: 1.0
 num_threads: 2
-# Lightning precision: 32-true, or bf16-mixed (the CPU's AMX / AVX-512 bfloat16; BENCHMARKS.md
-# has both measured)
-precision: 32-true
 # Resume from checkpoints/last.ckpt when it exists (after a killed run, same config).
 resume: false

@@ -253,6 +253,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
+    from mlfst.model import distributed
+
+    if not distributed.is_rank_zero():
+        # a DDP rank that Lightning (or a launcher) started by running this command: it trains
+        # with rank zero and does nothing else
+        return distributed.worker()
     try:
         return int(args.func(args))
     except DataError as exc:

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import pytorch_lightning as pl
 import torch
-from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
+from torch.utils.data import (
+    BatchSampler,
+    DataLoader,
+    Dataset,
+    RandomSampler,
+    Sampler,
+    SequentialSampler,
+)
 
 from mlfst.data.windows import (
     Scaling,
@@ -63,15 +70,41 @@ class WindowBatches(Dataset):
         }
 
 
-def batch_loader(ds: WindowBatches, batch_size: int, shuffle: bool, seed: int = 0) -> DataLoader:
-    """One dataset call per batch (vectorised gather) instead of one per window."""
+class RankBatches(Sampler[list[int]]):
+    """Rank `rank`'s share of every epoch's batches under DDP: every `world`-th batch, as many on
+    every rank (a rank with one batch more would wait for the others' gradients forever). Every
+    rank draws the same seeded order, so the shares are disjoint."""
+
+    def __init__(self, batches: BatchSampler, rank: int, world: int) -> None:
+        if len(batches) < world:
+            raise ValueError(f"{len(batches)} training batches cannot be shared by {world} "
+                             "DDP processes: lower train.batch_size or trainer.devices")
+        self.batches, self.rank, self.world = batches, rank, world
+
+    def __len__(self) -> int:
+        return len(self.batches) // self.world
+
+    def __iter__(self) -> Iterator[list[int]]:
+        every = list(self.batches)
+        yield from every[self.rank::self.world][:len(self)]
+
+
+def batch_loader(ds: WindowBatches, batch_size: int, shuffle: bool, seed: int = 0,
+                 rank: int = 0, world: int = 1) -> DataLoader:
+    """One dataset call per batch (vectorised gather) instead of one per window. Under DDP
+    (`world` processes), training takes its share of the batches (`RankBatches`) and
+    evaluation every `world`-th window from `rank` on: every window once over all ranks, so
+    that the synced validation metrics are those of the whole set."""
     if shuffle:
         sampler = RandomSampler(ds, generator=torch.Generator().manual_seed(seed))
     else:
-        sampler = SequentialSampler(ds)
+        sampler = SequentialSampler(ds) if world == 1 else range(rank, len(ds), world)
     # drop_last in training: BatchNorm cannot normalise a batch of one.
     drop_last = shuffle and len(ds) > batch_size
-    batches = BatchSampler(sampler, batch_size=batch_size, drop_last=drop_last)
+    batches: Sampler[list[int]] = BatchSampler(sampler, batch_size=batch_size,
+                                               drop_last=drop_last)
+    if shuffle and world > 1:
+        batches = RankBatches(batches, rank, world)
     return DataLoader(ds, sampler=batches, batch_size=None, num_workers=0)
 
 
@@ -89,9 +122,13 @@ class WindowDataModule(pl.LightningDataModule):
         return WindowBatches(load_split(self.windows_dir / name), self.scaling, self.ws, self.hs,
                              self.hz, self.target, mirror, self.seed, self.ahead_steps)
 
+    def _shard(self) -> dict[str, int]:
+        t = self.trainer
+        return {"rank": t.global_rank, "world": t.world_size} if t is not None else {}
+
     def train_dataloader(self) -> DataLoader:
         return batch_loader(self.split("train", self.mirror), self.batch_size, shuffle=True,
-                            seed=self.seed)
+                            seed=self.seed, **self._shard())
 
     def val_dataloader(self) -> DataLoader:
-        return batch_loader(self.split("val"), 1024, shuffle=False)
+        return batch_loader(self.split("val"), 1024, shuffle=False, **self._shard())

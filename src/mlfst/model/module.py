@@ -10,12 +10,13 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
 import pytorch_lightning as pl
 import torch
-from sklearn.metrics import f1_score
 from torch import nn
+from torchmetrics import MeanMetric
+from torchmetrics.classification import MultilabelF1Score
 
+from mlfst import STATES
 from mlfst.kinematics import anticipation_steps, horizon_steps
 from mlfst.model.networks import build_net
 from mlfst.regions import Regions
@@ -68,7 +69,17 @@ class MLFSTModule(pl.LightningModule):
         self.register_buffer("t_scale",
                              torch.tensor(target_scale, dtype=torch.float32).view(hs, 3))
         self.bce = nn.BCEWithLogitsLoss()
-        self._val: list[tuple[np.ndarray, ...]] = []
+        # Epoch figures as torchmetrics: their sums are reduced over DDP ranks, so every rank
+        # logs the figures of the whole epoch or validation set (their states are not saved).
+        # Not self.log(sync_dist=True) for the losses: over gloo, Lightning averages the
+        # windows counted per rank in integers, which truncates the mean's denominator.
+        self._horizons = horizon_steps(range(1, int(hs / hz) + 1), hz, hs)
+        self.losses = nn.ModuleDict({f"{split}_{k}": MeanMetric() for split in ("train", "val")
+                                     for k in self.LOSSES})
+        self.val_ade = MeanMetric()
+        self.val_fde = nn.ModuleDict({h: MeanMetric() for h in self._horizons})
+        self.val_f1 = MultilabelF1Score(num_labels=len(STATES), threshold=threshold,
+                                        average="macro", zero_division=0)
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any], scaling: Any) -> MLFSTModule:
@@ -132,39 +143,31 @@ class MLFSTModule(pl.LightningModule):
                 "loss_ahead": loss_ahead, "loss_spread": loss_spread, "logits": logits,
                 "traj_m": traj_m, "err": err}
 
+    def _log_losses(self, split: str, out: dict[str, torch.Tensor], windows: int) -> None:
+        """The epoch's mean losses per window, over every rank's batches."""
+        for k in self.LOSSES:
+            metric = self.losses[f"{split}_{k}"]
+            metric.update(out[k].detach().float(), windows)
+            self.log(f"{split}/{k}", metric, on_step=False, on_epoch=True, prog_bar=k == "loss")
+
     def training_step(self, batch: dict[str, torch.Tensor], _: int) -> torch.Tensor:
         out = self._losses(batch)
-        for k in self.LOSSES:
-            self.log(f"train/{k}", out[k], on_step=False, on_epoch=True, prog_bar=k == "loss",
-                     batch_size=len(batch["x"]))
+        self._log_losses("train", out, len(batch["x"]))
         return out["loss"]
 
     def validation_step(self, batch: dict[str, torch.Tensor], _: int) -> None:
         out = self._losses(batch)
-        for k in self.LOSSES:
-            self.log(f"val/{k}", out[k], on_step=False, on_epoch=True, prog_bar=k == "loss",
-                     batch_size=len(batch["x"]))
-        err = out["err"]
-        # float(): under bf16-mixed precision the outputs are bfloat16, which numpy lacks
-        self._val.append((err.float().cpu().numpy(),
-                          torch.sigmoid(out["logits"]).float().cpu().numpy(),
-                          batch["state"].cpu().numpy()))
-
-    def on_validation_epoch_end(self) -> None:
-        if not self._val:
-            return
-        err = np.concatenate([v[0] for v in self._val])
-        prob = np.concatenate([v[1] for v in self._val])
-        true = np.concatenate([v[2] for v in self._val])
-        self._val.clear()
-        hz, hs = self.hparams.hz, self.hparams.hs
-        self.log("val/ade_m", float(err.mean()))
-        whole_seconds = range(1, int(hs / hz) + 1)
-        for h, k in horizon_steps(whole_seconds, hz, hs).items():
-            self.log(f"val/fde_{h}_m", float(err[:, k].mean()), prog_bar=h == "3s")
-        pred = (prob >= self.hparams.threshold).astype(int)
-        self.log("val/f1_macro", float(f1_score(true, pred, average="macro", zero_division=0)),
-                 prog_bar=True)
+        self._log_losses("val", out, len(batch["x"]))
+        # float(): under bf16-mixed precision the outputs are bfloat16
+        err = out["err"].float()
+        self.val_ade.update(err)
+        for h, k in self._horizons.items():
+            self.val_fde[h].update(err[:, k])
+        self.val_f1.update(torch.sigmoid(out["logits"]).float(), batch["state"].int())
+        self.log("val/ade_m", self.val_ade, on_step=False, on_epoch=True)
+        for h, metric in self.val_fde.items():
+            self.log(f"val/fde_{h}_m", metric, on_step=False, on_epoch=True, prog_bar=h == "3s")
+        self.log("val/f1_macro", self.val_f1, on_step=False, on_epoch=True, prog_bar=True)
 
     def exportable(self) -> ExportedMLFST:
         return ExportedMLFST(self.net, self.t_mean, self.t_scale).eval()

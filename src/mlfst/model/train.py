@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -18,6 +19,7 @@ from mlfst import atomic, tracking
 from mlfst.data.batches import WindowDataModule
 from mlfst.data.windows import load_split, mirror_probability
 from mlfst.kinematics import anticipation_steps, horizon_steps
+from mlfst.model import distributed
 from mlfst.model.module import MLFSTModule, load_model
 from mlfst.model.predict import calibrate_regions, write_calibrated
 from mlfst.paths import resolve
@@ -70,12 +72,25 @@ class EpochSummary(Callback):
               flush=True)
 
 
-def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
+def trainer_options(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """pl.Trainer's device options from the `trainer` config group."""
+    tr = cfg["trainer"]
+    devices = tr["devices"]
+    return {"accelerator": str(tr["accelerator"]),
+            "devices": devices if devices == "auto" else int(devices),
+            "strategy": str(tr["strategy"]), "num_nodes": int(tr["num_nodes"]),
+            "precision": str(tr["precision"]), "sync_batchnorm": bool(tr["sync_batchnorm"])}
+
+
+def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str | None,
         extra_callbacks: list[Callback] | None = None, progress: bool = True,
         ) -> tuple[pl.Trainer, ModelCheckpoint, TrainThroughput]:
-    """Train into ckpt_dir (best.ckpt, last.ckpt), logging epochs to the MLflow run."""
+    """Train into ckpt_dir (best.ckpt, last.ckpt), logging epochs to the MLflow run (none on a
+    DDP rank other than zero, `distributed.worker`)."""
     t = cfg["train"]
     torch.set_num_threads(int(t["num_threads"]))
+    # deterministic=True on a GPU needs cuBLAS told so; on the CPU this does nothing
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     pl.seed_everything(int(cfg["seed"]), workers=True, verbose=False)
     hz, w = float(cfg["data"]["resample_hz"]), cfg["windows"]
     dm = WindowDataModule(windows_dir, int(w["ws"]), int(w["hs"]), hz,
@@ -95,12 +110,15 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
         # tqdm rather than rich: rich draws nothing until the end when output is not a terminal
         callbacks += [TQDMProgressBar(refresh_rate=20), EpochSummary()]
     max_time = {"minutes": float(t["max_time_min"])} if t.get("max_time_min") else None
+    logger = (MLFlowLogger(tracking_uri=tracking.tracking_uri(), run_id=run_id)
+              if run_id is not None else False)
     trainer = pl.Trainer(
-        max_epochs=int(t["max_epochs"]), max_time=max_time, accelerator="cpu",
-        logger=MLFlowLogger(tracking_uri=tracking.tracking_uri(), run_id=run_id),
-        callbacks=callbacks, enable_progress_bar=progress, enable_model_summary=progress,
-        num_sanity_val_steps=0, log_every_n_steps=50, deterministic=True,
-        precision=t.get("precision", "32-true"),
+        max_epochs=int(t["max_epochs"]), max_time=max_time, **trainer_options(cfg),
+        logger=logger, callbacks=callbacks, enable_progress_bar=progress,
+        enable_model_summary=progress, num_sanity_val_steps=0, log_every_n_steps=50,
+        deterministic=True,
+        # WindowDataModule shards its batches itself: Lightning's sampler would split windows
+        use_distributed_sampler=False,
         limit_train_batches=t.get("limit_train_batches", 1.0),
         limit_val_batches=t.get("limit_val_batches", 1.0),
     )
@@ -108,7 +126,11 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str,
     resume = str(last) if t.get("resume") and last.exists() else None
     if resume:
         log.info("resuming from %s", resume)
-    trainer.fit(module, datamodule=dm, ckpt_path=resume)
+    if trainer.world_size > 1 and distributed.is_rank_zero():
+        with distributed.job_for_ranks(cfg, windows_dir, ckpt_dir):
+            trainer.fit(module, datamodule=dm, ckpt_path=resume)
+    else:
+        trainer.fit(module, datamodule=dm, ckpt_path=resume)
     return trainer, ckpt, throughput
 
 
@@ -127,8 +149,10 @@ def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models
     summary = {
         "mlflow_run_id": run_id,
         "epochs": int(trainer.current_epoch),
+        "world_size": int(trainer.world_size),  # DDP processes that trained it
         "best_val_loss": float(ckpt.best_model_score),
-        "train_windows_per_s": round(throughput.per_second, 1),
+        # rank zero's share times the ranks: the whole job's rate under DDP
+        "train_windows_per_s": round(throughput.per_second * trainer.world_size, 1),
         "wall_s": round(time.perf_counter() - started, 1),
         "val": {k: float(v) for k, v in trainer.callback_metrics.items()
                 if k.startswith("val/")},

@@ -1,0 +1,73 @@
+"""Data-parallel training on the CPU: `mlfst train` with trainer.strategy=ddp over 2 processes
+(gloo), in a temp project of synthetic flights; real Lightning launch, real MLflow store."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import pytorch_lightning as pl
+from mlflow.tracking import MlflowClient
+
+from mlfst.data.batches import WindowDataModule
+from mlfst.model.module import load_model
+from synthetic import write_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["model.hidden=16", "model.layers=1", "model.head_hidden=8", "model.state_hidden=8",
+        "train.max_epochs=2", "train.batch_size=64", "train.patience=5", "train.num_threads=1",
+        "windows.stride_train=4", "windows.stride_val=2"]
+
+
+def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFST_ROOT", "DVC_ROOT")}
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n" \
+                                 f"{proc.stderr[-3000:]}"
+    return proc
+
+
+@pytest.mark.slow
+def test_ddp_on_two_cpu_processes_gives_one_run_one_checkpoint_and_whole_set_metrics(
+        tmp_path: Path) -> None:
+    root = tmp_path / "project"
+    root.mkdir()
+    shutil.copytree(ROOT / "conf", root / "conf")
+    shutil.copy(ROOT / "dvc.yaml", root / "dvc.yaml")
+    write_dataset(root / "data" / "raw", n_flights=5)
+    _run(["mlfst", "params", *TINY, "trainer.devices=2", "trainer.strategy=ddp"], root)
+    for stage in ("prepare", "label", "split", "windows"):
+        _run(["mlfst", stage], root)
+    log = _run(["mlfst", "train"], root)
+    assert "Initializing distributed: GLOBAL_RANK: 1, MEMBER: 2/2" in log.stdout + log.stderr
+
+    info = json.loads((root / "models/train.json").read_text())
+    assert info["world_size"] == 2
+    # one checkpoint: rank 1 wrote none of its own (no best-v1.ckpt), and one model that loads
+    assert sorted(p.name for p in (root / "checkpoints").iterdir()) == ["best.ckpt",
+                                                                        "last.ckpt"]
+    assert sorted(p.name for p in (root / "models").iterdir()) == ["model.ckpt", "train.json"]
+    module = load_model(root / "models/model.ckpt")
+    assert module.hparams.hs == 30
+
+    client = MlflowClient(f"sqlite:///{root / 'mlflow.db'}")
+    (run,) = client.search_runs([client.get_experiment_by_name("mlfst").experiment_id])
+    assert run.info.run_id == info["mlflow_run_id"] and run.info.status == "FINISHED"
+    assert len(client.get_metric_history(run.info.run_id, "val/loss")) == 2  # once per epoch
+
+    # the validation figures are those of the whole validation set, not of rank 0's half:
+    # the last epoch's, again with last.ckpt's weights in one process
+    last = load_model(root / "checkpoints/last.ckpt")
+    hp = last.hparams
+    dm = WindowDataModule(root / "data/windows", hp.ws, hp.hs, hp.hz, 64, hp.target)
+    trainer = pl.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
+                         enable_model_summary=False)
+    (whole,) = trainer.validate(last, datamodule=dm, verbose=False)
+    for key in ("val/loss", "val/fde_1s_m", "val/fde_3s_m", "val/ade_m", "val/f1_macro"):
+        assert info["val"][key] == pytest.approx(whole[key], rel=1e-4), key
