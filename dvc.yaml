@@ -1,5 +1,7 @@
 # Raw CMU flights (data.dvc) to an evaluated MLF-ST model. Stages read params.yaml, which
 # `make params` composes from conf/; `make repro` does both.
+# Every output is in the DVC cache (none is `cache: false`): reports/ is not in git, so an uncached
+# output would be missing from a DVC experiment's copy of the project and its stage would rerun.
 stages:
   prepare:
     cmd: mlfst prepare
@@ -25,11 +27,9 @@ stages:
       - data/prepared
       # every skipped flight with its reason, and the warnings (gaps): also on the MLflow run.
       # A record, not scalars: a plain output, so that `dvc metrics show` stays readable
-      - reports/data_quality.json:
-          cache: false
+      - reports/data_quality.json
     metrics:
-      - reports/prepare.json:
-          cache: false
+      - reports/prepare.json
   label:
     cmd: mlfst label
     deps:
@@ -48,8 +48,7 @@ stages:
     outs:
       - data/labelled
     metrics:
-      - reports/labels.json:
-          cache: false
+      - reports/labels.json
   split:
     cmd: mlfst split
     deps:
@@ -119,15 +118,52 @@ stages:
       - trainer
       - evaluate.threshold
     outs:
+      # not checkpoints/ (best.ckpt, last.ckpt for train.resume): an uncached output is missing
+      # from a DVC experiment's fresh copy, and train would always look changed there
       - models
-      - checkpoints:
-          persist: true
-          cache: false
+  lco-train:
+    # leave-configuration-out's model: the default model trained on a split where no test
+    # flight's plan (speed x payload x altitude) is flown in training. Its own stage, so that
+    # changing only evaluate parameters does not train it again
+    cmd: mlfst lco-train
+    deps:
+      - data/labelled
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/batches.py
+      - src/mlfst/data/labels.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/split.py
+      - src/mlfst/data/windows.py
+      - src/mlfst/evaluation/__init__.py
+      - src/mlfst/evaluation/lco_train.py
+      - src/mlfst/kinematics.py
+      - src/mlfst/model/__init__.py
+      - src/mlfst/model/distributed.py
+      - src/mlfst/model/module.py
+      - src/mlfst/model/networks.py
+      - src/mlfst/model/train.py
+      - src/mlfst/paths.py
+      - src/mlfst/tracking.py
+    params:
+      - seed
+      - split
+      - windows
+      - model
+      - train
+      - trainer
+      - evaluate.threshold
+    outs:
+      - models_lco
   lco:
-    # leave-configuration-out: the default model trained and evaluated, with every baseline, on a
-    # split where no test flight's plan (speed x payload x altitude) is flown in training
+    # leave-configuration-out: lco-train's model evaluated with every baseline on its split's
+    # test flights
     cmd: mlfst lco
     deps:
+      - models_lco
       - data/labelled
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
@@ -151,6 +187,7 @@ stages:
       - src/mlfst/evaluation/forecasts.py
       - src/mlfst/evaluation/generalise.py
       - src/mlfst/evaluation/lco.py
+      - src/mlfst/evaluation/lco_train.py
       - src/mlfst/evaluation/metrics.py
       - src/mlfst/evaluation/plotting.py
       - src/mlfst/evaluation/report.py
@@ -169,19 +206,13 @@ stages:
       - src/mlfst/tracking.py
     params:
       - seed
-      - split
       - windows
-      - model
-      - train
-      - trainer
       - labels
       - evaluate
     outs:
-      - models_lco
       # every figure; the evaluate stage gathers it, and its headline (reports/metrics.json)
       # shows the lco figures
-      - reports/lco/results.json:
-          cache: false
+      - reports/lco/results.json
   evaluate:
     cmd: mlfst evaluate
     deps:
@@ -241,18 +272,13 @@ stages:
       - evaluate
     outs:
       - reports/figures
-      - reports/report.md:
-          cache: false
-      - reports/results.json:  # every figure; reports/metrics.json is its headline
-          cache: false
+      - reports/report.md
+      - reports/results.json  # every figure; reports/metrics.json is its headline
     metrics:
-      - reports/metrics.json:
-          cache: false
+      - reports/metrics.json
     plots:
-      - reports/plots/error_quantiles.csv:
-          cache: false
-      - reports/plots/states.csv:
-          cache: false
+      - reports/plots/error_quantiles.csv
+      - reports/plots/states.csv
 
 plots:
   - reports/plots/error_quantiles.csv:
@@ -266,3 +292,7 @@ plots:
       template: confusion
       x: actual
       y: predicted
+  # the report's figures, as images: `dvc plots show` / `dvc plots diff` (experiments side by side)
+  - reports/figures/error_cdf.png
+  - reports/figures/intervals.png
+  - reports/figures/confusion.png

@@ -1,5 +1,3 @@
-# Generated from conf/ by `mlfst params` (make params): do not edit by hand.
-# `make repro` regenerates it; tests check it matches a fresh composition.
 data:
   raw_dir: data/raw
   routes:

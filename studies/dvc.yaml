@@ -137,10 +137,7 @@ stages:
       - studies
     outs:
       - reports/studies/figures
-      - reports/studies/report.md:
-          cache: false
-      - reports/studies/results.json:  # every figure; metrics.json is its headline
-          cache: false
+      - reports/studies/report.md
+      - reports/studies/results.json  # every figure; metrics.json is its headline
     metrics:
-      - reports/studies/metrics.json:
-          cache: false
+      - reports/studies/metrics.json

@@ -17,6 +17,24 @@ def test_committed_params_yaml_matches_a_fresh_composition_of_conf() -> None:
     assert committed == fresh, "params.yaml is stale: run `make params` and commit it"
 
 
+def test_params_yaml_is_the_file_dvcs_own_hydra_composition_writes(tmp_path: Path) -> None:
+    """`dvc exp run -S ...` rewrites params.yaml itself (.dvc/config [hydra]): byte for byte
+    what `mlfst params` writes, so an experiment's params.yaml differs only in what it set."""
+    import configparser
+
+    from dvc.utils.hydra import compose_and_dump
+
+    hydra = configparser.ConfigParser()
+    hydra.read(ROOT / ".dvc" / "config")
+    assert hydra["hydra"]["enabled"] == "true"
+    conf = ROOT / hydra["hydra"]["config_dir"]
+    for overrides in ([], ["evaluate.bootstrap=100", "experiment=paper"]):
+        out = tmp_path / "params.yaml"
+        compose_and_dump(out, str(conf), None, hydra["hydra"]["config_name"], str(ROOT),
+                         overrides)
+        assert out.read_text() == to_params_yaml(compose_config(overrides, conf_dir=conf))
+
+
 def test_paper_experiment_overlays_the_papers_protocol() -> None:
     cfg = compose_config(["experiment=paper"], conf_dir=ROOT / "conf")
     assert cfg.train.lr == 1e-4
@@ -45,5 +63,6 @@ def test_conf_has_no_interpolations_that_dvc_would_bake_in() -> None:
 
 def test_params_yaml_is_plain_yaml_with_every_stage_section() -> None:
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    for section in ("data", "labels", "split", "windows", "model", "train", "evaluate", "seed"):
+    for section in ("data", "labels", "split", "windows", "model", "train", "trainer", "evaluate",
+                    "seed"):
         assert section in params

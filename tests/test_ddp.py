@@ -13,8 +13,9 @@ from pathlib import Path
 import pytest
 import pytorch_lightning as pl
 from mlflow.tracking import MlflowClient
+from torch.utils.data import Dataset
 
-from mlfst.data.batches import WindowDataModule
+from mlfst.data.batches import WindowDataModule, batch_loader
 from mlfst.model.module import load_model
 from synthetic import write_dataset
 
@@ -31,6 +32,31 @@ def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
     assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n" \
                                  f"{proc.stderr[-3000:]}"
     return proc
+
+
+class _Windows(Dataset):
+    def __len__(self) -> int:
+        return 1001
+
+    def __getitem__(self, windows: list[int]) -> list[int]:
+        return list(windows)
+
+
+@pytest.mark.parametrize("world", [2, 3])
+def test_ranks_share_the_batches_of_an_epoch_evenly_and_disjointly(world: int) -> None:
+    ds = _Windows()
+    train = [[list(b) for b in batch_loader(ds, 64, shuffle=True, seed=1, rank=r, world=world)]
+             for r in range(world)]
+    assert len({len(t) for t in train}) == 1  # as many steps on every rank
+    seen = [w for t in train for b in t for w in b]
+    assert len(seen) == len(set(seen)) and len(train[0]) == (1001 // 64) // world
+    # one process: the whole shuffled epoch as before
+    assert len(list(batch_loader(ds, 64, shuffle=True, seed=1))) == 1001 // 64
+    val = [w for r in range(world) for b in batch_loader(ds, 100, shuffle=False, rank=r,
+                                                         world=world) for w in b]
+    assert sorted(val) == list(range(1001))  # every validation window once
+    with pytest.raises(ValueError, match="cannot be shared by 20 DDP processes"):
+        batch_loader(ds, 64, shuffle=True, rank=0, world=20)
 
 
 @pytest.mark.slow

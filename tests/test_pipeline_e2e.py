@@ -142,6 +142,15 @@ def test_metrics_score_the_regions_and_the_anticipation(tiny_project: Path) -> N
 
 
 @pytest.mark.slow
+def test_dvc_plots_are_the_plot_data_and_the_reports_figures(tiny_project: Path) -> None:
+    shown = json.loads(_run(["dvc", "plots", "show", "--json", "--split"], tiny_project).stdout)
+    kinds = {path: {p["type"] for p in plots} for path, plots in shown["data"].items()}
+    for fig in ("error_cdf", "intervals", "confusion"):
+        assert kinds[f"reports/figures/{fig}.png"] == {"image"}, kinds
+    assert {"vega"} <= kinds["reports/plots/error_quantiles.csv"], kinds
+
+
+@pytest.mark.slow
 def test_train_and_evaluate_are_one_mlflow_run_with_params_metrics_and_model(
         tiny_project: Path) -> None:
     client = MlflowClient(f"sqlite:///{tiny_project / 'mlflow.db'}")

@@ -22,6 +22,7 @@ STAGE_MODULES: dict[str, str] = {
     "split": "mlfst.data.split",
     "windows": "mlfst.data.windows",
     "train": "mlfst.model.train",
+    "lco-train": "mlfst.evaluation.lco_train",
     "lco": "mlfst.evaluation.lco",
     "evaluate": "mlfst.evaluation.stage",
 }

@@ -12,11 +12,6 @@ from omegaconf import DictConfig, OmegaConf
 
 from mlfst.paths import repo_root
 
-PARAMS_HEADER = (
-    "# Generated from conf/ by `mlfst params` (make params): do not edit by hand.\n"
-    "# `make repro` regenerates it; tests check it matches a fresh composition.\n"
-)
-
 
 def compose_config(overrides: Sequence[str] = (), conf_dir: Path | None = None) -> DictConfig:
     """Compose conf/config.yaml with Hydra overrides (e.g. "experiment=paper", "train.lr=1e-3")."""
@@ -28,8 +23,10 @@ def compose_config(overrides: Sequence[str] = (), conf_dir: Path | None = None) 
 
 
 def to_params_yaml(cfg: DictConfig) -> str:
-    body = yaml.safe_dump(OmegaConf.to_container(cfg, resolve=True), sort_keys=False)
-    return PARAMS_HEADER + body
+    """params.yaml as DVC's Hydra integration writes it (`dvc exp run -S`): OmegaConf's YAML,
+    no header, so that a composition by either is the same file. Generated from conf/ by
+    `mlfst params` (make params): not to be edited by hand."""
+    return OmegaConf.to_yaml(cfg, resolve=True)
 
 
 def load_params(path: Path | None = None) -> DictConfig:

@@ -1,4 +1,5 @@
-"""MLflow tracking: the project's own store (sqlite:///mlflow.db at the repository root), or the
+"""MLflow tracking: the project's own store (sqlite:///mlflow.db at the repository root;
+`paths.store_root`: the parent workspace's for a DVC experiment), or the
 team's server named by MLFLOW_TRACKING_URI (and MLFLOW_REGISTRY_URI), with its credentials in
 MLFLOW_TRACKING_USERNAME / MLFLOW_TRACKING_PASSWORD, which MLflow's client reads itself."""
 
@@ -19,8 +20,8 @@ import yaml
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
-from mlfst.config import flatten
-from mlfst.paths import repo_root
+from mlfst.config import as_dict, flatten, load_params
+from mlfst.paths import repo_root, store_root
 
 DEFAULT_EXPERIMENT = "mlfst"
 ENV_VARS = ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI")
@@ -31,8 +32,9 @@ def tracking_uri() -> str:
     """MLFLOW_TRACKING_URI when set (a team's server), else the project's sqlite file."""
     # timeout: a writer waits up to 60 s for another process's lock on mlflow.db (a concurrent
     # train, evaluate or tune) instead of failing after sqlite's default 5 s.
+    # store_root: a DVC experiment's runs go to its parent workspace's store, not its copy's
     return (os.environ.get("MLFLOW_TRACKING_URI")
-            or f"sqlite:///{repo_root() / 'mlflow.db'}?timeout=60")
+            or f"sqlite:///{store_root() / 'mlflow.db'}?timeout=60")
 
 
 def registry_uri() -> str:
@@ -70,7 +72,7 @@ def use_store() -> None:
 
 
 def artifact_root() -> str:
-    return (repo_root() / "mlartifacts").as_uri()
+    return (store_root() / "mlartifacts").as_uri()
 
 
 def experiment_id(name: str = DEFAULT_EXPERIMENT) -> str:
@@ -113,9 +115,24 @@ def data_version() -> str:
     return str(outs[0].get("md5", "unknown"))
 
 
+# DVC sets DVC_EXP_NAME for the stages of `dvc exp run` (queued or not)
+DVC_EXP_TAG = "dvc.exp_name"
+
+
 def run_tags(stage: str) -> dict[str, str]:
-    return {"stage": stage, "git_commit": git_commit(), "data_md5": data_version(),
+    tags = {"stage": stage, "git_commit": git_commit(), "data_md5": data_version(),
             "mlflow.source.git.commit": git_commit()}
+    if os.environ.get("DVC_EXP_NAME"):
+        tags[DVC_EXP_TAG] = os.environ["DVC_EXP_NAME"]
+    return tags
+
+
+def of_another_experiment(run_id: str) -> bool:
+    """Whether the run was opened by another DVC experiment than this process's (one that
+    changed only evaluate parameters reuses its baseline's model, and so its train run)."""
+    exp = os.environ.get("DVC_EXP_NAME")
+    return bool(exp) and client().get_run(run_id).data.tags.get(
+        DVC_EXP_TAG) != exp
 
 
 def log_data_quality(path: Path | None = None) -> None:
@@ -143,11 +160,19 @@ def mlflow_run(stage: str, run_name: str | None = None, run_id: str | None = Non
                config: Mapping[str, Any] | None = None) -> Iterator[mlflow.ActiveRun]:
     """An MLflow run (new, or `run_id` resumed) that ends FAILED with the error on an exception.
 
+    `run_id` of another DVC experiment (`of_another_experiment`) is not resumed: the run is a new
+    one with this workspace's params, tagged `mlfst.trained_in_run`.
+
     SIGTERM (kill, a timeout) becomes a SystemExit inside the run, so it ends FAILED too rather
     than RUNNING; only SIGKILL still leaves a run RUNNING.
     """
     use_store()
     exp_id = experiment_id(experiment)
+    trained_in = None
+    if run_id is not None and of_another_experiment(run_id):
+        # its own run, linked to the one that trained the model, which stays as it was
+        trained_in, run_id = run_id, None
+        config = config if config is not None else as_dict(load_params())
     run = mlflow.start_run(run_id=run_id, experiment_id=None if run_id else exp_id,
                            run_name=run_name)
     previous = None
@@ -157,6 +182,8 @@ def mlflow_run(stage: str, run_name: str | None = None, run_id: str | None = Non
     try:
         if run_id is None:
             mlflow.set_tags(run_tags(stage))
+        if trained_in is not None:
+            mlflow.set_tag("mlfst.trained_in_run", trained_in)
         if config is not None:
             mlflow.log_params({k: str(v)[:6000] for k, v in flatten(dict(config)).items()})
             mlflow.log_text(yaml.safe_dump(dict(config), sort_keys=False), "config.yaml")

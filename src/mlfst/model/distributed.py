@@ -1,13 +1,13 @@
 """Data-parallel training (`trainer.strategy=ddp`): every process trains, rank zero alone tracks.
 
 Lightning's ddp strategy starts the other ranks of a node by running the same command again
-(`mlfst train`, `mlfst lco`, ...) with LOCAL_RANK set; with `trainer.num_nodes` > 1 the command
-is started on every node by hand, with NODE_RANK. Such a process must not open an MLflow run,
-write models/ or reports/, or evaluate: `mlfst` hands every process of a rank other than zero to
-`worker`, which only trains. Rank zero says what to train through the environment (`JOB_ENV`,
-set just before `Trainer.fit` starts the other ranks, which inherit it); a process without it
-(another node, or a launcher such as torchrun that starts every rank itself) trains what the
-train stage trains.
+(`mlfst train`, `mlfst lco-train`, ...) with LOCAL_RANK set; with `trainer.num_nodes` > 1 the
+command is started on every node by hand, with NODE_RANK. Such a process must not open an
+MLflow run, write models/ or reports/, or evaluate: `mlfst` hands every process of a rank other
+than zero to `worker`, which only trains. Rank zero says what to train through the environment
+(`JOB_ENV`, set just before `Trainer.fit` starts the other ranks, which inherit it); a process
+without it (another node, or a launcher such as torchrun that starts every rank itself) trains
+what the train stage trains.
 """
 
 from __future__ import annotations

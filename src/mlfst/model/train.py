@@ -171,7 +171,8 @@ def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     with tracking.mlflow_run("train", config=cfg) as active:
         tracking.log_data_quality()  # what prepare skipped, and why
-        # checkpoints/ is a persistent DVC output: `dvc repro` keeps it, so `train.resume` can
-        # pick up last.ckpt after a killed run (models/ itself is removed before a rerun).
+        # checkpoints/ is not a DVC output: `dvc repro` leaves it, so `train.resume` can pick
+        # up last.ckpt after a killed run (models/ itself is removed before a rerun); and a DVC
+        # experiment's fresh copy, which lacks it, does not see train as changed.
         return train_best(cfg, resolve("data/windows"), resolve("checkpoints"),
                           resolve("models"), active.info.run_id)
