@@ -145,8 +145,10 @@ stages:
       - src/mlfst/model/distributed.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
+      - src/mlfst/model/predict.py
       - src/mlfst/model/train.py
       - src/mlfst/paths.py
+      - src/mlfst/regions.py
       - src/mlfst/tracking.py
     params:
       - seed
