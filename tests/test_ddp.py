@@ -91,7 +91,8 @@ def test_ddp_on_two_cpu_processes_gives_one_run_one_checkpoint_and_whole_set_met
     # the last epoch's, again with last.ckpt's weights in one process
     last = load_model(root / "checkpoints/last.ckpt")
     hp = last.hparams
-    dm = WindowDataModule(root / "data/windows", hp.ws, hp.hs, hp.hz, 64, hp.target)
+    dm = WindowDataModule(root / "data/windows", hp.ws, hp.hs, hp.hz, 64, hp.target,
+                          ahead_steps=last.ahead_steps)
     trainer = pl.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
                          enable_model_summary=False)
     (whole,) = trainer.validate(last, datamodule=dm, verbose=False)
