@@ -35,7 +35,6 @@ from mlfst.data.windows import (
     mirror_probability,
     split_arrays,
 )
-from mlfst.evaluation.evaluate import predict
 from mlfst.kinematics import unwrap_steps
 from mlfst.model.export import ModelMeta, export_onnx
 from mlfst.model.module import MLFSTModule, load_model
@@ -572,7 +571,8 @@ def test_replay_lines_fields_and_lat_lon_back_from_enu(ckpt: Path, tmp_path: Pat
     # offline model's (current position plus predicted displacement) within a metre; in fact
     # within the records' rounding (1e-8 degree, 1 mm)
     assert scaling.frame == "heading"
-    prob, disp = predict(module, arrays, ends, scaling, progress=False)
+    f = forecast_windows(module, arrays, ends, scaling, progress=False)
+    prob, disp = f.probs, f.disp
     origin = first_fix(path)
     got = np.array([pred_enu(rec, origin) for rec in records])
     want = arrays["pos"][ends][:, None, :] + disp[:, [9, 19, 29]]

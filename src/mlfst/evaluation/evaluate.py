@@ -59,14 +59,6 @@ log = logging.getLogger(__name__)
 FLIGHT_PARAMETERS = {"speed": "m/s", "altitude": "m", "payload": "g"}
 
 
-def predict(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndarray,
-            scaling: Scaling, batch_size: int = 2048, progress: bool = True,
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """State probabilities (n, 5) and predicted displacements in metres (n, HS, 3)."""
-    f = forecast_windows(module, arrays, ends, scaling, batch_size, progress)
-    return f.probs, f.disp
-
-
 def flight_parameters(steps: pd.DataFrame) -> pd.DataFrame | None:
     """Each flight's planned cruise speed, altitude and payload (parameters.csv), when known."""
     cols = [c for c in FLIGHT_PARAMETERS if c in steps.columns]
