@@ -84,14 +84,22 @@ def _no_mlflow_server_from_the_shell() -> None:
 
 @pytest.fixture(autouse=True)
 def _own_mlflow_store(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    """No test sees another's MLflow variables (a test that sets them uses monkeypatch)."""
+    """No test sees another's MLflow variables (a test that sets them uses monkeypatch), nor
+    the tracking and registry URIs an earlier test set in this process (mlflow.set_*_uri keep
+    them in module globals: a client made later without a registry URI would look for
+    registered models in that earlier test's store)."""
     import os
+
+    from mlflow.tracking._model_registry import utils as registry
+    from mlflow.tracking._tracking_service import utils as tracking_service
 
     for name in MLFLOW_VARS:
         monkeypatch.delenv(name, raising=False)
     yield
     for name in MLFLOW_VARS:
         os.environ.pop(name, None)
+    tracking_service._tracking_uri = None
+    registry._registry_uri = None
 
 
 @pytest.fixture(scope="session")
