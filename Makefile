@@ -10,7 +10,7 @@ EXPERIMENT ?=
 OVERRIDES ?=
 PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
-.PHONY: help install data params repro studies test lint ui server dashboard bench bench-monitor \
+.PHONY: help install data params repro repro-check studies test lint ui server dashboard bench bench-monitor \
 	data-download clean
 
 help:  ## list the targets
@@ -34,6 +34,9 @@ params: $(STAMP)  ## compose conf/ into params.yaml (EXPERIMENT=paper, OVERRIDES
 
 repro: data params  ## the whole pipeline: raw flights to an evaluated, tracked model
 	$(BIN)/dvc repro
+
+repro-check: repro  ## make repro, then exit 1 unless its metrics are byte for byte the committed dvc.lock's
+	$(BIN)/mlfst repro-check
 
 studies: repro  ## single-task models, other split seeds, their report (about an hour): reports/studies/
 	$(BIN)/dvc repro studies/dvc.yaml

@@ -76,9 +76,8 @@ windows:
   - wind_x
   - wind_y
   - wind_speed
-  - height
-  - battery_voltage
-  - battery_current
+  - battery_current_rel
+  - battery_voltage_rel
   - angular_x
   - angular_y
   - angular_z

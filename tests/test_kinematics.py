@@ -177,6 +177,30 @@ def test_heading_frame_features_do_not_change_when_the_world_turns_or_moves(defa
                                atol=2e-5)
 
 
+def test_relative_change_by_hand():
+    level = np.array([[10.0, 20.0, 30.0], [0.0, 0.0, 0.0], [0.3, -0.3, 0.0]])
+    np.testing.assert_allclose(kin.relative_change(level, 1.0),
+                               [[-1.0, -0.5, 0.0], [0.0, 0.0, 0.0], [0.3, -0.3, 0.0]])
+
+
+def test_default_features_hold_no_absolute_level(default_features):
+    # another pack (current and voltage scaled), a log that starts in the air (height above
+    # the first fix offset) and a slow GPS altitude drift under the window leave the default
+    # inputs as they are, or as a drift of 3 cm over the window moves the positions
+    world = random_world(16, WS + HS, seed=9)
+    x = features_of(world, default_features)
+    other = {**world, "battery_current": 1.7 * world["battery_current"],
+             "battery_voltage": 0.5 * world["battery_voltage"],
+             "height": world["height"] - 57.0}
+    np.testing.assert_allclose(features_of(other, default_features), x, rtol=1e-5, atol=2e-5)
+    assert not set(default_features) & {"height", "battery_current", "battery_voltage", "e",
+                                        "n", "u"}
+    # but a change of current within the window is seen
+    surge = {**world, "battery_current": world["battery_current"] * np.linspace(1, 2, WS + HS)}
+    i = default_features.index("battery_current_rel")
+    assert np.abs(features_of(surge, default_features)[..., i] - x[..., i]).max() > 0.1
+
+
 def test_enu_features_do_change_when_the_world_turns():
     # the counterpart: the paper's world-frame features see the rotation
     features = ["rel_e", "rel_n", "ve", "vn", "orientation_z", "wind_angle_sin"]

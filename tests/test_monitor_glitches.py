@@ -104,12 +104,20 @@ def test_a_glitch_first_row_does_not_become_the_origin(ckpt, flight, clean) -> N
     assert records == clean[0] and "test: line 2: column 'velocity_y'" in err
 
 
-def test_a_stream_that_starts_in_the_air_is_warned_about(ckpt, flight, clean) -> None:
-    assert "starts with the motors lifting" not in clean[1]  # on the ground at its first row
+def test_a_stream_that_starts_in_the_air_is_no_concern_of_the_default_model(ckpt, flight,
+                                                                          clean) -> None:
+    # the default inputs hold nothing relative to the first fix (no height above it): joined
+    # in the air, the same rows give the same records as the stream started on the ground
+    assert "starts with the motors lifting" not in clean[1]
     airborne = flight[flight["battery_current"] > 15.0].index[0]
-    _, err = replay(ckpt, flight.iloc[airborne + 20:].to_csv(index=False))
-    (warning,) = [ln for ln in err.splitlines() if "starts with the motors lifting" in ln]
-    assert warning.startswith("test: line 2: warning: drone 1's") and "height" in warning
+    joined, err = replay(ckpt, flight.iloc[airborne + 20:].to_csv(index=False))
+    assert "starts with the motors lifting" not in err
+    later = json.loads(joined[-1])
+    (same,) = [r for r in map(json.loads, clean[0]) if r["t"] == later["t"]]
+    for name, p in later["states"].items():
+        assert abs(p - same["states"][name]) <= 2e-4, name
+    for a, b in zip(later["pred"], same["pred"], strict=True):
+        assert abs(a["alt"] - b["alt"]) <= 0.01 and abs(a["radius_m"] - b["radius_m"]) <= 0.002
 
 
 def test_the_start_warning_only_when_the_inputs_depend_on_the_origin(cfg) -> None:

@@ -6,7 +6,7 @@
 # default: `make repro EXPERIMENT=route_aware`.
 windows:
   features: [rel_x, rel_y, rel_z, vel_x, vel_y, vel_z, yaw_rel_sin, yaw_rel_cos, roll, pitch,
-             wind_x, wind_y, wind_speed, height, battery_voltage, battery_current, angular_x,
+             wind_x, wind_y, wind_speed, battery_current_rel, battery_voltage_rel, angular_x,
              angular_y, angular_z, linear_acceleration_x, linear_acceleration_y,
              linear_acceleration_z, e, n]
   augment:

@@ -14,9 +14,12 @@ frame: heading
 #   yaw_rel_sin, yaw_rel_cos: yaw relative to the yaw at t
 #   roll, pitch: attitude without its yaw
 #   wind_x, wind_y: the anemometer's flow as a vector in the heading frame
-#   and, as they are: wind speed, battery, body-frame rates and accelerations, height above
-#   take-off. No absolute position or heading: the model learns how drones move, not one route
-#   (experiment=route_aware adds e and n back).
+#   battery_current_rel, battery_voltage_rel: the change from the value at t over the window's
+#     mean level (throttle changes, whatever the pack or airframe)
+#   and, as they are: wind speed, body-frame rates and accelerations (physical units).
+# No input at an absolute level that ties the model to one route, airframe, pack or mission: no
+# position or heading (experiment=route_aware adds e and n back), no height above the first fix
+# (a log that starts in the air, or whose GPS altitude drifts, would move it), no battery level.
 features:
   - rel_x
   - rel_y
@@ -31,9 +34,8 @@ features:
   - wind_x
   - wind_y
   - wind_speed
-  - height
-  - battery_voltage
-  - battery_current
+  - battery_current_rel
+  - battery_voltage_rel
   - angular_x
   - angular_y
   - angular_z

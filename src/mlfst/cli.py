@@ -86,6 +86,21 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _repro_check(args: argparse.Namespace) -> int:
+    from mlfst.lockcheck import reproduces
+    from mlfst.paths import repo_root
+
+    problems = reproduces(repo_root(), args.rev)
+    for line in problems:
+        print(line, file=sys.stderr)
+    if problems:
+        print(f"the metrics above are not those of {args.rev}'s dvc.lock: `dvc metrics show` "
+              "prints this run's", file=sys.stderr)
+        return 1
+    print(f"every metrics file is byte for byte the one {args.rev}'s dvc.lock records")
+    return 0
+
+
 def _study_config() -> dict:
     from mlfst.config import as_dict, load_params
 
@@ -174,6 +189,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. experiment=paper")
     p.add_argument("--check", action="store_true", help="exit 1 if params.yaml is out of date")
     p.set_defaults(func=_params)
+    p = sub.add_parser("repro-check", help="after `make repro`: exit 1 unless every metrics "
+                                           "file equals the committed dvc.lock's")
+    p.add_argument("--rev", default="HEAD", help="the commit whose dvc.lock to compare with")
+    p.set_defaults(func=_repro_check)
     for name in STAGES[:-1]:
         sub.add_parser(name, help=f"run the {name} stage with params.yaml").set_defaults(
             func=run_stage, stage=name)

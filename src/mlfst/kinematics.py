@@ -228,6 +228,9 @@ DERIVED: dict[str, tuple[str, ...]] = {
     # the anemometer's flow (a compass bearing) as a vector in the heading frame
     "wind_x": ("wind_speed", "wind_angle_sin", "wind_angle_cos", "yaw"),
     "wind_y": ("wind_speed", "wind_angle_sin", "wind_angle_cos", "yaw"),
+    # the battery's change over the window relative to its mean level: throttle changes, free
+    # of the pack's and the airframe's absolute level (a scaled current gives the same feature)
+    "battery_current_rel": ("battery_current",), "battery_voltage_rel": ("battery_voltage",),
 }
 
 # Features that change sign when a window is mirrored in the heading frame's y-z plane (x -> -x,
@@ -242,11 +245,24 @@ MIRROR_NEGATES = frozenset({
 MIRROR_KEEPS = frozenset({
     "rel_y", "rel_z", "vel_y", "vel_z", "yaw_rel_cos", "wind_y", "roll", "angular_x",
     "linear_acceleration_y", "linear_acceleration_z", "height", "wind_speed",
-    "battery_voltage", "battery_current",
+    "battery_voltage", "battery_current", "battery_current_rel", "battery_voltage_rel",
     # the flight plan (parameters.csv): planned cruise speed, altitude and payload
     "speed", "altitude", "payload",
 })
 MIRROR_AXIS = 0  # the heading-frame axis a mirror negates (of the trajectory target too)
+# Below these mean levels a window's battery reads as idle (a log without a battery monitor
+# logs 0): its relative change is taken against the floor, so noise about zero stays small.
+CURRENT_FLOOR_A = 1.0
+VOLTAGE_FLOOR_V = 1.0
+
+
+def relative_change(level: np.ndarray, floor: float) -> np.ndarray:
+    """(B, WS) a level's change from its value at t (the last step), over the window's mean
+    magnitude (at least `floor`): unchanged when the level is scaled, zero when it is constant."""
+    scale = np.maximum(np.abs(level).mean(axis=1, keepdims=True), floor)
+    return (level - level[:, -1:]) / scale
+
+
 def channels_for(features: Sequence[str], frame: str) -> list[str]:
     """The per-step columns that the features (and, in the heading frame, the frame) need."""
     if frame not in FRAMES:
@@ -302,6 +318,9 @@ def window_features(steps: np.ndarray, pos: np.ndarray, channels: Sequence[str],
     def yaw_rel() -> np.ndarray:
         return np.asarray(col["yaw"], dtype=np.float64) - yaw_t()[:, None]
 
+    def level_rel(name: str, floor: float) -> np.ndarray:
+        return relative_change(np.asarray(col[name], dtype=np.float64), floor)
+
     compute = {
         "rel_x": lambda: rel_frame()[..., 0], "rel_y": lambda: rel_frame()[..., 1],
         "rel_z": lambda: rel[..., 2],
@@ -311,6 +330,8 @@ def window_features(steps: np.ndarray, pos: np.ndarray, channels: Sequence[str],
         "yaw_rel_sin": lambda: np.sin(yaw_rel()), "yaw_rel_cos": lambda: np.cos(yaw_rel()),
         "roll": lambda: attitude()[0], "pitch": lambda: attitude()[1],
         "wind_x": lambda: wind_frame()[..., 0], "wind_y": lambda: wind_frame()[..., 1],
+        "battery_current_rel": lambda: level_rel("battery_current", CURRENT_FLOOR_A),
+        "battery_voltage_rel": lambda: level_rel("battery_voltage", VOLTAGE_FLOOR_V),
     }
     out = np.empty((*steps.shape[:2], len(features)), dtype=np.float32)
     for i, f in enumerate(features):
