@@ -49,7 +49,9 @@ def test_every_baseline_predicts_every_window(windows) -> None:
     for name, prob in states.items():
         assert prob.shape == (len(ends), len(STATES)), name
         assert ((prob >= 0) & (prob <= 1)).all(), name
-    assert suite.fitted()["knn_windows"] == len(per_split["train"]["ends"])
+    # kNN keeps every training window, and its mirror image when the baselines are mirrored
+    copies = 2 if suite.fitted()["mirror_augmented"] else 1
+    assert suite.fitted()["knn_windows"] == copies * len(per_split["train"]["ends"])
 
 
 def test_baselines_see_only_the_input_window(windows) -> None:

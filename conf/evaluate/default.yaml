@@ -22,11 +22,40 @@ baselines:
   # Training windows sampled (seeded) to fit ridge and the forest and to tune the Kalman
   # filter's noise ratio.
   max_windows: 20000
-  ridge_alpha: 1.0
+  # ridge's alpha: the candidate with the lowest mean 3-D error on validation windows
+  ridge_alphas: [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0]
+  # fit every learned baseline on its training windows and their mirror images, as the model
+  # is trained (needs heading-frame features that all have a mirror image; off otherwise)
+  mirror: true
   # kNN remembers training windows (all of them when null) and chooses k on validation windows.
   knn_max_windows: null
   knn_k: [1, 3, 5, 10, 20, 50]
   forest_trees: 100
+  # gradient-boosted trees on window summaries, one per horizon and axis (early stopping)
+  boosting:
+    max_iter: 200
+    learning_rate: 0.1
 # Each evaluated model is registered under this name in the project's MLflow store
 # (models:/NAME/VERSION, used by `mlfst monitor --model`); empty to skip registration.
 registered_model: mlfst
+# Leave-one-value-out: a model trained with every flight of one planned value held out, and
+# scored on those flights. `make repro` trains `pipeline` (the top edge of the altitude grid: no
+# training flight climbs that high); `make studies` the others (studies/dvc.yaml): a speed edge,
+# an inner speed, an inner altitude, and one date.
+leave_out:
+  pipeline: altitude=100
+  studies: [speed=12, speed=8, altitude=50, date=2019-07-15]
+# The protocols built from the test flights (`mlfst.evaluation.streams`), each seeded by `seed`.
+protocols:
+  joined_midair:
+    drift_m: [3.0, 7.0]     # size of the linear altitude drift over the stream (seeded sign)
+    min_left_s: 60.0        # the join leaves at least this much of the flight
+  hover_hold:
+    hold_s: 120.0           # each stream: a real hover stretch looped this long
+    min_stretch_s: 1.0      # the shortest stretch looped (after trimming its edges)
+    trim_s: 0.2
+    drift_m: [0.0, 7.0]     # downward altitude drift over the stream
+  another_pack:
+    current_scale: [0.5, 2.0]
+    current_offset_a: [-3.0, 3.0]
+    cells: [3, 4, 8, 12]    # the M100's pack is 6S

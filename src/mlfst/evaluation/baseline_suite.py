@@ -7,8 +7,15 @@ each baseline sees exactly the model's input window, and holds what was fitted.
 Trajectory: hold last position; constant velocity (the measured ENU velocity at t); constant
 velocity from a finite difference over the last second; constant acceleration (a quadratic fit
 over 2 s); a constant-velocity Kalman filter with its noise ratio tuned on training windows;
-ridge regression on the window; k-nearest neighbours on the window (k chosen on validation).
+ridge regression on the window (alpha chosen on validation windows); k-nearest neighbours on the
+window's heading-frame motion (k chosen on validation); gradient-boosted trees on window
+summaries (the constant-velocity residual at the horizons, a non-neural peer of the model).
 States: the labelling rule applied causally to the window; a random forest on window summaries.
+
+Where the model's inputs have a mirror image (`kinematics.mirror_features`: heading-frame
+features) and `evaluate.baselines.mirror` is on, every learned baseline is fitted on its
+training windows and their mirror images, as the model is trained on mirrored windows: a
+baseline that loses on a mirrored flight should lose for what it is, not for its training data.
 Anticipation (the states windows.anticipate_s after t): persistence (the label at t held), the
 causal rule at t held, and a random forest on window summaries trained for the future labels.
 """
@@ -21,7 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sklearn.ensemble import RandomForestClassifier
+from sklearn.ensemble import HistGradientBoostingRegressor, RandomForestClassifier
 from sklearn.linear_model import Ridge
 from sklearn.pipeline import Pipeline
 
@@ -32,6 +39,8 @@ from mlfst.data.windows import (
     future_targets,
     gather_inputs,
     input_index,
+    raw_inputs,
+    scale_inputs,
 )
 from mlfst.evaluation import anticipation as ant
 from mlfst.evaluation import baselines as bl
@@ -46,7 +55,8 @@ TRAJECTORY_BASELINES = {
     "constant_acceleration": "constant acceleration (2 s fit)",
     "kalman": "Kalman filter (constant velocity)",
     "ridge": "ridge on the window",
-    "knn": "k nearest neighbours",
+    "knn": "k nearest neighbours (heading frame)",
+    "boosting": "gradient-boosted trees on window summaries",
 }
 STATE_BASELINES = {
     "causal_rule": "labelling rule on the window",
@@ -88,12 +98,63 @@ def _sample(ends: np.ndarray, cap: int | None, seed: int) -> np.ndarray:
 
 
 def _motion(arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int, hs: int,
-            hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """kNN's features and the true future displacements of the windows ending at `ends`."""
+            hz: float, mirror: bool) -> tuple[np.ndarray, np.ndarray]:
+    """kNN's heading-frame features and the true future displacements in the heading frame of
+    the windows ending at `ends`, with their mirror images after them when `mirror`."""
     idx = input_index(np.asarray(ends), ws)
-    feats = bl.knn_features(np.asarray(arrays["pos"][idx], dtype=np.float64),
-                            np.asarray(arrays["vel"][idx], dtype=np.float64), hz)
-    return feats, future_displacement(arrays, ends, hs)
+    yaw = np.asarray(arrays["yaw"][idx], dtype=np.float64)
+    feats = bl.knn_heading_features(np.asarray(arrays["pos"][idx], dtype=np.float64),
+                                    np.asarray(arrays["vel"][idx], dtype=np.float64), yaw, hz)
+    y = kin.to_heading(future_displacement(arrays, ends, hs), yaw[:, -1])
+    if mirror:
+        feats = np.concatenate([feats, bl.mirror_knn_heading(feats)])
+        y = np.concatenate([y, _mirrored(y)])
+    return feats, y
+
+
+def _mirrored(y: np.ndarray) -> np.ndarray:
+    """Heading-frame vectors (..., 3) of the mirrored windows."""
+    out = np.array(y, copy=True)
+    out[..., kin.MIRROR_AXIS] *= -1.0
+    return out
+
+
+def can_mirror(scaling: Scaling, b: Mapping[str, Any]) -> bool:
+    """Whether the baselines are fitted on mirrored windows too: `evaluate.baselines.mirror`
+    on, heading-frame features and target, every feature with a mirror image."""
+    return (bool(b.get("mirror", True)) and scaling.frame == "heading"
+            and not kin.mirrorable(scaling.features))
+
+
+@dataclass(frozen=True)
+class TrainingWindows:
+    """What the learned baselines are fitted on: a split's sampled windows (and, when
+    mirrored, their mirror images after them)."""
+
+    x: np.ndarray            # (n, WS, F) scaled model inputs
+    target: np.ndarray       # (n, HS, 3) the model's trajectory target
+    boost: np.ndarray        # (n, 9) the boosting targets (`bl.boosting_targets`)
+    labels: np.ndarray       # (n, 5) the states at t
+    ends: np.ndarray         # (n0,) the windows' ends (the originals only)
+
+    @classmethod
+    def of(cls, arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int, hs: int, hz: float,
+           scaling: Scaling, target: str, steps: list[int], mirror: bool) -> TrainingWindows:
+        raw = raw_inputs(arrays, ends, ws, scaling.channels, scaling.features)
+        x = scale_inputs(raw, scaling)
+        tgt = future_targets(arrays, ends, hs, hz, target, scaling.frame)
+        _, vel_t, yaw_t = kin.last_step(arrays, ends)
+        boost = bl.boosting_targets(future_displacement(arrays, ends, hs), vel_t, yaw_t, hz,
+                                    steps)
+        labels = np.asarray(arrays["labels"][ends])
+        if mirror:
+            flip = kin.mirror_features(raw, scaling.features, np.ones(len(raw), dtype=bool))
+            x = np.concatenate([x, scale_inputs(flip, scaling)])
+            tgt = np.concatenate([tgt, _mirrored(tgt)])
+            b3 = boost.reshape(len(boost), -1, 3)
+            boost = np.concatenate([boost, _mirrored(b3).reshape(len(boost), -1)])
+            labels = np.concatenate([labels, labels])
+        return cls(x=x, target=tgt, boost=boost, labels=labels, ends=np.asarray(ends))
 
 
 @dataclass
@@ -108,6 +169,9 @@ class BaselineSuite:
     label_cfg: Mapping[str, Any]
     ridge: Ridge
     knn: Pipeline
+    boosting: list[HistGradientBoostingRegressor]
+    steps: list[int]         # the 0-based future steps of the horizons (boosting's knots)
+    mirrored: bool
     knn_k: int
     kalman_ratio: float
     forest: RandomForestClassifier
@@ -124,34 +188,48 @@ class BaselineSuite:
         """
         b = cfg["evaluate"]["baselines"]
         cap = int(b["max_windows"])
-        tr_ends = _sample(train["ends"], cap, seed)
-        tr = WindowInputs.of(train, tr_ends, ws, scaling)
-        tr_y = future_displacement(train, tr_ends, hs)
         target = str(cfg["windows"]["target"])
-        tr_target = future_targets(train, tr_ends, hs, hz, target, scaling.frame)
-        log.info("fitting baselines on %d training windows", len(tr_ends))
-        ratio = bl.tune_kalman_ratio(tr.past_pos, tr_y, hz)
+        steps = list(kin.horizon_steps(cfg["evaluate"]["horizons_s"], hz, hs).values())
+        mirror = can_mirror(scaling, b)
+        tr = TrainingWindows.of(train, _sample(train["ends"], cap, seed), ws, hs, hz, scaling,
+                                target, steps, mirror)
+        va = TrainingWindows.of(val, _sample(val["ends"], cap, seed + 1), ws, hs, hz, scaling,
+                                target, steps, False)
+        tr_pos = np.asarray(train["pos"][input_index(tr.ends, ws)], np.float64)
+        log.info("fitting baselines on %d training windows%s", len(tr.ends),
+                 " and their mirror images" if mirror else "")
+        ratio = bl.tune_kalman_ratio(tr_pos, future_displacement(train, tr.ends, hs), hz)
+        alpha = bl.choose_ridge_alpha(tr.x, tr.target, va.x, va.target,
+                                      b.get("ridge_alphas", bl.RIDGE_ALPHAS))
         # kNN is only as good as its memory: it keeps every training window unless capped
         knn_cap = b.get("knn_max_windows")
         knn_train, knn_val = (_motion(split, _sample(split["ends"], knn_cap, seed + i), ws,
-                                      hs, hz)
+                                      hs, hz, mirror and i == 0)
                               for i, split in enumerate((train, val)))
         k = bl.tune_knn_k(*knn_train, *knn_val, ks=list(b["knn_k"]), max_windows=None,
                           seed=seed)
-        labels = np.asarray(train["labels"][tr_ends])
-        log.info("kNN: k = %d on %d training windows", k, len(knn_train[0]))
+        log.info("kNN: k = %d on %d training windows; ridge alpha %g", k, len(knn_train[0]),
+                 alpha)
         ahead = kin.anticipation_steps(cfg["windows"].get("anticipate_s", []), hz, hs)
         summaries = bl.window_summary_features(tr.x)
+        ahead_labels = ant.future_labels(np.asarray(train["labels"]), tr.ends, ahead)
+        if mirror:
+            ahead_labels = np.concatenate([ahead_labels, ahead_labels])
+        boost_cfg = b.get("boosting", {})
         return cls(
             ws=ws, hs=hs, hz=hz, scaling=scaling, target=target, label_cfg=dict(cfg["labels"]),
-            ridge=bl.fit_ridge(tr.x, tr_target, float(b["ridge_alpha"])),
+            ridge=bl.fit_ridge(tr.x, tr.target, alpha),
             knn=bl.fit_knn(*knn_train, k, max_windows=None, seed=seed), knn_k=k,
+            boosting=bl.fit_boosting(summaries, tr.boost, seed,
+                                     max_iter=int(boost_cfg.get("max_iter", 200)),
+                                     learning_rate=float(boost_cfg.get("learning_rate", 0.1))),
+            steps=steps, mirrored=mirror,
             kalman_ratio=ratio,
-            forest=bl.fit_state_forest(summaries, labels, seed,
+            forest=bl.fit_state_forest(summaries, tr.labels, seed,
                                        n_estimators=int(b["forest_trees"]), max_windows=None),
             ahead_steps=ahead,
             ahead_forest=ant.fit_anticipation_forest(
-                summaries, ant.future_labels(np.asarray(train["labels"]), tr_ends, ahead), seed,
+                summaries, ahead_labels, seed,
                 n_estimators=int(b["forest_trees"]), max_windows=None) if ahead else None,
         )
 
@@ -170,7 +248,12 @@ class BaselineSuite:
             "ridge": kin.from_target(bl.predict_ridge(self.ridge, w.x, hs), w.past_pos[:, -1],
                                      w.past_vel[:, -1], w.past_yaw[:, -1], hz, self.target,
                                      self.scaling.frame),
-            "knn": bl.predict_knn(self.knn, bl.knn_features(w.past_pos, w.past_vel, hz), hs),
+            "knn": bl.predict_knn_heading(
+                self.knn, bl.knn_heading_features(w.past_pos, w.past_vel, w.past_yaw, hz),
+                w.past_yaw[:, -1], hs),
+            "boosting": bl.predict_boosting(self.boosting, bl.window_summary_features(w.x),
+                                            w.past_vel[:, -1], w.past_yaw[:, -1], hz, hs,
+                                            self.steps),
         }
 
     def states(self, w: WindowInputs) -> dict[str, np.ndarray]:
@@ -199,4 +282,5 @@ class BaselineSuite:
         return {"kalman_noise_ratio": self.kalman_ratio, "knn_k": self.knn_k,
                 "knn_windows": int(self.knn[-1].n_samples_fit_),
                 "ridge_alpha": float(self.ridge.alpha),
-                "forest_trees": len(self.forest.estimators_)}
+                "forest_trees": len(self.forest.estimators_), "mirror_augmented": self.mirrored,
+                "boosting_iterations": [int(m.n_iter_) for m in self.boosting]}

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import LinAlgWarning
-from sklearn.ensemble import RandomForestClassifier
+from sklearn.ensemble import HistGradientBoostingRegressor, RandomForestClassifier
 from sklearn.linear_model import Ridge
 from sklearn.neighbors import KNeighborsRegressor
 from sklearn.pipeline import Pipeline
@@ -24,7 +24,7 @@ from sklearn.preprocessing import StandardScaler
 
 from mlfst import STATES
 from mlfst.data.labels import states_from_signals
-from mlfst.kinematics import constant_velocity
+from mlfst.kinematics import constant_velocity, from_heading, to_heading
 
 
 def _horizons(hs: int, hz: float) -> np.ndarray:
@@ -167,6 +167,32 @@ def predict_ridge(model: Ridge, x: np.ndarray, hs: int) -> np.ndarray:
     return model.predict(x.reshape(len(x), -1)).reshape(len(x), hs, 3)
 
 
+RIDGE_ALPHAS = tuple(10.0 ** np.arange(-2, 5))   # the candidates `choose_ridge_alpha` tries
+
+
+def choose_ridge_alpha(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray,
+                       y_val: np.ndarray, alphas: Sequence[float] = RIDGE_ALPHAS) -> float:
+    """The alpha of `alphas` whose ridge (fitted on the training windows) has the lowest mean
+    3-D error on the validation windows; ties go to the first (smallest).
+
+    `y` are (n, HS, 3) targets in metres (any rotation and shift of the displacement: the
+    error's length is the same). One Gram matrix serves every alpha: ridge with an intercept
+    is least squares on centred data with alpha added to the diagonal, as sklearn's Ridge.
+    """
+    xt = np.asarray(x_train, np.float64).reshape(len(x_train), -1)
+    yt = np.asarray(y_train, np.float64).reshape(len(y_train), -1)
+    xm, ym = xt.mean(axis=0), yt.mean(axis=0)
+    xc = xt - xm
+    gram, cross = xc.T @ xc, xc.T @ (yt - ym)
+    xv = np.asarray(x_val, np.float64).reshape(len(x_val), -1) - xm
+    yv = np.asarray(y_val, np.float64)
+    errors = []
+    for a in alphas:
+        w = np.linalg.solve(gram + float(a) * np.eye(len(gram)), cross)
+        errors.append(_mean_3d_error((xv @ w + ym).reshape(yv.shape), yv))
+    return float(np.asarray(alphas)[int(np.argmin(errors))])
+
+
 # --------------------------------------------------------------------------------------------
 # k nearest neighbours: remembering the route
 # --------------------------------------------------------------------------------------------
@@ -216,6 +242,44 @@ def predict_knn(model: Pipeline, features: np.ndarray, hs: int) -> np.ndarray:
     return model.predict(np.asarray(features, np.float64)).reshape(len(features), hs, 3)
 
 
+def knn_heading_features(past_pos: np.ndarray, past_vel: np.ndarray, past_yaw: np.ndarray,
+                         hz: float, lags_s: Sequence[float] = (1.0, 2.0)) -> np.ndarray:
+    """Features (n, 3 + 4 len(lags_s)) of a window's motion in its heading frame (the frame of
+    the yaw at t, `kinematics.to_heading`): the velocity at t, the positions `lags_s` seconds
+    before t relative to pos[t], and the yaw turned through since each lag (rad).
+
+    Nothing here says where on the ground or which way the drone flies, so neighbours are
+    windows that moved alike, wherever they were. Lags are clamped to the window as in
+    `knn_features`. `mirror_knn_heading` gives the features of the mirrored window.
+    """
+    pos = _check_window(past_pos, 1, "knn_heading_features")
+    yaw = np.asarray(past_yaw, np.float64)
+    yaw_t = yaw[:, -1]
+    ws = pos.shape[1]
+    lags = [int(min(max(0, round(lag * hz)), ws - 1)) for lag in lags_s]
+    rel = [to_heading(pos[:, -1 - lag] - pos[:, -1], yaw_t) for lag in lags]
+    turned = [(yaw_t - yaw[:, -1 - lag])[:, None] for lag in lags]
+    vel = to_heading(np.asarray(past_vel, np.float64)[:, -1], yaw_t)
+    return np.concatenate([vel, *rel, *turned], axis=1)
+
+
+def mirror_knn_heading(features: np.ndarray) -> np.ndarray:
+    """`knn_heading_features` of the mirrored windows (heading-frame x -> -x): the x components
+    and the yaw turned through change sign."""
+    f = np.asarray(features, np.float64)
+    n_lags = (f.shape[1] - 3) // 4
+    sign = np.ones(f.shape[1])
+    sign[[3 * i for i in range(1 + n_lags)]] = -1.0
+    sign[3 + 3 * n_lags:] = -1.0
+    return f * sign
+
+
+def predict_knn_heading(model: Pipeline, features: np.ndarray, yaw_t: np.ndarray,
+                        hs: int) -> np.ndarray:
+    """ENU displacements (n, HS, 3) of a kNN fitted on heading-frame features and targets."""
+    return from_heading(predict_knn(model, features, hs), np.asarray(yaw_t, np.float64))
+
+
 def _neighbour_weights(dist: np.ndarray, weights: str) -> np.ndarray:
     """KNeighborsRegressor's weights (rows sum to 1): 1/d, or only the exact matches if any."""
     if weights == "uniform":
@@ -256,6 +320,48 @@ def tune_knn_k(train_feats: np.ndarray, train_y: np.ndarray, val_feats: np.ndarr
             pred = np.einsum("ck,cko->co", w, neigh[:, :k]).reshape(-1, hs, 3)
             sums[j] += np.linalg.norm(pred - val[a:a + chunk], axis=-1).sum()
     return ks[int(np.argmin(sums))]
+
+
+# --------------------------------------------------------------------------------------------
+# Gradient-boosted trees on window summaries: a non-neural peer of the model
+# --------------------------------------------------------------------------------------------
+
+def boosting_targets(future_disp: np.ndarray, vel_t: np.ndarray, yaw_t: np.ndarray, hz: float,
+                     steps: Sequence[int]) -> np.ndarray:
+    """(n, len(steps) * 3): the displacement minus constant velocity, in the heading frame, at
+    the 0-based future `steps` (the horizons), flattened horizon-major."""
+    disp = np.asarray(future_disp, np.float64)
+    resid = disp - constant_velocity(np.asarray(vel_t, np.float64), disp.shape[1], hz)
+    return to_heading(resid, np.asarray(yaw_t, np.float64))[:, list(steps)].reshape(len(disp), -1)
+
+
+def fit_boosting(features: np.ndarray, targets: np.ndarray, seed: int, max_iter: int = 200,
+                 learning_rate: float = 0.1, max_leaf_nodes: int = 31,
+                 ) -> list[HistGradientBoostingRegressor]:
+    """One HistGradientBoostingRegressor per column of `targets` (`boosting_targets`), each with
+    early stopping on a seeded tenth of the windows."""
+    return [HistGradientBoostingRegressor(max_iter=max_iter, learning_rate=learning_rate,
+                                          max_leaf_nodes=max_leaf_nodes, early_stopping=True,
+                                          random_state=seed).fit(features, targets[:, j])
+            for j in range(targets.shape[1])]
+
+
+def predict_boosting(models: Sequence[HistGradientBoostingRegressor], features: np.ndarray,
+                     vel_t: np.ndarray, yaw_t: np.ndarray, hz: float, hs: int,
+                     steps: Sequence[int]) -> np.ndarray:
+    """ENU displacements (n, HS, 3): the predicted residuals at the horizons, linear in time
+    between them (0 at t, held after the last), turned back to ENU, plus constant velocity."""
+    n = len(features)
+    at = np.stack([m.predict(features) for m in models], axis=1).reshape(n, len(steps), 3)
+    knots = np.r_[0, np.asarray(steps) + 1]            # future step numbers, 0 = t
+    at = np.concatenate([np.zeros((n, 1, 3)), at], axis=1)
+    # the linear interpolation as one (HS, knots) matrix: column j is knot j's hat function
+    eye = np.eye(len(knots))
+    basis = np.stack([np.interp(np.arange(1, hs + 1), knots, eye[j]) for j in range(len(knots))],
+                     axis=1)
+    resid = np.einsum("gj,nja->nga", basis, at)
+    return from_heading(resid, np.asarray(yaw_t, np.float64)) + constant_velocity(
+        np.asarray(vel_t, np.float64), hs, hz)
 
 
 # --------------------------------------------------------------------------------------------
