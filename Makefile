@@ -81,7 +81,7 @@ data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (n
 	$(BIN)/mlfst data-download --dest data/raw
 
 clean:  ## remove derived data, models and reports (keeps data/raw, mlflow.db)
-	rm -rf data/prepared data/labelled data/splits data/windows models models_lco studies/single_task \
+	rm -rf data/prepared data/labelled data/splits data/windows models models_leave_out studies/single_task studies/leave_out \
 		studies/seeds reports/*
 
 # make tune N_TRIALS=40 STUDY=wide WORKERS=2 TUNE_OVERRIDES="tune.space.lr.high=1e-2 model.lstm1=128"

@@ -121,11 +121,12 @@ stages:
       # not checkpoints/ (best.ckpt, last.ckpt for train.resume): an uncached output is missing
       # from a DVC experiment's fresh copy, and train would always look changed there
       - models
-  lco-train:
-    # leave-configuration-out's model: the default model trained on a split where no test
-    # flight's plan (speed x payload x altitude) is flown in training. Its own stage, so that
-    # changing only evaluate parameters does not train it again
-    cmd: mlfst lco-train
+  leave-out-train:
+    # leave one value out's model: the default model trained with every flight of one planned
+    # value (evaluate.leave_out.pipeline: the top altitude) held out of training and
+    # validation. Its own stage, so that changing only evaluate parameters does not train it
+    # again. make studies holds out other values (studies/dvc.yaml)
+    cmd: mlfst leave-out-train
     deps:
       - data/labelled
       - src/mlfst/__init__.py
@@ -139,7 +140,7 @@ stages:
       - src/mlfst/data/split.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
-      - src/mlfst/evaluation/lco_train.py
+      - src/mlfst/evaluation/leave_out_train.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
       - src/mlfst/model/distributed.py
@@ -158,14 +159,15 @@ stages:
       - train
       - trainer
       - evaluate.threshold
+      - evaluate.leave_out.pipeline
     outs:
-      - models_lco
-  lco:
-    # leave-configuration-out: lco-train's model evaluated with every baseline on its split's
-    # test flights
-    cmd: mlfst lco
+      - models_leave_out
+  leave-out:
+    # leave one value out: leave-out-train's model evaluated with every baseline on its split's
+    # test flights (the held-out ones)
+    cmd: mlfst leave-out
     deps:
-      - models_lco
+      - models_leave_out
       - data/labelled
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
@@ -188,12 +190,13 @@ stages:
       - src/mlfst/evaluation/evaluate.py
       - src/mlfst/evaluation/forecasts.py
       - src/mlfst/evaluation/generalise.py
-      - src/mlfst/evaluation/lco.py
-      - src/mlfst/evaluation/lco_train.py
+      - src/mlfst/evaluation/leave_out.py
+      - src/mlfst/evaluation/leave_out_train.py
       - src/mlfst/evaluation/metrics.py
       - src/mlfst/evaluation/plotting.py
       - src/mlfst/evaluation/report.py
       - src/mlfst/evaluation/report_forecasts.py
+      - src/mlfst/evaluation/report_generalise.py
       - src/mlfst/evaluation/result.py
       - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
@@ -213,16 +216,16 @@ stages:
       - evaluate
     outs:
       # every figure; the evaluate stage gathers it, and its headline (reports/metrics.json)
-      # shows the lco figures
-      - reports/lco/results.json
+      # shows the leave-out figures
+      - reports/leave_out/results.json
   evaluate:
     cmd: mlfst evaluate
     deps:
       - models
       - data/windows
-      - data/splits  # the test flights, turned and mirrored
-      - data/labelled  # each flight's planned speed, altitude, payload for the breakdowns
-      - reports/lco/results.json  # leave-configuration-out, gathered into the report
+      - data/splits  # the test flights, whose streams the protocols build
+      - data/labelled  # their steps; each flight's planned speed, altitude, payload
+      - reports/leave_out/results.json  # leave one value out, gathered into the report
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
       - src/mlfst/cli.py
@@ -245,11 +248,14 @@ stages:
       - src/mlfst/evaluation/generalise.py
       - src/mlfst/evaluation/metrics.py
       - src/mlfst/evaluation/plotting.py
+      - src/mlfst/evaluation/protocols.py
       - src/mlfst/evaluation/registry.py
       - src/mlfst/evaluation/report.py
       - src/mlfst/evaluation/report_forecasts.py
+      - src/mlfst/evaluation/report_generalise.py
       - src/mlfst/evaluation/result.py
       - src/mlfst/evaluation/stage.py
+      - src/mlfst/evaluation/streams.py
       - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py

@@ -139,7 +139,15 @@ evaluate:
   bootstrap: 1000
   baselines:
     max_windows: 20000
-    ridge_alpha: 1.0
+    ridge_alphas:
+    - 0.01
+    - 0.1
+    - 1.0
+    - 10.0
+    - 100.0
+    - 1000.0
+    - 10000.0
+    mirror: true
     knn_max_windows: null
     knn_k:
     - 1
@@ -149,7 +157,42 @@ evaluate:
     - 20
     - 50
     forest_trees: 100
+    boosting:
+      max_iter: 200
+      learning_rate: 0.1
   registered_model: mlfst
+  leave_out:
+    pipeline: altitude=100
+    studies:
+    - speed=12
+    - speed=8
+    - altitude=50
+    - date=2019-07-15
+  protocols:
+    joined_midair:
+      drift_m:
+      - 3.0
+      - 7.0
+      min_left_s: 60.0
+    hover_hold:
+      hold_s: 120.0
+      min_stretch_s: 1.0
+      trim_s: 0.2
+      drift_m:
+      - 0.0
+      - 7.0
+    another_pack:
+      current_scale:
+      - 0.5
+      - 2.0
+      current_offset_a:
+      - -3.0
+      - 3.0
+      cells:
+      - 3
+      - 4
+      - 8
+      - 12
 studies:
   seeds:
   - 1

@@ -80,6 +80,68 @@ stages:
         - evaluate.threshold
       outs:
         - studies/seeds/${item}
+  leave_out:
+    # leave one value out, for the values the pipeline does not hold out
+    # (evaluate.leave_out.studies): a model trained without every flight of that planned value,
+    # and every baseline on those flights, in studies/leave_out/<column>=<value>/results.json
+    foreach: ${evaluate.leave_out.studies}
+    do:
+      wdir: ..
+      cmd: mlfst study leave-out --hold ${item}
+      deps:
+        - data/labelled
+        - data/raw  # parameters.csv: the flights' dates
+        - src/mlfst/__init__.py
+        - src/mlfst/atomic.py
+        - src/mlfst/cli.py
+        - src/mlfst/config.py
+        - src/mlfst/data/__init__.py
+        - src/mlfst/data/batches.py
+        - src/mlfst/data/labels.py
+        - src/mlfst/data/plausibility.py
+        - src/mlfst/data/prepare.py
+        - src/mlfst/data/problems.py
+        - src/mlfst/data/schema.py
+        - src/mlfst/data/split.py
+        - src/mlfst/data/validate.py
+        - src/mlfst/data/windows.py
+        - src/mlfst/evaluation/__init__.py
+        - src/mlfst/evaluation/anticipation.py
+        - src/mlfst/evaluation/baseline_suite.py
+        - src/mlfst/evaluation/baselines.py
+        - src/mlfst/evaluation/evaluate.py
+        - src/mlfst/evaluation/forecasts.py
+        - src/mlfst/evaluation/generalise.py
+        - src/mlfst/evaluation/leave_out.py
+        - src/mlfst/evaluation/leave_out_train.py
+        - src/mlfst/evaluation/metrics.py
+        - src/mlfst/evaluation/plotting.py
+        - src/mlfst/evaluation/report.py
+        - src/mlfst/evaluation/report_forecasts.py
+        - src/mlfst/evaluation/report_generalise.py
+        - src/mlfst/evaluation/result.py
+        - src/mlfst/evaluation/uncertainty.py
+        - src/mlfst/kinematics.py
+        - src/mlfst/model/__init__.py
+        - src/mlfst/model/distributed.py
+        - src/mlfst/model/module.py
+        - src/mlfst/model/networks.py
+        - src/mlfst/model/predict.py
+        - src/mlfst/model/train.py
+        - src/mlfst/paths.py
+        - src/mlfst/regions.py
+        - src/mlfst/tracking.py
+      params:
+        - seed
+        - split
+        - windows
+        - labels
+        - model
+        - train
+        - trainer
+        - evaluate
+      outs:
+        - studies/leave_out/${item}
   report:
     wdir: ..
     cmd: mlfst study report
@@ -114,6 +176,7 @@ stages:
       - src/mlfst/evaluation/plotting.py
       - src/mlfst/evaluation/report.py
       - src/mlfst/evaluation/report_forecasts.py
+      - src/mlfst/evaluation/report_generalise.py
       - src/mlfst/evaluation/result.py
       - src/mlfst/evaluation/studies.py
       - src/mlfst/evaluation/study_report.py

@@ -201,7 +201,7 @@ def test_every_pipeline_stage_is_checked() -> None:
     names = {s.name for s in STAGES if s.pipeline == "dvc.yaml"}
     assert set(cli.STAGES) <= names
     assert {s.name.partition("@")[0] for s in STAGES if s.pipeline != "dvc.yaml"} == {
-        "single_task", "seed", "report"}
+        "single_task", "seed", "leave_out", "report"}
 
 
 # --- the closure rule itself, on a package made for it --------------------------------------------

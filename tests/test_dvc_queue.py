@@ -46,7 +46,7 @@ def _run(cmd: list[str], cwd: Path, timeout: int = 1500) -> subprocess.Completed
 def _outputs(root: Path) -> dict[str, str]:
     """md5 of every file of the workspace's data, models, checkpoints and reports."""
     out = {}
-    for top in ("data", "models", "models_lco", "checkpoints", "reports", "params.yaml"):
+    for top in ("data", "models", "models_leave_out", "checkpoints", "reports", "params.yaml"):
         for f in sorted([root / top] if (root / top).is_file() else (root / top).rglob("*")):
             if f.is_file():
                 out[str(f.relative_to(root))] = hashlib.md5(f.read_bytes()).hexdigest()

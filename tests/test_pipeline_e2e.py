@@ -24,6 +24,8 @@ TINY = [
     "train.max_epochs=2", "train.batch_size=64", "train.patience=1",
     "windows.stride_train=4", "windows.stride_val=4", "evaluate.baselines.max_windows=500",
     "evaluate.bootstrap=200", "studies.seeds=[1]",
+    # the synthetic flights are all planned at 25 m: leave out a speed instead
+    "evaluate.leave_out.pipeline='speed=10'",
 ]
 
 
@@ -58,7 +60,7 @@ def tiny_project(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_repro_runs_every_stage_and_writes_the_declared_outputs(tiny_project: Path) -> None:
     for out in ("data/prepared/steps.parquet", "data/labelled/steps.parquet",
                 "data/splits/splits.json", "data/windows/train/steps.npy", "models/model.ckpt",
-                "reports/metrics.json", "reports/results.json", "reports/lco/results.json",
+                "reports/metrics.json", "reports/results.json", "reports/leave_out/results.json",
                 "reports/report.md", "reports/labels.json",
                 "reports/figures/error_cdf.png", "reports/plots/error_quantiles.csv"):
         assert (tiny_project / out).exists(), out
@@ -106,11 +108,12 @@ def test_dvc_metrics_are_the_scalar_headline_of_the_results(tiny_project: Path) 
     assert metrics["best_baseline_3s/name"] == best
     assert metrics["best_baseline_3s/fde_m"] == \
         results["trajectory"][best]["all"]["3d"]["3s"]["mean"]
-    for protocol in ("transformed", "lco"):
-        assert metrics[f"{protocol}/fde_3s_m"] == \
-            results["protocols"][protocol]["fde_m"]["model"]["all"]["3s"]
+    for protocol in ("joined_midair", "hover_hold", "another_pack", "leave_out"):
+        fde = results["protocols"][protocol]["fde_m"]
+        assert metrics[f"{protocol}/fde_3s_m"] == fde["model"]["all"]["3s"]
+        assert metrics[f"{protocol}/cv_fde_3s_m"] == fde["constant_velocity"]["all"]["3s"]
     assert all(isinstance(v, float) for k, v in metrics.items() if not k.endswith("/name"))
-    assert len(metrics) < 20
+    assert len(metrics) < 25  # the headline, and each protocol's 3-s error of model and cv
     # what DVC shows: the stages' small metric files (and the studies' one), not the results
     shown = json.loads(_run(["dvc", "metrics", "show", "--json"], tiny_project).stdout)
     files = set(shown[""]["data"]) - {"reports/studies/metrics.json"}
@@ -137,8 +140,8 @@ def test_metrics_score_the_regions_and_the_anticipation(tiny_project: Path) -> N
     assert set(ant["onsets"]["states"]) == {"TURN", "ASCEND", "DESCEND"}
     assert ant["label_lookahead_s"]["TURN"] == pytest.approx(0.5)
     # the protocols carry the regions too
-    assert "regions" in metrics["protocols"]["transformed"]
-    assert "regions" in metrics["protocols"]["lco"]
+    assert "regions" in metrics["protocols"]["joined_midair"]
+    assert "regions" in metrics["protocols"]["leave_out"]
 
 
 @pytest.mark.slow

@@ -22,8 +22,8 @@ STAGE_MODULES: dict[str, str] = {
     "split": "mlfst.data.split",
     "windows": "mlfst.data.windows",
     "train": "mlfst.model.train",
-    "lco-train": "mlfst.evaluation.lco_train",
-    "lco": "mlfst.evaluation.lco",
+    "leave-out-train": "mlfst.evaluation.leave_out_train",
+    "leave-out": "mlfst.evaluation.leave_out",
     "evaluate": "mlfst.evaluation.stage",
 }
 STAGES = tuple(STAGE_MODULES)
@@ -105,6 +105,19 @@ def _study_seed(args: argparse.Namespace) -> int:
 
     print("== study seed ==", flush=True)
     train_seed(_study_config(), args.seed)
+    return 0
+
+
+def _study_leave_out(args: argparse.Namespace) -> int:
+    from mlfst.evaluation.leave_out import evaluate_held_out
+    from mlfst.evaluation.leave_out_train import train_held_out
+    from mlfst.paths import resolve
+
+    print("== study leave-out ==", flush=True)
+    cfg = _study_config()
+    out = resolve(f"studies/leave_out/{args.hold}")
+    train_held_out(cfg, args.hold, out)
+    evaluate_held_out(cfg, out, out / "results.json")
     return 0
 
 
@@ -243,6 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     q = study.add_parser("seed", help="split, windows and training with another seed")
     q.add_argument("--seed", type=int, required=True)
     q.set_defaults(func=_study_seed)
+    q = study.add_parser("leave-out", help="a model with every flight of one planned value "
+                                           "held out, and every baseline on those flights")
+    q.add_argument("--hold", required=True,
+                   help="COLUMN=VALUE: speed, altitude, payload or date, e.g. speed=12")
+    q.set_defaults(func=_study_leave_out)
     q = study.add_parser("report", help="evaluate the studies: reports/studies/")
     q.set_defaults(func=_study_report)
     p = sub.add_parser("data-download", help="fetch flights.zip and parameters.csv from figshare")

@@ -5,7 +5,7 @@ on the test flights, in metres.
 baselines of a fitted `BaselineSuite` (or constant velocity alone, without one) on exactly the same
 windows, and returns every figure with flight-bootstrap intervals as an `Evaluation`
 (`mlfst.evaluation.result`). The stage applies it to the test split (`evaluate_test`) and to
-the turned and mirrored test flights (`generalise`), and gathers the leave-configuration-out
+the streams built from the test flights (`protocols`), and gathers the leave-one-value-out
 stage's figures into the same report; `evaluate_folder` applies it to any folder of CMU-format
 flights.
 """
@@ -316,10 +316,11 @@ def headline_metrics(full: Mapping[str, Any]) -> dict[str, float | str]:
     out["test/exact_match"] = flat["test/exact_match"]
     out[f"best_baseline_{last}/name"] = best
     out[f"best_baseline_{last}/fde_m"] = flat[f"test_{best}/fde_{last}_m"]
-    for protocol in ("transformed", "lco"):
-        if f"{protocol}/model/fde_{last}_m" in flat:
+    for protocol in generalise.PROTOCOLS:
+        if protocol != "default" and f"{protocol}/model/fde_{last}_m" in flat:
             out[f"{protocol}/fde_{last}_m"] = flat[f"{protocol}/model/fde_{last}_m"]
-            out[f"{protocol}/f1_macro"] = flat[f"{protocol}/model/f1_macro"]
+            out[f"{protocol}/cv_fde_{last}_m"] = flat.get(
+                f"{protocol}/constant_velocity/fde_{last}_m", float("nan"))
     # the forecasts: the region's coverage and radius at the longest horizon, anticipation
     # 1 s ahead on transition windows, and TURN onsets
     for key in (f"test/coverage_{last}_all", f"test/radius_{last}_all_m",
@@ -383,35 +384,6 @@ def evaluate_test(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndar
     return evaluate_windows(module, test, np.asarray(test["ends"]), suite.scaling,
                             cfg["evaluate"], suite, params, seed=int(cfg["seed"]),
                             progress=progress, reference=reference)
-
-
-def evaluate_transformed(module: MLFSTModule, suite: BaselineSuite, test_flights: list[int],
-                         cfg: Mapping[str, Any], params: pd.DataFrame | None = None,
-                         reference: forecasts.ValidationReference | None = None,
-                         ) -> dict[str, Any]:
-    """The model and every baseline on the test flights turned about their take-off points by
-    seeded random headings, half of them mirrored (`generalise.transformed_flights`)."""
-    hp = module.hparams
-    steps = pd.read_parquet(resolve("data/labelled/steps.parquet"),
-                            filters=[("flight", "in", list(test_flights))])
-    turned, done = generalise.transformed_flights(steps, int(cfg["seed"]))
-    arrays = flight_windows(turned, sorted(turned["flight"].unique()), suite.scaling.channels,
-                            hp.ws, hp.hs)
-    results = evaluate_windows(module, arrays, arrays["ends"], suite.scaling, cfg["evaluate"],
-                               suite, params, seed=int(cfg["seed"]), progress=False,
-                               reference=reference)
-    return {**generalise.summary(results), "flights_transformed": done}
-
-
-def protocols(default: Evaluation, transformed: Mapping[str, Any]) -> dict[str, Any]:
-    """The generalisation protocols side by side; leave-configuration-out from its own stage."""
-    out = {"default": generalise.summary(default), "transformed": dict(transformed)}
-    lco = resolve("reports/lco/results.json")
-    if lco.exists():
-        out["lco"] = json.loads(lco.read_text())
-    else:
-        log.warning("no reports/lco/results.json: run the lco stage for leave-configuration-out")
-    return out
 
 
 def labelled_parameters() -> pd.DataFrame | None:

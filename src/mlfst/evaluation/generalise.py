@@ -1,17 +1,19 @@
-"""Generalisation protocols: does a predictor know how drones move, or where R1 goes?
+"""Generalisation protocols: does a predictor know how drones move, or R1's mission script?
 
-Every R1 flight flies one triangle from one site, and 53 of its 61 plans (speed x payload x
-altitude) are flown three times, so a random split by flight puts a twin of most test flights in
-training. Two protocols take that away, and every baseline is scored on the same windows:
+Every R1 flight flies one triangle from one site, and most of its plans are flown three times,
+so a random split by flight puts a same-plan twin of every test flight in training, and every
+stream starts on the ground, its height above a take-off fix, on one airframe's battery. The
+protocols take those away one at a time, and every baseline is scored on the same windows:
 
-- transformed test flights (`transformed_flights`, in the evaluate stage): each test flight
-  turned about its take-off point by a seeded random heading, half of them mirrored as well.
-  The drone's motion is the same; only the route's place and sense on the ground change, so a
-  predictor that memorised the route shows it. The default model's heading-frame inputs make it
-  exactly invariant to the turn; to the mirror it is invariant only as far as its training
-  (mirrored windows) made it.
-- leave-configuration-out (stage `lco`, `mlfst.evaluation.lco`): a model trained and evaluated
-  on a split where no test flight's plan is flown in training (`split.split_configurations`).
+- joined mid-air, hover hold, another pack (`mlfst.evaluation.streams`, in the evaluate stage):
+  the test flights as a monitor would see them joined in the air with GPS altitude drifting, a
+  hover held for minutes, another airframe's battery;
+- leave one value out (stages `leave-out-train`, `leave-out`; more in `make studies`): a model
+  trained with every flight of one planned altitude, speed or date held out.
+
+`transformed_flights` (each flight turned about its take-off point, half of them mirrored) is
+no protocol: a model on heading-frame inputs is invariant to the turn by construction, and the
+mirror tests the mirror augmentation. The test suite checks both (tests/test_generalise.py).
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ from mlfst.kinematics import turn_flight
 
 PROTOCOLS = {
     "default": "R1 test flights, split by flight",
-    "transformed": "R1 test flights turned (and half mirrored)",
-    "lco": "leave-configuration-out",
+    "joined_midair": "joined mid-air, altitude drifting",
+    "hover_hold": "a hover held for two minutes",
+    "another_pack": "another airframe's battery",
+    "leave_out": "leave one value out",
 }
 
 

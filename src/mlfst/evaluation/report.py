@@ -15,8 +15,8 @@ import numpy as np
 from mlfst import STATES
 from mlfst.evaluation import report_forecasts
 from mlfst.evaluation.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
-from mlfst.evaluation.generalise import PROTOCOLS
 from mlfst.evaluation.plotting import plt, save_figure
+from mlfst.evaluation.report_generalise import protocol_verdict, section
 from mlfst.evaluation.result import Evaluation
 
 # Palamas et al., Dataset-1: Table II (mean Euclidean error, m), Table III, Table IV.
@@ -299,59 +299,6 @@ def _side_by_side(fde: Mapping[str, Mapping[str, Mapping[str, float]]],
     return lines
 
 
-def _versus_best(s: Mapping[str, Any]) -> list[str]:
-    """Per horizon, the model minus the best baseline there (all and airborne windows)."""
-    fde = s["fde_m"]
-    horizons = list(fde["model"]["all"])
-    out = []
-    for subset, key in (("all", "model_minus"), ("airborne", "model_minus_airborne")):
-        if not s.get(key):
-            continue
-        cells = []
-        for h in horizons:
-            best = min((b for b in fde if b != "model"), key=lambda b: fde[b][subset][h])
-            d = s[key][best][h]
-            cells.append(f"t+{_h(h)}: {name(best)}, {d['estimate']:+.3f} [{d['low']:+.3f}, "
-                         f"{d['high']:+.3f}] {verdict(d)}")
-        out.append(f"- model − best baseline, {subset} windows: " + "; ".join(cells))
-    return out
-
-
-def _protocol_sections(results: Evaluation) -> list[str]:
-    lines: list[str] = []
-    for key, s in (results.protocols or {}).items():
-        # the default split's table is the headline above. A protocol's figures are JSON
-        # (leave-configuration-out's come from its own stage), so their keys are the horizons.
-        fde = s["fde_m"]
-        table = [] if key == "default" else [*_side_by_side(fde, list(fde["model"]["all"])), ""]
-        lines += [f"### {PROTOCOLS.get(key, key)}", "",
-                  f"{s['windows']:,} windows of {s['flights']} flights; mean 3-D error (m).", "",
-                  *table, *_versus_best(s), "",
-                  f"State macro F1: model {s['f1_macro']['model']:.3f}; " + ", ".join(
-                      f"{name(k)} {v:.3f}" for k, v in s["f1_macro"].items() if k != "model")
-                  + ".", ""]
-        if "flights_transformed" in s:
-            turned = s["flights_transformed"]
-            lines += [f"Each test flight was turned about its take-off point by a seeded random "
-                      f"heading; {sum(t['mirrored'] for t in turned)} of {len(turned)} were "
-                      "mirrored first (east -> -east, with the body's x axis).", ""]
-    return lines
-
-
-def protocol_verdict(key: str, s: Mapping[str, Any]) -> str:
-    """One sentence: the model's error under a protocol, and the baselines it is not ahead of
-    (paired interval not entirely below zero) at some horizon."""
-    fde = s["fde_m"]["model"]["all"]
-    behind = sorted({b for b, per_h in s["model_minus"].items() for d in per_h.values()
-                     if verdict(d) != "better"})
-    head = (f"{PROTOCOLS.get(key, key).capitalize()}: the model's mean error is "
-            + " / ".join(f"{v:.2f}" for v in fde.values()) + " m")
-    if not behind:
-        return head + ", ahead of every baseline at every horizon (paired intervals below 0)."
-    return head + "; it is not ahead of " + ", ".join(name(b) for b in behind) + \
-        " at every horizon with the paired interval below 0."
-
-
 def _difference_table(results: Evaluation) -> list[str]:
     diffs = results.trajectory_intervals["model_minus"]
     horizons = results.horizons
@@ -461,15 +408,7 @@ def markdown(results: Evaluation, title: str) -> str:
                             for s in ("all", "airborne")}
                         for k, tm in results.trajectory.items()}, results.horizons),
         "",
-        "## Generalisation: routes, headings and plans the model did not see",
-        "",
-        "R1 is one triangle flown from one site, and most of its plans are flown three times, "
-        "so the default split rewards memory of the route. The turned and mirrored test "
-        "flights move the route on the ground; leave-configuration-out keeps every test "
-        "flight's plan (speed x payload x altitude) out of training. Every baseline is scored "
-        "on the same windows of each protocol.",
-        "",
-        *_protocol_sections(results),
+        *section(results.protocols),
         "## Trajectory: every predictor, all windows (paper Table II)",
         "",
         *_trajectory_table(results),

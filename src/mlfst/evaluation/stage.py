@@ -1,9 +1,9 @@
-"""Stage `evaluate`: the model and every baseline on the test split and on the same flights
-turned and mirrored (`evaluate`), the report, and the MLflow record: the figures on the
-training run, and the served model (`monitor.serving`) registered as `champion` or
-`challenger` (`registry`).
+"""Stage `evaluate`: the model and every baseline on the test split (`evaluate`) and on the
+generalisation protocols' streams built from its flights (`protocols`), the report, and the
+MLflow record: the figures on the training run, and the served model (`monitor.serving`)
+registered as `champion` or `challenger` (`registry`).
 
-Kept apart from `evaluate`, whose core the lco stage and the studies also run, so that they
+Kept apart from `evaluate`, whose core the leave-out stage and the studies also run, so that they
 do not depend on the monitor's code.
 """
 
@@ -25,14 +25,13 @@ from mlfst.data.windows import Scaling, gather_inputs, load_split
 from mlfst.evaluation import registry, report
 from mlfst.evaluation.evaluate import (
     evaluate_test,
-    evaluate_transformed,
     fit_suite,
     headline,
     labelled_parameters,
-    protocols,
     reference_of,
     write_outputs,
 )
+from mlfst.evaluation.protocols import evaluate_protocols, protocols
 from mlfst.evaluation.result import Evaluation
 from mlfst.model import export
 from mlfst.model.module import MLFSTModule, load_model
@@ -51,9 +50,9 @@ def run(cfg: Mapping[str, Any]) -> Evaluation:
     reference = reference_of(module, splits["val"], cfg)
     results = evaluate_test(module, splits, cfg, params, suite=suite, reference=reference)
     test_flights = json.loads(resolve("data/splits/splits.json").read_text())["test"]
-    log.info("the test flights turned and mirrored")
+    log.info("the generalisation protocols on streams built from the test flights")
     results = dataclasses.replace(results, protocols=protocols(
-        results, evaluate_transformed(module, suite, test_flights, cfg, params, reference)))
+        results, evaluate_protocols(module, suite, test_flights, cfg, params, reference)))
     files = write_outputs(results, resolve("reports"), "test flights of the default split")
     train_info = json.loads(resolve("models/train.json").read_text())
     test = splits["test"]

@@ -1,0 +1,192 @@
+"""The report's "Generalisation" section: each protocol, what it can and cannot show, and the
+model against constant velocity and against the best baseline on its windows, gaps plainly.
+
+A protocol's figures are `generalise.summary` dicts (the leave-one-value-out stage's come from
+JSON), so their keys are the horizons ("1s", ...).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from mlfst.evaluation.baseline_suite import TRAJECTORY_BASELINES
+from mlfst.evaluation.generalise import PROTOCOLS
+
+CV = "constant_velocity"
+
+# protocol -> (what it is, what it can show, what it cannot show)
+ABOUT: dict[str, tuple[str, str, str]] = {
+    "joined_midair": (
+        "Every test flight's stream starts at a seeded airborne point with at least a minute of "
+        "flight after it, as when the monitor or a log starts in the air: the first fix, and "
+        "with it the origin of `height`, moves there (height 0 in the air, below 0 on the way "
+        "down), and a linear altitude drift of 3 to 7 m (seeded sign) is added over the stream, "
+        "as GPS altitude drifts.",
+        "whether a predictor reads height above the first fix as R1's mission phase (low = "
+        "about to climb to cruise), and how much a few metres of altitude drift move it.",
+        "a real mid-air start: the flights are R1's, the drift is linear, and the motion after "
+        "the join is R1's mission."),
+    "hover_hold": (
+        "Each test flight's longest real airborne hover stretch (IDLE-HOVER alone, its edges "
+        "trimmed; R1's are 1 to 4 s, most just after take-off at about 0.5 m) looped into two "
+        "minutes with continuity (its net drift taken out, each copy turned so that yaw goes on "
+        "where it stopped), the stream starting in the air (height 0 there) with a downward "
+        "altitude drift of up to 7 m, as a log that starts airborne with lifting current and "
+        "holds a low hover.",
+        "whether a predictor announces a departure that never comes when nothing in the window "
+        "announces one (the truth is a hold: constant velocity is nearly exact here).",
+        "real minutes of hover: the stretch repeats every few seconds (seams in battery and "
+        "attitude), so wind gusts, drift and battery sag over minutes are not those of a real "
+        "long hover; and only flights with such a stretch take part."),
+    "another_pack": (
+        "Each test flight's battery current scaled by a seeded factor of 0.5 to 2 plus an "
+        "offset of up to 3 A, and its voltage that of a pack of 3, 4, 8 or 12 cells instead "
+        "of the M100's 6, as another airframe's battery would read.",
+        "how much a predictor's trajectory hangs on the battery's absolute level (hover current "
+        "read as the take-off of R1's script).",
+        "another airframe's dynamics: the motion is still the M100's on R1."),
+    "leave_out": (
+        "A model trained with every flight of one planned value held out (stages "
+        "`leave-out-train`, `leave-out`; `make studies` holds out more), scored on those "
+        "flights with every baseline fitted on the same split.",
+        "whether the model extrapolates to a plan value it never flew (at an edge of the grid, "
+        "beyond anything in training), where a memorised mission script breaks.",
+        "other routes, sites or airframes: it is still R1's triangle from one site."),
+}
+
+
+def _name(key: str) -> str:
+    return "MLF-ST (ours)" if key == "model" else TRAJECTORY_BASELINES.get(key, key)
+
+
+def _h(h: str) -> str:
+    return f"{h[:-1]} s" if h.endswith("s") else h
+
+
+def _verdict(d: Mapping[str, float]) -> str:
+    if d["high"] < 0:
+        return "ahead"
+    if d["low"] > 0:
+        return "behind"
+    return "within noise"
+
+
+def _gap(d: Mapping[str, float]) -> str:
+    return (f"{d['estimate']:+.3f} m [{d['low']:+.3f}, {d['high']:+.3f}], "
+            f"{_verdict(d)}")
+
+
+def best_baseline(s: Mapping[str, Any], subset: str, h: str) -> str:
+    fde = s["fde_m"]
+    return min((b for b in fde if b != "model"), key=lambda b: fde[b][subset][h])
+
+
+def _table(s: Mapping[str, Any]) -> list[str]:
+    fde = s["fde_m"]
+    horizons = list(fde["model"]["all"])
+    lines = ["| predictor | " + " | ".join(f"all, t+{_h(h)}" for h in horizons) + " | "
+             + " | ".join(f"airborne, t+{_h(h)}" for h in horizons) + " |",
+             "|---|" + "---|" * 2 * len(horizons)]
+    for key, subsets in fde.items():
+        label = f"**{_name(key)}**" if key == "model" else _name(key)
+        lines.append(f"| {label} | " + " | ".join(
+            f"{subsets[sub][h]:.3f}" for sub in ("all", "airborne") for h in horizons) + " |")
+    return lines
+
+
+def _gaps(s: Mapping[str, Any]) -> list[str]:
+    """Per subset and horizon: the model minus constant velocity and minus the best baseline."""
+    horizons = list(s["fde_m"]["model"]["all"])
+    out = []
+    for subset, key in (("all", "model_minus"), ("airborne", "model_minus_airborne")):
+        diffs = s.get(key) or {}
+        if CV in diffs:
+            out.append(f"- model − constant velocity, {subset} windows: " + "; ".join(
+                f"t+{_h(h)} {_gap(diffs[CV][h])}" for h in horizons))
+        cells = []
+        for h in horizons:
+            b = best_baseline(s, subset, h)
+            if b in diffs:
+                cells.append(f"t+{_h(h)} {_name(b)} {_gap(diffs[b][h])}")
+        if cells:
+            out.append(f"- model − best baseline, {subset} windows: " + "; ".join(cells))
+    return out
+
+
+def _streams(key: str, s: Mapping[str, Any]) -> list[str]:
+    done = s.get("streams") or []
+    if key == "hover_hold" and done:
+        lengths = sorted(d["stretch_s"] for d in done)
+        return [f"{len(done)} test flights have a hover stretch to loop (stretches "
+                f"{lengths[0]:g} to {lengths[-1]:g} s, at {min(d['height_m'] for d in done):g} to "
+                f"{max(d['height_m'] for d in done):g} m, mean current "
+                f"{min(d['current_a'] for d in done):g} to "
+                f"{max(d['current_a'] for d in done):g} A).", ""]
+    if key == "joined_midair" and done:
+        return [f"Joined {min(d['joined_s'] for d in done):g} to "
+                f"{max(d['joined_s'] for d in done):g} s into the flight, at "
+                f"{min(d['height_there_m'] for d in done):g} to "
+                f"{max(d['height_there_m'] for d in done):g} m; drift "
+                f"{min(d['drift_m'] for d in done):+g} to {max(d['drift_m'] for d in done):+g} m.",
+                ""]
+    if key == "another_pack" and done:
+        return [f"Current x{min(d['current_scale'] for d in done):.2f} to "
+                f"x{max(d['current_scale'] for d in done):.2f}; cells "
+                + ", ".join(str(c) for c in sorted({d['cells'] for d in done})) + ".", ""]
+    if key == "leave_out" and "held" in s:
+        sp = s.get("splits", {})
+        return [f"Held out: every flight with {s['held'].replace('=', ' = ')} "
+                f"({sp.get('test', '?')} test flights; {sp.get('train', '?')} training, "
+                f"{sp.get('val', '?')} validation flights without it).", ""]
+    return []
+
+
+def section(protocols: Mapping[str, Any] | None) -> list[str]:
+    """The Generalisation section's lines."""
+    lines = [
+        "## Generalisation: what was tested, and what it can and cannot show",
+        "",
+        "R1 is one triangle flown from one site on one airframe; every log starts on the "
+        "ground, and every test flight of the default split has a training flight of the same "
+        "plan. Each protocol below takes one of those away. Every predictor is scored on the "
+        "same windows of each protocol, with paired flight-bootstrap intervals (\"ahead\" / "
+        "\"behind\": the interval of model − baseline excludes 0). The learned baselines are "
+        "fitted on the training flights (mirror-augmented where the inputs allow). These are "
+        "R1's own flights, transformed: none is another route, site or airframe, so passing "
+        "them is necessary for generalisation, not proof of it. Turning or mirroring flights "
+        "is not a protocol here: the heading-frame inputs make the model invariant to a turn "
+        "by construction (the test suite checks it).",
+        "",
+    ]
+    for key, s in (protocols or {}).items():
+        if key == "default":
+            continue
+        what, can, cannot = ABOUT.get(key, ("", "", ""))
+        lines += [f"### {PROTOCOLS.get(key, key).capitalize()}", "", what, "",
+                  f"It can show {can} It cannot show {cannot}", "", *_streams(key, s),
+                  f"{s['windows']:,} windows of {s['flights']} flights; mean 3-D error (m).", "",
+                  *_table(s), "", *_gaps(s), "",
+                  f"State macro F1: model {s['f1_macro']['model']:.3f}; " + ", ".join(
+                      f"{_name(k)} {v:.3f}" for k, v in s["f1_macro"].items() if k != "model")
+                  + ".", ""]
+    return lines
+
+
+def protocol_verdict(key: str, s: Mapping[str, Any]) -> str:
+    """One sentence: the model's error under a protocol against constant velocity and the best
+    baseline at each horizon."""
+    fde = s["fde_m"]
+    horizons = list(fde["model"]["all"])
+    head = (f"{PROTOCOLS.get(key, key).capitalize()}: the model's mean error is "
+            + " / ".join(f"{fde['model']['all'][h]:.2f}" for h in horizons) + " m")
+    parts = []
+    diffs = s.get("model_minus", {})
+    if CV in diffs:
+        parts.append("against constant velocity " + ", ".join(
+            _verdict(diffs[CV][h]) for h in horizons))
+    best = [best_baseline(s, "all", h) for h in horizons]
+    parts.append("against the best baseline (" + ", ".join(_name(b) for b in dict.fromkeys(best))
+                 + ") " + ", ".join(_verdict(diffs[b][h]) if b in diffs else "?"
+                                    for b, h in zip(best, horizons, strict=True)))
+    return head + " (" + "; ".join(parts) + f", at {' / '.join(_h(h) for h in horizons)})."

@@ -1,0 +1,171 @@
+"""The generalisation protocols' test streams: pure transformations of a split's labelled steps.
+
+Each takes the test flights' steps (prepared and labelled columns, `data/labelled`) and a seed and
+returns new steps of the same columns, with what was done to each flight. Labels and the airborne
+flag stay those of the real steps they come from: a protocol changes what the predictors read,
+never what happened.
+
+- `joined_midair`: every flight's stream starts at a seeded airborne point, as when the monitor
+  or a log starts in the air: the ENU origin (the first fix) moves there, so `height` is 0 there
+  and goes below 0 on the way down, and a slow linear drift of a few metres is added to the
+  altitude over the rest of the stream, as GPS altitude drifts.
+- `hover_hold`: each flight's longest real airborne hover stretch (IDLE-HOVER alone), looped
+  into a stream of minutes with continuity (each copy turned and moved to start where the one
+  before ended), starting in the air (height re-referenced there), with a seeded downward drift.
+- `another_pack`: battery current scaled and offset and voltage of another cell count, seeded
+  per flight, as another airframe's pack would read.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mlfst import STATES
+from mlfst.kinematics import turn_flight
+
+HOVER = f"state_{STATES[0]}"
+STATE_COLUMNS = [f"state_{s}" for s in STATES]
+# the columns that carry height above the first fix (the ENU origin) or the GPS altitude
+ALTITUDE = ("u", "height", "alt")
+
+
+def _flights(steps: pd.DataFrame) -> list[tuple[int, pd.DataFrame]]:
+    ordered = steps.sort_values(["flight", "segment", "t"], kind="stable")
+    return [(int(f), g.reset_index(drop=True)) for f, g in ordered.groupby("flight", sort=True)]
+
+
+def rereferenced(flight: pd.DataFrame, start: int, drift_m: float) -> pd.DataFrame:
+    """A flight's steps from row `start` on, its ENU origin moved to that row's position, and
+    `drift_m` metres of altitude drift added linearly in time from 0 there to the last row."""
+    out = flight.iloc[start:].reset_index(drop=True).copy()
+    first = out.iloc[0]
+    for col in ("e", "n", "u", "height"):
+        if col in out.columns:
+            out[col] = out[col] - float(first[col])
+    t = out["t"].to_numpy(np.float64)
+    span = max(t[-1] - t[0], 1e-9)
+    drift = drift_m * (t - t[0]) / span
+    for col in ALTITUDE:
+        if col in out.columns:
+            out[col] = out[col] + drift
+    return out
+
+
+def joined_midair(steps: pd.DataFrame, seed: int, drift_m: Sequence[float] = (3.0, 7.0),
+                  min_left_s: float = 60.0) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
+    """Every flight joined at a seeded airborne step with at least `min_left_s` of the flight
+    after it (the first airborne step when none has), re-referenced there, with a linear
+    altitude drift of a seeded size in `drift_m` (metres over the stream) and a seeded sign."""
+    rng = np.random.default_rng(seed)
+    parts, done = [], []
+    for f, g in _flights(steps):
+        t = g["t"].to_numpy(np.float64)
+        air = np.flatnonzero(g["airborne"].to_numpy(bool) & (t <= t[-1] - min_left_s))
+        if len(air) == 0:
+            air = np.flatnonzero(g["airborne"].to_numpy(bool))[:1]
+        if len(air) == 0:
+            continue
+        start = int(rng.choice(air))
+        drift = float(rng.uniform(*drift_m)) * float(rng.choice([-1.0, 1.0]))
+        parts.append(rereferenced(g, start, drift))
+        done.append({"flight": f, "joined_s": round(float(t[start] - t[0]), 1),
+                     "height_there_m": round(float(g["height"].iloc[start]), 1),
+                     "drift_m": round(drift, 2)})
+    return pd.concat(parts, ignore_index=True), done
+
+
+def hover_stretches(flight: pd.DataFrame) -> list[tuple[int, int]]:
+    """(start, stop) rows of the runs of one segment where the drone is airborne and its only
+    state is IDLE-HOVER, longest first."""
+    only = (flight[HOVER].to_numpy(bool) & flight["airborne"].to_numpy(bool)
+            & (flight[STATE_COLUMNS].to_numpy(np.int64).sum(axis=1) == 1))
+    seg = flight["segment"].to_numpy()
+    brk = np.r_[True, (seg[1:] != seg[:-1]) | (only[1:] != only[:-1])]
+    starts = np.flatnonzero(brk)
+    stops = np.r_[starts[1:], len(only)]
+    runs = [(int(a), int(b)) for a, b in zip(starts, stops, strict=True) if only[a]]
+    return sorted(runs, key=lambda r: (r[0] - r[1], r[0]))
+
+
+def looped(stretch: pd.DataFrame, n_rows: int, hz: float) -> pd.DataFrame:
+    """`stretch` repeated to `n_rows` rows as a hold: its net displacement taken out (positions
+    less a linear ramp from 0 to it, velocities less its mean velocity), so that every copy
+    ends where it started, and each copy turned about the vertical by the yaw the stretch
+    turned through, so that yaw goes on where it stopped (`turn_flight`: positions,
+    velocities, attitude and wind turn together)."""
+    base = stretch.reset_index(drop=True)
+    pos = base[["e", "n", "u"]].to_numpy(np.float64)
+    net = pos[-1] - pos[0]
+    ramp = np.arange(len(base))[:, None] / max(len(base) - 1, 1) * net
+    held = pos - pos[0] - ramp
+    bias = net * hz / max(len(base) - 1, 1)
+    at_origin = base.assign(e=held[:, 0], n=held[:, 1], u=held[:, 2],
+                            ve=base["ve"] - bias[0], vn=base["vn"] - bias[1],
+                            vu=base["vu"] - bias[2])
+    turn = float(base["yaw"].iloc[-1] - base["yaw"].iloc[0])
+    copies: list[pd.DataFrame] = []
+    while sum(len(c) for c in copies) < n_rows:
+        c = turn_flight(at_origin, len(copies) * turn)
+        for i, col in enumerate(("e", "n", "u")):
+            c[col] = c[col] + pos[0, i]
+        c["height"] = c["u"]
+        copies.append(c)
+    out = pd.concat(copies, ignore_index=True).iloc[:n_rows].copy()
+    out["t"] = float(base["t"].iloc[0]) + np.arange(n_rows) / hz
+    out["segment"] = int(base["segment"].iloc[0])
+    return out
+
+
+def hover_hold(steps: pd.DataFrame, seed: int, hz: float, hold_s: float = 120.0,
+               min_stretch_s: float = 1.0, trim_s: float = 0.2,
+               drift_m: Sequence[float] = (0.0, 7.0),
+               ) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
+    """Each flight's longest airborne hover stretch of at least `min_stretch_s`, looped into
+    `hold_s` seconds (`looped`), re-referenced at its first step, with a seeded downward
+    altitude drift of a size in `drift_m`. Flights without such a stretch are left out."""
+    rng = np.random.default_rng(seed)
+    parts, done = [], []
+    for f, g in _flights(steps):
+        # a stretch less its first and last `trim_s` (the edges of the state, where the drone is
+        # leaving or entering another)
+        cut = int(round(trim_s * hz))
+        runs = [(r[0] + cut, r[1] - cut) for r in hover_stretches(g)
+                if (r[1] - r[0] - 2 * cut) / hz >= min_stretch_s]
+        drift = -float(rng.uniform(*drift_m))
+        if not runs:
+            continue
+        a, b = runs[0]
+        stream = looped(g.iloc[a:b], int(round(hold_s * hz)), hz)
+        parts.append(rereferenced(stream.assign(height=stream["u"]), 0, drift))
+        done.append({"flight": f, "stretch_s": round((b - a) / hz, 1),
+                     "height_m": round(float(g["height"].iloc[a]), 1),
+                     "current_a": round(float(g["battery_current"].iloc[a:b].mean()), 1),
+                     "drift_m": round(drift, 2)})
+    if not parts:
+        raise ValueError(f"no flight has an airborne hover of at least {min_stretch_s} s")
+    return pd.concat(parts, ignore_index=True), done
+
+
+def another_pack(steps: pd.DataFrame, seed: int, current_scale: Sequence[float] = (0.5, 2.0),
+                 current_offset_a: Sequence[float] = (-3.0, 3.0),
+                 cells: Sequence[int] = (3, 4, 8, 12), own_cells: int = 6,
+                 ) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
+    """Each flight's battery current scaled (seeded in `current_scale`) and offset (in
+    `current_offset_a`), and its voltage that of a pack of another cell count (seeded of
+    `cells`; the M100's TB47/TB48 is 6S): v * cells / own_cells."""
+    rng = np.random.default_rng(seed)
+    parts, done = [], []
+    for f, g in _flights(steps):
+        scale, offset = float(rng.uniform(*current_scale)), float(rng.uniform(*current_offset_a))
+        n = int(rng.choice(list(cells)))
+        g = g.copy()
+        g["battery_current"] = g["battery_current"] * scale + offset
+        g["battery_voltage"] = g["battery_voltage"] * n / own_cells
+        parts.append(g)
+        done.append({"flight": f, "current_scale": round(scale, 6),
+                     "current_offset_a": round(offset, 4), "cells": n})
+    return pd.concat(parts, ignore_index=True), done

@@ -1,0 +1,172 @@
+"""The generalisation protocols' streams on synthetic flights, where each answer is known, and
+the turned flight as an invariance of the default model (no longer a protocol)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from mlfst import kinematics as kin
+from mlfst.data.labels import LABEL_COLUMNS, label_steps
+from mlfst.data.prepare import prepare_folder
+from mlfst.data.windows import build_windows, flight_windows, future_displacement
+from mlfst.evaluation import streams
+from mlfst.evaluation.leave_out_train import leave_value_out, parse_held
+from mlfst.model.module import MLFSTModule
+from mlfst.model.predict import forecast_windows
+
+HZ = 10.0
+
+
+@pytest.fixture
+def labelled(synthetic_raw, cfg) -> pd.DataFrame:
+    steps, _ = prepare_folder(synthetic_raw, cfg["data"], routes=["R1"], progress=False)
+    return label_steps(steps, HZ, cfg["labels"])
+
+
+def _one(steps: pd.DataFrame, flight: int) -> pd.DataFrame:
+    return steps[steps["flight"] == flight].sort_values(["segment", "t"]).reset_index(drop=True)
+
+
+# Joined mid-air
+
+
+def test_a_joined_stream_starts_airborne_at_height_zero_and_drifts_as_drawn(labelled):
+    joined, done = streams.joined_midair(labelled, seed=3, drift_m=(3.0, 7.0), min_left_s=20.0)
+    assert [d["flight"] for d in done] == sorted(labelled["flight"].unique())
+    for d in done:
+        new, old = _one(joined, d["flight"]), _one(labelled, d["flight"])
+        start = int(np.flatnonzero(np.isclose(old["t"], new["t"].iloc[0]))[0])
+        assert new["airborne"].iloc[0] and old["height"].iloc[start] > 0.4
+        assert new["height"].iloc[0] == pytest.approx(0.0, abs=1e-9)
+        assert 3.0 <= abs(d["drift_m"]) <= 7.0
+        # the height is the old one less its value at the join, plus a ramp to the drift
+        rest = old.iloc[start:].reset_index(drop=True)
+        ramp = new["height"] - (rest["height"] - rest["height"].iloc[0])
+        assert ramp.iloc[-1] == pytest.approx(d["drift_m"], abs=0.01)
+        assert np.all(np.diff(ramp) * np.sign(d["drift_m"]) >= -1e-9)
+        # what happened is unchanged: velocities, labels, the horizontal motion
+        np.testing.assert_allclose(new[["ve", "vn", "vu"]], rest[["ve", "vn", "vu"]])
+        pd.testing.assert_frame_equal(new[LABEL_COLUMNS], rest[LABEL_COLUMNS])
+        np.testing.assert_allclose(np.diff(new["e"]), np.diff(rest["e"]), atol=1e-9)
+        assert new["e"].iloc[0] == pytest.approx(0.0) and new["n"].iloc[0] == pytest.approx(0.0)
+
+
+def test_a_joined_stream_is_seeded(labelled):
+    a, da = streams.joined_midair(labelled, seed=3)
+    b, db = streams.joined_midair(labelled, seed=3)
+    pd.testing.assert_frame_equal(a, b)
+    assert da == db
+    assert streams.joined_midair(labelled, seed=4)[1] != da
+
+
+# Hover hold
+
+
+def test_a_held_hover_stays_put_for_minutes_and_starts_at_height_zero(labelled):
+    held, done = streams.hover_hold(labelled, seed=1, hz=HZ, hold_s=60.0, min_stretch_s=1.0,
+                                    drift_m=(2.0, 2.0))
+    assert done, "the synthetic flights hover after their climb and between legs"
+    for d in done:
+        s = _one(held, d["flight"])
+        assert len(s) == 600 and s["segment"].nunique() == 1
+        np.testing.assert_allclose(np.diff(s["t"]), 1 / HZ, atol=1e-9)
+        assert s["airborne"].all() and (s[LABEL_COLUMNS[0]] == 1).all()
+        assert (s[LABEL_COLUMNS[1:]] == 0).all().all()
+        # a hold: the horizontal position never leaves a small box, the yaw is continuous
+        assert np.ptp(s["e"]) < 1.0 and np.ptp(s["n"]) < 1.0
+        assert np.abs(np.diff(s["yaw"])).max() < 0.1
+        # in the air from the first step: height 0 there, the drift down after
+        assert s["height"].iloc[0] == pytest.approx(0.0, abs=1e-9)
+        assert s["height"].iloc[-1] == pytest.approx(-2.0, abs=0.3)
+    # the known answer: the future is a hold, so constant velocity is all but exact
+    arrays = flight_windows(held, sorted(held["flight"].unique()), ["yaw"], 30, 30)
+    true = future_displacement(arrays, arrays["ends"], 30)
+    cv = kin.constant_velocity(np.asarray(arrays["vel"][arrays["ends"]], np.float64), 30, HZ)
+    assert np.linalg.norm(true[:, -1, :2], axis=-1).mean() < 0.3
+    assert np.linalg.norm((cv - true)[:, -1], axis=-1).mean() < 0.5
+
+
+def test_a_flight_without_an_airborne_hover_has_no_hover_stream(labelled):
+    flat = labelled.assign(**{LABEL_COLUMNS[0]: 0})
+    with pytest.raises(ValueError, match="no flight has an airborne hover"):
+        streams.hover_hold(flat, seed=0, hz=HZ)
+
+
+# Another pack
+
+
+def test_another_pack_scales_and_offsets_the_battery_and_nothing_else(labelled):
+    packed, done = streams.another_pack(labelled, seed=5)
+    for d in done:
+        new, old = _one(packed, d["flight"]), _one(labelled, d["flight"])
+        np.testing.assert_allclose(new["battery_current"],
+                                   old["battery_current"] * d["current_scale"]
+                                   + d["current_offset_a"], atol=0.01)
+        np.testing.assert_allclose(new["battery_voltage"], old["battery_voltage"] * d["cells"] / 6)
+        assert d["cells"] != 6 and 0.5 <= d["current_scale"] <= 2.0
+        rest = [c for c in old.columns if not c.startswith("battery_")]
+        pd.testing.assert_frame_equal(new[rest], old[rest])
+
+
+# Leave one value out
+
+
+def test_leaving_a_value_out_puts_every_flight_with_it_in_test_and_none_elsewhere():
+    plans = pd.DataFrame({"flight": range(20), "altitude": [25, 50, 75, 100] * 5,
+                          "date": ["2019-05-06", "2019-06-11"] * 10})
+    splits = leave_value_out(plans, "altitude", "100", {"train": 0.7, "val": 0.15, "test": 0.15},
+                             seed=0)
+    assert splits["test"] == [3, 7, 11, 15, 19]
+    assert sorted(splits["train"] + splits["val"] + splits["test"]) == list(range(20))
+    assert len(splits["val"]) == 3  # 15 % of the 15 others, of train + val
+    by_date = leave_value_out(plans, *parse_held("date=2019-06-11"),
+                              {"train": 0.7, "val": 0.15, "test": 0.15}, seed=0)
+    assert by_date["test"] == list(range(1, 20, 2))
+    with pytest.raises(ValueError, match="no flight has altitude = 60"):
+        leave_value_out(plans, "altitude", "60", {"train": 0.7, "val": 0.15, "test": 0.15}, 0)
+    with pytest.raises(ValueError, match="COLUMN=VALUE"):
+        parse_held("height=3")
+
+
+# The turned flight: an invariance of the default model, not a protocol
+
+
+def test_turning_a_flight_turns_the_default_models_predictions_and_nothing_else(labelled, cfg):
+    cfg["model"].update(hidden=16, layers=1, head_hidden=8, state_hidden=8)
+    flights = sorted(labelled["flight"].unique())
+    _, scaling = build_windows(labelled, {"train": flights[:2], "val": flights[2:3],
+                                                  "test": flights[3:]}, cfg["windows"], HZ)
+    torch.manual_seed(0)
+    module = MLFSTModule.from_config(cfg, scaling).eval()
+    one = labelled[labelled["flight"] == flights[-1]]
+    angle = 2.1
+
+    def forecast(steps: pd.DataFrame):
+        arrays = flight_windows(steps, [flights[-1]], scaling.channels, scaling_ws(cfg),
+                                int(cfg["windows"]["hs"]), stride=7)
+        return forecast_windows(module, arrays, arrays["ends"], scaling, progress=False)
+
+    before, after = forecast(one), forecast(kin.turn_flight(one, angle))
+    np.testing.assert_allclose(after.probs, before.probs, atol=1e-5)
+    np.testing.assert_allclose(after.disp, kin.rotate_xy(before.disp, np.full(len(before.disp),
+                                                                             angle)), atol=1e-3)
+    # mirrored, the model sees exactly the mirror image of the inputs (`mirror_features`)
+    mirrored = flight_windows(kin.turn_flight(one, 0.0, mirror=True), [flights[-1]],
+                              scaling.channels, scaling_ws(cfg), int(cfg["windows"]["hs"]),
+                              stride=7)
+    plain = flight_windows(one, [flights[-1]], scaling.channels, scaling_ws(cfg),
+                           int(cfg["windows"]["hs"]), stride=7)
+    from mlfst.data.windows import raw_inputs
+
+    x0 = raw_inputs(plain, plain["ends"], scaling_ws(cfg), scaling.channels, scaling.features)
+    x1 = raw_inputs(mirrored, mirrored["ends"], scaling_ws(cfg), scaling.channels,
+                    scaling.features)
+    np.testing.assert_allclose(x1, kin.mirror_features(x0, scaling.features,
+                                                       np.ones(len(x0), dtype=bool)), atol=2e-4)
+
+
+def scaling_ws(cfg) -> int:
+    return int(cfg["windows"]["ws"])
