@@ -151,6 +151,7 @@ stages:
       - data/labelled
       - studies/single_task
       - studies/seeds
+      - studies/leave_out
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
       - src/mlfst/cli.py

@@ -398,3 +398,75 @@ def test_forest_handles_states_constant_in_training():
     assert probs.shape == (50, len(STATES))
     np.testing.assert_array_equal(probs[:, STATES.index("DESCEND")], 0.0)
     np.testing.assert_array_equal(probs[:, STATES.index("ASCEND")], 1.0)
+
+
+# --- the fitted-as-the-model baselines: ridge's alpha, heading-frame kNN, boosting ------------
+
+def test_ridge_alpha_is_chosen_on_the_validation_windows():
+    from mlfst.evaluation.baselines import choose_ridge_alpha
+
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=(8, 6))
+    x_tr, x_val = rng.normal(size=(40, 8)), rng.normal(size=(400, 8))
+    # noiseless validation, noisy and few training windows: a light penalty wins
+    y_val = (x_val @ w).reshape(-1, 2, 3)
+    y_tr = (x_tr @ w + rng.normal(size=(40, 6)) * 0.01).reshape(-1, 2, 3)
+    assert choose_ridge_alpha(x_tr, y_tr, x_val, y_val, [0.01, 100.0, 1e4]) == 0.01
+    # targets unrelated to the inputs: the heaviest penalty (predict the mean) wins
+    y_noise = rng.normal(size=(400, 2, 3))
+    assert choose_ridge_alpha(x_tr, rng.normal(size=(40, 2, 3)), x_val, y_noise,
+                              [0.01, 100.0, 1e4]) == 1e4
+
+
+def test_heading_frame_knn_features_ignore_where_and_which_way_and_mirror_exactly():
+    from mlfst.evaluation.baselines import knn_heading_features, mirror_knn_heading
+    from mlfst.kinematics import rotate_xy
+
+    rng = np.random.default_rng(1)
+    pos = np.cumsum(rng.normal(size=(5, WS, 3)), axis=1)
+    vel = rng.normal(size=(5, WS, 3))
+    yaw = np.cumsum(rng.normal(size=(5, WS)) * 0.05, axis=1)
+    f = knn_heading_features(pos, vel, yaw, HZ)
+    a = np.full(5, 1.3)
+    turned = knn_heading_features(rotate_xy(pos, a) + 50.0, rotate_xy(vel, a), yaw + 1.3, HZ)
+    np.testing.assert_allclose(turned, f, atol=1e-9)
+    # the mirror (heading-frame x -> -x, yaw's sense reversed) of a window, built in ENU about
+    # the heading at t, has the mirrored features
+    c, s = np.cos(yaw[:, -1:, None]), np.sin(yaw[:, -1:, None])
+
+    def flip(v):  # reflect ENU vectors in the plane of the heading frame's y and z axes
+        x = c[..., 0] * v[..., 0] + s[..., 0] * v[..., 1]
+        out = np.array(v, copy=True)
+        out[..., 0] -= 2 * x * c[..., 0]
+        out[..., 1] -= 2 * x * s[..., 0]
+        return out
+
+    m = knn_heading_features(flip(pos - pos[:, -1:]), flip(vel),
+                             2 * yaw[:, -1:] - yaw, HZ)
+    np.testing.assert_allclose(m, mirror_knn_heading(f), atol=1e-9)
+
+
+def test_boosting_predicts_a_known_residual_and_interpolates_between_horizons():
+    from mlfst.evaluation.baselines import boosting_targets, fit_boosting, predict_boosting
+    from mlfst.kinematics import constant_velocity
+
+    rng = np.random.default_rng(2)
+    n, steps = 400, [9, 19, 29]
+    feats = rng.uniform(-1, 1, size=(n, 3))
+    vel, yaw = rng.normal(size=(n, 3)), rng.uniform(-np.pi, np.pi, n)
+    # the residual grows linearly in time with a rate given by the first feature, along the
+    # heading frame's y axis
+    rate = feats[:, 0]
+    resid_h = np.zeros((n, HS, 3))
+    resid_h[..., 1] = rate[:, None] * FUTURE_T[None, :]
+    from mlfst.kinematics import from_heading
+
+    disp = from_heading(resid_h, yaw) + constant_velocity(vel, HS, HZ)
+    targets = boosting_targets(disp, vel, yaw, HZ, steps)
+    np.testing.assert_allclose(targets.reshape(n, 3, 3), resid_h[:, steps], atol=1e-9)
+    models = fit_boosting(feats, targets, seed=0, max_iter=100)
+    pred = predict_boosting(models, feats, vel, yaw, HZ, HS, steps)
+    assert np.linalg.norm(pred - disp, axis=-1).mean() < 0.1
+    # between the horizons, linear in time: step 15 (1.5 s) halfway between 1 and 2 s
+    r = pred - constant_velocity(vel, HS, HZ)
+    np.testing.assert_allclose(r[:, 14], (r[:, 9] + r[:, 19]) / 2, atol=1e-9)

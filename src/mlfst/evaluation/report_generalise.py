@@ -160,17 +160,21 @@ def section(protocols: Mapping[str, Any] | None) -> list[str]:
         "",
     ]
     for key, s in (protocols or {}).items():
-        if key == "default":
-            continue
-        what, can, cannot = ABOUT.get(key, ("", "", ""))
-        lines += [f"### {PROTOCOLS.get(key, key).capitalize()}", "", what, "",
-                  f"It can show {can} It cannot show {cannot}", "", *_streams(key, s),
-                  f"{s['windows']:,} windows of {s['flights']} flights; mean 3-D error (m).", "",
-                  *_table(s), "", *_gaps(s), "",
-                  f"State macro F1: model {s['f1_macro']['model']:.3f}; " + ", ".join(
-                      f"{_name(k)} {v:.3f}" for k, v in s["f1_macro"].items() if k != "model")
-                  + ".", ""]
+        if key != "default":
+            lines += block(key, s)
     return lines
+
+
+def block(key: str, s: Mapping[str, Any], title: str | None = None) -> list[str]:
+    """One protocol's lines: what it is, what it can and cannot show, its table and gaps."""
+    what, can, cannot = ABOUT.get(key, ("", "", ""))
+    return [f"### {title or PROTOCOLS.get(key, key).capitalize()}", "", what, "",
+            f"It can show {can} It cannot show {cannot}", "", *_streams(key, s),
+            f"{s['windows']:,} windows of {s['flights']} flights; mean 3-D error (m).", "",
+            *_table(s), "", *_gaps(s), "",
+            f"State macro F1: model {s['f1_macro']['model']:.3f}; " + ", ".join(
+                f"{_name(k)} {v:.3f}" for k, v in s["f1_macro"].items() if k != "model")
+            + ".", ""]
 
 
 def protocol_verdict(key: str, s: Mapping[str, Any]) -> str:

@@ -25,6 +25,7 @@ import pandas as pd
 
 from mlfst import STATES, atomic, tracking
 from mlfst.data.windows import Scaling, build_windows, future_displacement, load_split
+from mlfst.evaluation import report_generalise
 from mlfst.evaluation.evaluate import evaluate_test, flight_parameters
 from mlfst.evaluation.forecasts import anticipation_summary, region_scores
 from mlfst.evaluation.metrics import state_metrics, trajectory_errors
@@ -330,12 +331,20 @@ def report(cfg: Mapping[str, Any]) -> dict[str, Any]:
         if seed != default_seed:
             trained[f"seed {seed}"] = json.loads((seed_dir(seed) / "train.json").read_text())
     seeds = seeds_spread(per_seed, horizons)
+    # leave one value out, for the values make studies holds out (study leave-out)
+    held = {h: json.loads((resolve("studies/leave_out") / h / "results.json").read_text())
+            for h in cfg["evaluate"].get("leave_out", {}).get("studies", [])
+            if (resolve("studies/leave_out") / h / "results.json").exists()}
     results = {"multitask": mt, "seeds": {str(k): v for k, v in per_seed.items()},
-               "seed_spread": seeds, "trained": trained}
+               "seed_spread": seeds, "trained": trained, "leave_out": held}
     atomic.write_json(out_dir / "results.json", results)
     atomic.write_json(out_dir / "metrics.json", headline(results))
     fig = _seed_figure(per_seed, horizons, out_dir / "figures" / "seeds.png")
     text = markdown(mt, per_seed, seeds, trained, default_seed, horizons)
+    if held:
+        text += "\n" + "\n".join(["## Leave one value out", "", *(
+            line for h, r in held.items()
+            for line in report_generalise.block("leave_out", r, f"Leave {h} out"))])
     atomic.write_text(out_dir / "report.md", text)
     with tracking.mlflow_run("study-report", run_name="studies report", experiment=EXPERIMENT):
         mlflow.set_tag("study", "report")
