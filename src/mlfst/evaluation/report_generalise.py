@@ -28,8 +28,11 @@ ABOUT: dict[str, tuple[str, str, str]] = {
         "a real mid-air start: the flights are R1's, the drift is linear, and the motion after "
         "the join is R1's mission."),
     "hover_hold": (
-        "Each test flight's longest real airborne hover stretch (IDLE-HOVER alone, its edges "
-        "trimmed; R1's are 1 to 4 s, most just after take-off at about 0.5 m) looped into two "
+        "R1 has no airborne hover long enough for a window whose input and future are both "
+        "hover (the longest of all 182 flights is 4.3 s; an input and its future span 6 s), so "
+        "the streams are built: each test flight's longest real airborne hover stretch "
+        "(IDLE-HOVER alone, its edges trimmed; most are just after take-off at about 0.5 m) "
+        "looped into two "
         "minutes with continuity (its net drift taken out, each copy turned so that yaw goes on "
         "where it stopped), the stream starting in the air (height 0 there) with a downward "
         "altitude drift of up to 7 m, as a log that starts airborne with lifting current and "
