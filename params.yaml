@@ -55,6 +55,7 @@ split:
   val: 0.15
   test: 0.15
   seed: 42
+  calibrate: 0.5
 windows:
   ws: 30
   hs: 30
@@ -127,6 +128,7 @@ evaluate:
   - 3
   threshold: 0.5
   region_level: 0.9
+  online_gamma: 0.02
   onsets:
     states:
     - TURN

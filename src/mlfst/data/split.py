@@ -1,4 +1,7 @@
-"""Stage `split`: flights (never windows) into train, validation and test, seeded."""
+"""Stage `split`: flights (never windows) into train, validation and test, seeded; the validation
+flights then into a checkpoint part (`val`: early stopping, checkpoint selection) and a
+calibration part (`calib`: the conformal regions and the onset thresholds), so that the flights
+that calibrate never chose the checkpoint."""
 
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ from mlfst.paths import resolve
 log = logging.getLogger(__name__)
 
 SPLITS = ("train", "val", "test")
+CALIB = "calib"   # the validation flights that calibrate, apart from those that chose the model
 
 
 def split_flights(flights: Sequence[int], fractions: Mapping[str, float],
@@ -74,9 +78,33 @@ def split_configurations(plans: pd.DataFrame, fractions: Mapping[str, float],
     return {s: sorted(v) for s, v in out.items()}
 
 
+def with_calibration(splits: Mapping[str, Sequence[int]], share: float,
+                     seed: int) -> dict[str, list[int]]:
+    """`splits` with `share` of its validation flights moved to `calib` (seeded, at least one
+    and at least one left), train and test untouched; share 0 (or one validation flight) keeps
+    them all in `val`, which then calibrates too."""
+    out = {s: sorted(int(f) for f in v) for s, v in splits.items()}
+    val = np.array(out["val"])
+    if not 0.0 <= share < 1.0:
+        raise ValueError(f"split.calibrate is a share of the validation flights in [0, 1), "
+                         f"got {share}")
+    if share == 0 or len(val) < 2:
+        return out
+    n = min(len(val) - 1, max(1, int(round(len(val) * share))))
+    order = val[np.random.default_rng([seed, 1]).permutation(len(val))]
+    out["val"], out[CALIB] = sorted(order[n:].tolist()), sorted(order[:n].tolist())
+    return out
+
+
+def calibration_share(split_cfg: Mapping[str, Any]) -> float:
+    return float(split_cfg.get("calibrate", 0.0) or 0.0)
+
+
 def run(cfg: Mapping[str, Any]) -> dict[str, list[int]]:
     flights = pd.read_parquet(resolve("data/labelled/steps.parquet"), columns=["flight"])
-    splits = split_flights(flights["flight"].unique(), cfg["split"], int(cfg["split"]["seed"]))
+    seed = int(cfg["split"]["seed"])
+    splits = with_calibration(split_flights(flights["flight"].unique(), cfg["split"], seed),
+                              calibration_share(cfg["split"]), seed)
     atomic.write_json(resolve("data/splits/splits.json"), splits)
     log.info("split flights: %s", {s: len(v) for s, v in splits.items()})
     return splits

@@ -22,7 +22,7 @@ from sklearn.preprocessing import StandardScaler
 from mlfst import STATES, atomic
 from mlfst import kinematics as kin
 from mlfst.data.labels import LABEL_COLUMNS
-from mlfst.data.split import SPLITS
+from mlfst.data.split import CALIB, SPLITS
 from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
@@ -211,16 +211,25 @@ def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
     """Arrays and window ends for each split, and the input scaling fitted on the training split."""
     ws, hs = int(win_cfg["ws"]), int(win_cfg["hs"])
     channels = kin.channels_for(list(win_cfg["features"]), str(win_cfg.get("frame", "enu")))
+    # the calibration flights (when the split has them) give every window: the regions' and the
+    # onset thresholds' series are read at the stride the test and the monitor see
     strides = {"train": win_cfg["stride_train"], "val": win_cfg["stride_val"],
-               "test": win_cfg["stride_test"]}
+               "test": win_cfg["stride_test"], CALIB: 1}
     out = {}
-    for name in SPLITS:
+    for name in (*SPLITS, CALIB) if splits.get(CALIB) else SPLITS:
         arrays = flight_windows(labelled, splits[name], channels, ws, hs, int(strides[name]))
         if len(arrays["ends"]) == 0:
             raise ValueError(f"the {name} flights give no window of {ws} + {hs} steps")
         out[name] = arrays
     scaling = fit_scaling(out["train"], out["train"]["ends"], win_cfg, hz)
     return out, scaling
+
+
+def calibration_dir(windows_dir: Path) -> Path:
+    """Where a windows folder's calibration windows are: its `calib` split, or `val` for one made
+    without a calibration part (split.calibrate 0, or an older version)."""
+    calib = windows_dir / CALIB
+    return calib if (calib / "ends.npy").exists() else windows_dir / "val"
 
 
 def load_split(split_dir: Path, mmap: bool = True) -> dict[str, np.ndarray]:
@@ -245,7 +254,7 @@ def save_windows(root: Path, per_split: Mapping[str, Mapping[str, np.ndarray]],
         "frame": scaling.frame, "channels": scaling.channels,
         "features": list(cfg["windows"]["features"]), "states": list(STATES),
         "windows": {n: len(a["ends"]) for n, a in per_split.items()},
-        "flights": {n: len(splits[n]) for n in SPLITS},
+        "flights": {n: len(v) for n, v in splits.items()},
     }
     atomic.write_json(root / "scaling.json", scaling.to_dict())
     atomic.write_json(root / "meta.json", meta)

@@ -19,7 +19,7 @@ import mlflow
 import pandas as pd
 
 from mlfst import atomic, tracking
-from mlfst.data.split import split_configurations
+from mlfst.data.split import calibration_share, split_configurations, with_calibration
 from mlfst.data.windows import build_windows, save_windows
 from mlfst.model.train import train_best
 from mlfst.paths import resolve
@@ -32,7 +32,9 @@ EXPERIMENT = "mlfst-lco"
 
 def lco_splits(labelled: pd.DataFrame, cfg: Mapping[str, Any]) -> dict[str, list[int]]:
     plans = labelled.drop_duplicates("flight")
-    return split_configurations(plans, cfg["split"], int(cfg["split"]["seed"]))
+    seed = int(cfg["split"]["seed"])
+    return with_calibration(split_configurations(plans, cfg["split"], seed),
+                            calibration_share(cfg["split"]), seed)
 
 
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:

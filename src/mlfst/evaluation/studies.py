@@ -24,7 +24,7 @@ import mlflow
 import pandas as pd
 
 from mlfst import atomic, tracking
-from mlfst.data.split import split_flights
+from mlfst.data.split import calibration_share, split_flights, with_calibration
 from mlfst.data.windows import build_windows, save_windows
 from mlfst.model.train import train_best
 from mlfst.paths import resolve
@@ -64,7 +64,9 @@ def seed_dir(seed: int) -> Path:
 
 
 def seed_splits(labelled: pd.DataFrame, cfg: Mapping[str, Any]) -> dict[str, list[int]]:
-    return split_flights(labelled["flight"].unique(), cfg["split"], int(cfg["split"]["seed"]))
+    seed = int(cfg["split"]["seed"])
+    return with_calibration(split_flights(labelled["flight"].unique(), cfg["split"], seed),
+                            calibration_share(cfg["split"]), seed)
 
 
 def _train(cfg: Mapping[str, Any], windows_dir: Path, out_dir: Path, study: str,
