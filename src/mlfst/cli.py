@@ -86,6 +86,15 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from mlfst.model.train import recalibrate
+    from mlfst.paths import resolve
+
+    regions = recalibrate(resolve("data/windows"), resolve("models"))
+    print(f"recalibrated models/model.ckpt: {list(regions.counts)} calibration windows per cell")
+    return 0
+
+
 def _study_config() -> dict:
     from mlfst.config import as_dict, load_params
 
@@ -126,7 +135,8 @@ def _monitor(args: argparse.Namespace) -> int:
     from mlfst.monitor.stream import monitor_main
 
     return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
-                        args.id_column, args.threads, args.bf16, args.level, args.alert)
+                        args.id_column, args.threads, args.bf16, args.level, args.alert,
+                        args.gamma)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -186,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --flights: also evaluate flights outside the model's data.site "
                         "(left out with a warning otherwise)")
     p.set_defaults(func=_evaluate, stage="evaluate")
+    p = sub.add_parser("calibrate", help="the trained model's regions again on the calibration "
+                                         "windows, without training (models/model.ckpt)")
+    p.set_defaults(func=_calibrate)
     p = sub.add_parser("tune", help="Optuna study over loss weights and window sizes (make tune)")
     p.add_argument("--n-trials", type=int, help="the study's total of finished trials")
     p.add_argument("--study", help="study name (a rerun continues it)")
@@ -219,6 +232,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--level", type=float, default=0.9,
                    help="the prediction regions' level: radius_m holds the drone this often "
                         "(default 0.9; any calibrated level, 0.50 to 0.99 in steps of 0.01)")
+    p.add_argument("--gamma", type=float, default=None,
+                   help="the online regions' step: each error paired with its radius moves that "
+                        "drone's and horizon's log radius by gamma * (miss - (1 - level)); 0 "
+                        "keeps the calibrated radii (default 0.05)")
     p.add_argument("--id-column", default="drone", help="the drone id column (default drone)")
     p.add_argument("--threads", type=int, default=1,
                    help="inference threads (default 1: on a shared CPU more threads spin-wait "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import time
@@ -17,12 +18,13 @@ from pytorch_lightning.loggers import MLFlowLogger
 
 from mlfst import atomic, tracking
 from mlfst.data.batches import WindowDataModule
-from mlfst.data.windows import load_split, mirror_probability
+from mlfst.data.windows import calibration_dir, load_split, mirror_probability
 from mlfst.kinematics import anticipation_steps, horizon_steps
 from mlfst.model import distributed
 from mlfst.model.module import MLFSTModule, load_model
 from mlfst.model.predict import calibrate_regions, write_calibrated
 from mlfst.paths import resolve
+from mlfst.regions import Regions
 
 log = logging.getLogger(__name__)
 
@@ -136,14 +138,16 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str |
 
 def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models_dir: Path,
                run_id: str) -> dict[str, Any]:
-    """Train, calibrate the best checkpoint's regions on the validation windows, write it to
-    models_dir/model.ckpt and write models_dir/train.json."""
+    """Train (early stopping and the checkpoint on the `val` windows), calibrate the best
+    checkpoint's regions on the calibration windows (`calib`, flights that did not choose it),
+    write it to models_dir/model.ckpt and write models_dir/train.json."""
     started = time.perf_counter()
     models_dir.mkdir(parents=True, exist_ok=True)
     trainer, ckpt, throughput = fit(cfg, windows_dir, ckpt_dir, run_id)
     if not ckpt.best_model_path:
         raise RuntimeError("training ended without a validated checkpoint")
-    regions = calibrate_regions(load_model(ckpt.best_model_path), load_split(windows_dir / "val"))
+    calib = calibration_dir(windows_dir)
+    regions = calibrate_regions(load_model(ckpt.best_model_path), load_split(calib))
     write_calibrated(Path(ckpt.best_model_path), regions, models_dir / "model.ckpt")
     hz, hs = float(cfg["data"]["resample_hz"]), int(cfg["windows"]["hs"])
     summary = {
@@ -156,6 +160,8 @@ def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models
         "wall_s": round(time.perf_counter() - started, 1),
         "val": {k: float(v) for k, v in trainer.callback_metrics.items()
                 if k.startswith("val/")},
+        "calibrated_on": calib.name,
+        "calibration_windows_per_cell": list(regions.counts),
         # the conformal quantile of error / spread at 90 %, per whole second ahead
         "region_factor_90": {h: float(regions.factor(0.9)[k]) for h, k in horizon_steps(
             range(1, int(hs / hz) + 1), hz, hs).items()},
@@ -166,6 +172,22 @@ def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models
     log.info("trained %d epochs, best val/loss %.4f, %.0f windows/s", summary["epochs"],
              summary["best_val_loss"], summary["train_windows_per_s"])
     return summary
+
+
+def recalibrate(windows_dir: Path, models_dir: Path) -> Regions:
+    """The trained model's regions again, on the calibration windows, without training: for a
+    change to the calibration alone (`mlfst calibrate`). Updates model.ckpt and train.json."""
+    path = models_dir / "model.ckpt"
+    calib = calibration_dir(windows_dir)
+    regions = calibrate_regions(load_model(path), load_split(calib))
+    write_calibrated(path, regions, path)
+    info_path = models_dir / "train.json"
+    if info_path.exists():
+        info = json.loads(info_path.read_text())
+        info.update(calibrated_on=calib.name, calibration_windows_per_cell=list(regions.counts))
+        atomic.write_json(info_path, info)
+    log.info("regions recalibrated on %s: %s windows per cell", calib, list(regions.counts))
+    return regions
 
 
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
