@@ -61,6 +61,7 @@ class FleetBuffers:
         self.pend_k: np.ndarray    # (drones, H, ring) target step of a pending prediction
         self.pend_pos: np.ndarray  # (drones, H, ring, 3) its ENU position
         self.pend_rad: np.ndarray  # (drones, H, ring) its region's radius (NaN: none)
+        self.log_scale: np.ndarray  # (drones, H) the online regions' log scale on the radius
         # the resampler, per drone: its last accepted row (time, channels with the quaternion
         # sign-continuous, the quaternion as logged and the sign the chain gave it), the last
         # grid step emitted, its segment; where its window run and yaw unwrapping stand
@@ -86,6 +87,7 @@ class FleetBuffers:
                   "pend_k": ((len(self.h), self.ring), i64, -1),
                   "pend_pos": ((len(self.h), self.ring, 3), f64, 0.0),
                   "pend_rad": ((len(self.h), self.ring), f64, np.nan),
+                  "log_scale": ((len(self.h),), f64, 0.0),
                   "t": ((), f64, -np.inf), "v": ((self.n_chan,), f64, 0.0),
                   "q_raw": ((4,), f64, 0.0), "sign": ((), f64, 1.0),
                   "last_k": ((), i64, -(1 << 62)), "segment": ((), i64, -1),

@@ -18,10 +18,11 @@ handled in rounds of array operations: every drone's first row of the batch, the
 - the windows of every drone that advanced become the model's features
   (`kinematics.window_features`), are scaled with the checkpoint's scaler and run in one
   forward pass; predictions go back to latitude, longitude and altitude, each with its region's
-  radius (the spread head's output times the conformal factor of `level`, as
-  `WindowForecast.radius` offline) and the anticipated states at its horizon; each is scored
-  against where the drone is when its time comes (1, 2, 3 s later), beside the radius given
-  with it (`--alert`: outside it).
+  radius (the spread head's output times the conformal factor of `level` for the window's cell,
+  as `WindowForecast.radius` offline, times the drone's online scale) and the anticipated
+  states at its horizon; each is scored against where the drone is when its time comes (1, 2,
+  3 s later), beside the radius given with it (`--alert`: outside it), and that pair moves the
+  drone's online scale for the horizon (`regions.online_step`, step `gamma`).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.checks import RowChecks, StartCheck
 from mlfst.monitor.records import RecordFormat, Steps, drone_json
 from mlfst.monitor.rows import COL, Row, RowBatch
-from mlfst.regions import Regions
+from mlfst.regions import DEFAULT_GAMMA, Regions, change_score, horizontal_speed, online_step
 
 _I = {c: i for i, c in enumerate(RESAMPLED)}
 _FROM_ROW = np.array([COL[c] for c in ("position_y", "position_x", "position_z",
@@ -139,7 +140,7 @@ class Monitor:
     """Per-drone streaming preparation and batched prediction; see the module docstring."""
 
     def __init__(self, model: Predictor, alert_m: float | None = None, level: float = 0.9,
-                 alert: bool = False) -> None:
+                 alert: bool = False, gamma: float | None = None) -> None:
         meta = model.meta
         self.model, self.meta, self.alert_m, self.level = model, meta, alert_m, level
         self.ws, self.hs, self.hz = meta.ws, meta.hs, meta.hz
@@ -160,7 +161,13 @@ class Monitor:
         self.horizons = [(int(h) if float(h).is_integer() else float(h), horizon_step(h, self.hz))
                          for h in horizons if 1 <= horizon_step(h, self.hz) <= self.hs]
         self.h_idx = np.array([s - 1 for _, s in self.horizons], dtype=int)
+        self.regions = meta.regions
         self.factor = self._factor(meta.regions, level, alert)
+        # the online regions' step (0: the calibrated radii as they are)
+        self.gamma = float(meta.config.get("evaluate", {}).get("online_gamma", DEFAULT_GAMMA)
+                           if gamma is None else gamma)
+        if self.gamma < 0:
+            raise ValueError(f"the online regions' gamma must be >= 0, got {self.gamma}")
         # each horizon's anticipation head output (the one for the same step), or none
         ahead = [horizon_step(a, self.hz) for a in meta.anticipate_s]
         self.ahead_idx = [ahead.index(s) if s in ahead else None for _, s in self.horizons]
@@ -174,19 +181,20 @@ class Monitor:
         self.buffers = FleetBuffers(self.ws, len(self.channels), [s for _, s in self.horizons])
 
     def _factor(self, regions: Regions | None, level: float, alert: bool) -> np.ndarray | None:
-        """(H,) the conformal factor at `level` for each horizon's step (radius = factor *
-        spread); None for a model without regions. ValueError for an uncalibrated level."""
+        """(G, H) the conformal factor at `level` of each cell for each horizon's step (radius =
+        factor * spread); None for a model without regions. ValueError for an uncalibrated
+        level."""
         if regions is None:
             if alert:
                 raise ValueError("--alert compares the drone with the regions predicted "
                                  "earlier, and this model carries none (it was trained before "
                                  "regions were calibrated: retrain it with the train stage)")
             return None
-        factor = regions.factor(level)   # names the calibrated levels when `level` is not one
-        if len(factor) != self.hs:
-            raise ValueError(f"the model's regions cover {len(factor)} future steps, its "
+        factor = regions.cell_factors(level)   # names the calibrated levels when not one
+        if factor.shape[1] != self.hs:
+            raise ValueError(f"the model's regions cover {factor.shape[1]} future steps, its "
                              f"trajectory {self.hs}")
-        return factor[self.h_idx]
+        return factor[:, self.h_idx]
 
     @property
     def has_regions(self) -> bool:
@@ -409,8 +417,12 @@ class Monitor:
         origin = self.buffers.origin[w.slots][:, None, :]
         lat, lon, alt = pymap3d.enu2geodetic(at[..., 0], at[..., 1], at[..., 2], origin[..., 0],
                                              origin[..., 1], origin[..., 2])
-        radius = (spread[:, self.h_idx] * self.factor if self.factor is not None
-                  else np.full((b, n_h), np.nan))
+        if self.factor is not None:
+            cells = self.regions.cells(horizontal_speed(w.vel), change_score(probs, ahead_all))
+            base = spread[:, self.h_idx] * self.factor[cells]
+        else:
+            base = np.full((b, n_h), np.nan)
+        radius = base.copy()
         ahead = np.full((b, n_h, len(STATES)), np.nan, np.float32)
         for j, a in enumerate(self.ahead_idx):
             if a is not None:
@@ -418,8 +430,18 @@ class Monitor:
         # a drone's later steps in this push are scored against predictions made in it: one
         # step per drone at a time, in order
         errors, given = np.empty((b, n_h)), np.empty((b, n_h))
+        alpha, online = 1.0 - self.level, self.gamma > 0 and self.factor is not None
+        bufs = self.buffers
         for m in rounds(w.occurrence):
-            errors[m], given[m] = self.buffers.score(w.slots[m], w.k[m], last["pos"][m])
-            self.buffers.expect(w.slots[m], w.k[m], at[m], radius[m])
+            slots = w.slots[m]
+            errors[m], given[m] = bufs.score(slots, w.k[m], last["pos"][m])
+            if online:
+                # each error paired with the radius given h earlier moves the drone's scale
+                paired = np.isfinite(errors[m]) & np.isfinite(given[m])
+                scale = bufs.log_scale[slots]
+                bufs.log_scale[slots] = np.where(
+                    paired, online_step(scale, errors[m] > given[m], alpha, self.gamma), scale)
+                radius[m] = base[m] * np.exp(bufs.log_scale[slots])
+            bufs.expect(slots, w.k[m], at[m], radius[m])
         return Steps(w.slots, w.t, w.geo, probs, np.stack([lat, lon, alt], axis=-1), errors,
                      radius, ahead, given)

@@ -158,11 +158,11 @@ def run_stream(stream: IO[bytes], out: IO[str], err: IO[str], monitor: Monitor, 
 def monitor_main(source: str, model: str | None = None, backend: str = "auto",
                  speed: float | None = None, alert_m: float | None = None,
                  id_column: str = "drone", threads: int | None = 1, bf16: bool = False,
-                 level: float = 0.9, alert: bool = False) -> int:
+                 level: float = 0.9, alert: bool = False, gamma: float | None = None) -> int:
     """`mlfst monitor FLIGHT.csv | -`: JSON lines on stdout, bad rows and a summary on stderr."""
     predictor = load_predictor(model, backend, threads, bf16=bf16)
     try:
-        monitor = Monitor(predictor, alert_m, level, alert)
+        monitor = Monitor(predictor, alert_m, level, alert, gamma)
     except ValueError as exc:   # an uncalibrated --level, --alert without regions
         print(f"error: {predictor.source}: {exc}", file=sys.stderr)
         return 2
