@@ -32,11 +32,12 @@ from mlfst.data.prepare import prepare_checked
 from mlfst.data.validate import FlightRules
 from mlfst.data.windows import (
     Scaling,
+    calibration_dir,
     flight_windows,
     future_displacement,
     load_split,
 )
-from mlfst.evaluation import forecasts, generalise, report
+from mlfst.evaluation import coverage, forecasts, generalise, report
 from mlfst.evaluation.anticipation import persistence
 from mlfst.evaluation.baseline_suite import BaselineSuite
 from mlfst.evaluation.metrics import (
@@ -52,6 +53,7 @@ from mlfst.kinematics import constant_velocity, horizon_steps
 from mlfst.model.module import MLFSTModule, load_model
 from mlfst.model.predict import WindowForecast, forecast_windows
 from mlfst.paths import resolve
+from mlfst.regions import DEFAULT_GAMMA
 
 log = logging.getLogger(__name__)
 
@@ -194,7 +196,7 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
         breakdowns={name: breakdown(errors[name], steps, groups)
                     for name in dict.fromkeys(["model", best[list(steps)[-1]]])},
         baselines_fitted=suite.fitted() if suite is not None else {},
-        regions=regions_of(module, f, errors_3d, labels, airborne, boot, steps, eval_cfg,
+        regions=regions_of(module, f, errors_3d, arrays, ends, boot, steps, eval_cfg,
                            reference),
         anticipation=anticipation_of(module, arrays, ends, flights, f, ahead_probs, eval_cfg,
                                      reference, seed),
@@ -202,23 +204,39 @@ def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
 
 
 def regions_of(module: MLFSTModule, f: WindowForecast, errors_3d: Mapping[str, np.ndarray],
-               labels: np.ndarray, airborne: np.ndarray, boot: FlightBootstrap,
+               arrays: Mapping[str, np.ndarray], ends: np.ndarray, boot: FlightBootstrap,
                steps: Mapping[str, int], eval_cfg: Mapping[str, Any],
                reference: forecasts.ValidationReference | None) -> dict[str, Any] | None:
-    """The regions' figures: the model's (when calibrated) and the reference's baselines'."""
+    """The regions' figures: the model's (when calibrated), the same replayed online over each
+    flight (`model_online`) and the reference's baselines', on all windows and on the
+    conditional subsets (`coverage.conditional_subsets`); and the spread across flights."""
     if module.regions is None:
         log.warning("the model has no calibrated regions (trained before they existed): "
                     "retrain it to score them")
         return None
     level = float(eval_cfg.get("region_level", 0.9))
-    radii = {"model": f.radius(module.regions, level)}
-    errors = {"model": errors_3d["model"]}
+    gamma = float(eval_cfg.get("online_gamma", DEFAULT_GAMMA))
+    flights = np.asarray(arrays["flight"][ends])
+    model = f.radius(module.regions, level)
+    grid = np.round(np.asarray(arrays["t"][ends]) * float(module.hparams.hz)).astype(np.int64)
+    radii = {"model": model, "model_online": coverage.online_radii(
+        model, errors_3d["model"], flights, grid, steps, level, gamma)}
+    errors = {"model": errors_3d["model"], "model_online": errors_3d["model"]}
     for name, reg in (reference.regions if reference else {}).items():
         source = "model" if name == "model_constant" else name
         radii[name] = np.broadcast_to(reg.factor(level), errors_3d[source].shape)
         errors[name] = errors_3d[source]
-    return forecasts.region_summary(boot, errors, radii, steps,
-                                    forecasts.region_subsets(labels, airborne), level)
+    airborne = np.asarray(arrays["airborne"][ends], dtype=bool)
+    subsets = coverage.conditional_subsets(np.asarray(arrays["labels"]), ends, airborne, f.speed,
+                                           max(steps.values()) + 1)
+    out = forecasts.region_summary(boot, errors, radii, steps, subsets, level)
+    out["online_gamma"] = gamma
+    out["per_flight"] = {name: coverage.per_flight(errors[name], radii[name], flights, steps)
+                         for name in ("model", "model_online")}
+    if module.regions.groups is not None:
+        out["cells"] = {"names": module.regions.groups.names(),
+                        "calibration_windows": list(module.regions.counts)}
+    return out
 
 
 def anticipation_of(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndarray,
@@ -378,7 +396,7 @@ def evaluate_test(module: MLFSTModule, splits: Mapping[str, Mapping[str, np.ndar
     """The model and every baseline (fitted on train, k, regions and onset thresholds on val)
     on a split's test windows."""
     suite = suite or fit_suite(module, splits, cfg)
-    reference = reference or reference_of(module, splits["val"], cfg)
+    reference = reference or reference_of(module, splits.get("calib", splits["val"]), cfg)
     test = splits["test"]
     return evaluate_windows(module, test, np.asarray(test["ends"]), suite.scaling,
                             cfg["evaluate"], suite, params, seed=int(cfg["seed"]),
@@ -471,7 +489,8 @@ def pipeline_suite(module: MLFSTModule, cfg: Mapping[str, Any],
                     "compared")
         return None
     splits = {name: load_split(windows / name) for name in ("train", "val")}
-    return fit_suite(module, splits, cfg), reference_of(module, splits["val"], cfg)
+    calib = load_split(calibration_dir(windows))
+    return fit_suite(module, splits, cfg), reference_of(module, calib, cfg)
 
 
 def site_warnings(skipped: list[dict[str, Any]], site: Any) -> list[str]:

@@ -13,8 +13,12 @@ from typing import Any
 from mlfst.evaluation.plotting import plt, save_figure
 from mlfst.evaluation.result import Evaluation
 
-REGION_NAMES = {"model": "model (spread head)", "model_constant": "model, constant radius",
+REGION_NAMES = {"model": "model (spread head, per cell)",
+                "model_online": "model, online (as the monitor)",
+                "model_constant": "model, constant radius",
                 "constant_velocity": "constant velocity, constant radius"}
+MAIN_SUBSETS = ("all", "airborne", "TURN")   # every predictor; the rest: the model's only
+TARGET = 0.85   # the issue's floor for every conditional subset at the 90 % level
 ANTICIPATION_NAMES = {"model": "model (anticipation head)", "persistence": "persistence",
                       "causal_rule": "causal rule, held", "forest": "forest (future labels)"}
 
@@ -41,6 +45,7 @@ def verdict(results: Evaluation) -> list[str]:
         ratio = ", ".join(f"{m[h]['radius_over_error']:.2f}" for h in m)
         out.append(f"The model's {reg['level']:.0%} regions hold the drone {cov} of the time "
                    f"on all test windows; their mean radius is {ratio} times the mean error.")
+        out += _conditional_verdict(reg)
     ant = results.anticipation
     if ant and "model" in ant["predictors"]:
         tr = ant["predictors"]["model"].get("transition", {})
@@ -57,9 +62,38 @@ def verdict(results: Evaluation) -> list[str]:
                            f"{ant['onsets']['max_false_per_hour']:g} per hour on validation "
                            "flights.")
             elif state == "TURN":
-                out.append(f"TURN onsets are announced a median {o['median_lead_s']:.2f} s "
-                           f"ahead ({o['detected']} of {o['onsets']} detected) with "
-                           f"{o['false_per_hour']:.1f} false alarms per flight-hour.")
+                low, high = o["false_per_hour_interval"]
+                out.append(f"TURN onset alarms: {o['false_per_hour']:.1f} false per flight-hour, "
+                           f"95 % interval {low:.1f} to {high:.1f} ({o['false_alarms']} in "
+                           f"{o['hours']:.2f} h: few events, a wide interval); they announce "
+                           f"{o['detected']} of {o['onsets']} onsets a median "
+                           f"{o['median_lead_s']:.2f} s ahead.")
+    return out
+
+
+def worst_subset(per_sub: Mapping[str, Any]) -> tuple[str, str, float]:
+    """(subset, horizon, coverage) of the lowest coverage over subsets and horizons."""
+    cells = [(sub, h, v["coverage"]["estimate"]) for sub, per_h in per_sub.items()
+             for h, v in per_h.items() if v["windows"]]
+    return min(cells, key=lambda c: c[2])
+
+
+def _conditional_verdict(reg: Mapping[str, Any]) -> list[str]:
+    out = []
+    for name in ("model", "model_online"):
+        if name not in reg["predictors"]:
+            continue
+        sub, h, cov = worst_subset(reg["predictors"][name])
+        flights = reg.get("per_flight", {}).get(name, {})
+        last = list(flights)[-1] if flights else None
+        spread = (f"; across flights the {last} coverage runs from {flights[last]['min']:.3f} "
+                  f"(flight {flights[last]['worst_flight']}) to {flights[last]['max']:.3f}, "
+                  f"{flights[last]['below_0.85']} of {flights[last]['flights']} flights below "
+                  f"{TARGET:.2f}" if last else "")
+        what = ("Conditionally calibrated" if name == "model"
+                else f"Online (gamma {reg.get('online_gamma', 0):g}, as the monitor)")
+        out.append(f"{what}, the lowest coverage over the subsets is {cov:.3f} ({sub}, {h})"
+                   f"{spread}.")
     return out
 
 
@@ -68,14 +102,61 @@ def _region_table(reg: Mapping[str, Any]) -> list[str]:
     lines = ["| predictor | windows | " + " | ".join(
         f"coverage {h} | radius {h} (m) | radius / error {h}" for h in horizons) + " |",
         "|---|---|" + "---|---|---|" * len(horizons)]
-    for sub in reg["predictors"]["model"]:
+    for sub in MAIN_SUBSETS:
         for name, subs in reg["predictors"].items():
+            if sub not in subs:
+                continue
             per = subs[sub]
             cells = [f"{_ci(per[h]['coverage'])} | {_ci(per[h]['radius_m'], '.2f')} | "
                      f"{per[h]['radius_over_error']:.2f}" for h in horizons]
             lines.append(f"| {REGION_NAMES.get(name, name)}, {sub} | "
                          f"{per[horizons[0]]['windows']:,} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _conditional_table(reg: Mapping[str, Any]) -> list[str]:
+    """The model's regions, calibrated and online, on every subset."""
+    horizons = list(reg["predictors"]["model"]["all"])
+    lines = ["| subset | windows | " + " | ".join(
+        f"coverage {h} | online {h} | radius {h} (m) | radius / error {h}" for h in horizons)
+        + " |", "|---|---|" + "---|---|---|---|" * len(horizons)]
+    online = reg["predictors"].get("model_online", {})
+    for sub, per in reg["predictors"]["model"].items():
+        cells = []
+        for h in horizons:
+            on = online.get(sub, {}).get(h)
+            mark = " (below)" if per[h]["coverage"]["estimate"] < TARGET else ""
+            cells.append(f"{_ci(per[h]['coverage'])}{mark} | "
+                         + (f"{on['coverage']['estimate']:.3f}" if on else "n/a")
+                         + f" | {per[h]['radius_m']['estimate']:.2f} | "
+                         f"{per[h]['radius_over_error']:.2f}")
+        lines.append(f"| {sub} | {per[horizons[0]]['windows']:,} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _flight_table(reg: Mapping[str, Any]) -> list[str]:
+    lines = ["| regions | horizon | flights | worst (flight) | 10th percentile | median | best | "
+             f"below {TARGET:.2f} |", "|---|---|---|---|---|---|---|---|"]
+    for name, per_h in reg.get("per_flight", {}).items():
+        for h, v in per_h.items():
+            lines.append(f"| {REGION_NAMES.get(name, name)} | {h} | {v['flights']} | "
+                         f"{v['min']:.3f} ({v['worst_flight']}) | {v['p10']:.3f} | "
+                         f"{v['median']:.3f} | {v['max']:.3f} | {v['below_0.85']} |")
+    return lines
+
+
+def radius_by_speed(reg: Mapping[str, Any]) -> str:
+    """What the figures say about the radius against speed (airborne, the last horizon)."""
+    per = reg["predictors"]["model"]
+    bands = [s for s in per if s.startswith("airborne ") and s.endswith("m/s")]
+    if not bands:
+        return ""
+    h = list(per["all"])[-1]
+    parts = [f"{per[b][h]['radius_m']['estimate']:.2f} m at {b.removeprefix('airborne ')}"
+             for b in bands if per[b][h]["windows"]]
+    return (f"In airborne flight the model's mean {h} radius is " + ", ".join(parts)
+            + " (the error: " + ", ".join(f"{per[b][h]['error_m']['estimate']:.2f} m"
+                                          for b in bands if per[b][h]["windows"]) + ").")
 
 
 def _score_table(reg: Mapping[str, Any]) -> list[str]:
@@ -138,14 +219,28 @@ def section(results: Evaluation) -> list[str]:
         lines += [
             f"## Prediction regions: a {reg['level']:.0%} ball about each predicted point",
             "",
-            "Split-conformal on the validation flights: the model's radius is the conformal "
-            "quantile of error / spread times its spread head's output, so it widens where the "
-            "model expects to be wrong (TURN, fast flight); the baselines' is the plain "
-            "conformal quantile of their validation errors, the same for every window. Coverage "
-            "is the share of windows whose flown position lies inside; it should be near the "
-            "level in every row.",
+            "Split-conformal on the calibration flights (validation flights that did not "
+            "choose the checkpoint): the model's radius is its spread head's output times the "
+            "conformal quantile of error / spread over the calibration windows of the window's "
+            "cell (horizontal speed band at t, and whether the anticipation head expects the "
+            "state to change: Mondrian calibration, nominal coverage per cell); the online "
+            "rows scale it per flight and horizon as `mlfst monitor` does, from the errors "
+            "already paired with earlier radii; the baselines' is the plain conformal quantile "
+            "of their calibration errors, the same for every window. Coverage is the share of "
+            "windows whose flown position lies inside; it should be near the level in every "
+            "row. " + radius_by_speed(reg),
             "",
             *_region_table(reg),
+            "",
+            "The model's regions on every subset (airborne by speed band at t; transition: the "
+            "state changes within the longest horizon; steady: the rest); (below): under "
+            f"{TARGET:.2f}:",
+            "",
+            *_conditional_table(reg),
+            "",
+            "Coverage per test flight:",
+            "",
+            *_flight_table(reg),
             "",
             "Interval score (radius + excess / alpha; lower is better) and the NLL of the error "
             "under the Gaussian whose ball the region is, model minus baseline (paired; below "
@@ -180,7 +275,8 @@ def section(results: Evaluation) -> list[str]:
                 f"{o['late_s']:g} s after (a negative lead); a false alarm is one with the "
                 f"state off from its start through {o['max_lead_s']:g} s later. The threshold "
                 f"is the best recall within {o['max_false_per_hour']:g} false alarms per "
-                "flight-hour on the validation flights, then applied here.",
+                "flight-hour on the calibration flights' every window (stride 1, as here), then "
+                "applied here; the false-alarm rate's interval is the exact Poisson one.",
                 "",
                 *_onset_table(o),
                 "",

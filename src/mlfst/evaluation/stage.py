@@ -21,7 +21,7 @@ import numpy as np
 from mlflow.tracking import MlflowClient
 
 from mlfst import tracking
-from mlfst.data.windows import Scaling, gather_inputs, load_split
+from mlfst.data.windows import Scaling, calibration_dir, gather_inputs, load_split
 from mlfst.evaluation import registry, report
 from mlfst.evaluation.evaluate import (
     evaluate_test,
@@ -46,9 +46,11 @@ def run(cfg: Mapping[str, Any]) -> Evaluation:
     module = load_model(resolve("models/model.ckpt"))
     windows = resolve("data/windows")
     splits = {name: load_split(windows / name) for name in ("train", "val", "test")}
+    splits["calib"] = load_split(calibration_dir(windows))
     params = labelled_parameters()
     suite = fit_suite(module, splits, cfg)
-    reference = reference_of(module, splits["val"], cfg)
+    # the baselines' regions and the onset thresholds: on the calibration flights, at stride 1
+    reference = reference_of(module, splits["calib"], cfg)
     results = evaluate_test(module, splits, cfg, params, suite=suite, reference=reference)
     test_flights = json.loads(resolve("data/splits/splits.json").read_text())["test"]
     log.info("the test flights turned and mirrored")
