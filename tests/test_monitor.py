@@ -45,7 +45,7 @@ from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.records import RecordFormat, Steps
 from mlfst.monitor.rows import Row, RowBatch, RowParser
 from mlfst.monitor.stream import Pacer, run_stream
-from mlfst.regions import LEVELS, Regions
+from mlfst.regions import LEVELS, Regions, replay_online
 from synthetic import make_flight, write_dataset
 
 WS, HS, HZ = 30, 30, 10.0
@@ -609,7 +609,7 @@ def test_radius_m_equals_the_offline_region_for_the_same_window(ckpt: Path, tmp_
     assert module.regions is not None
     predictor = load_predictor(str(ckpt), threads=1)
     text = path.read_text()
-    records, _ = replay(Monitor(predictor), text, default_id="7")
+    records, _ = replay(Monitor(predictor, gamma=0.0), text, default_id="7")
     scaling = predictor.meta.scaling
     arrays = offline(path, module.hparams.config, scaling.channels)
     ends = full_window_ends(arrays["segment_key"], WS)
@@ -622,7 +622,7 @@ def test_radius_m_equals_the_offline_region_for_the_same_window(ckpt: Path, tmp_
     states = np.array([[list(p["states"].values()) for p in r["pred"]] for r in records])
     np.testing.assert_allclose(states, f.ahead, atol=1.1e-4)
     # another level: the same spread times that level's factor
-    at_80, _ = replay(Monitor(predictor, level=0.8), text, default_id="7")
+    at_80, _ = replay(Monitor(predictor, level=0.8, gamma=0.0), text, default_id="7")
     np.testing.assert_allclose([[p["radius_m"] for p in r["pred"]] for r in at_80],
                                f.radius(module.regions, 0.8)[:, steps], atol=6e-4)
     assert (np.array([[p["radius_m"] for p in r["pred"]] for r in at_80]) <= got).all()
@@ -642,7 +642,8 @@ def test_radius_m_equals_the_offline_region_for_the_same_window(ckpt: Path, tmp_
         assert sum(covered[h]) == int(inside.sum()), h
     # the exported model (its sidecar carries the regions and horizons) gives the same
     onnx, _ = export_onnx(module, tmp_path / "m.onnx")
-    on_ort, _ = replay(Monitor(load_predictor(str(onnx), threads=1)), text, default_id="7")
+    on_ort, _ = replay(Monitor(load_predictor(str(onnx), threads=1), gamma=0.0), text,
+                       default_id="7")
     np.testing.assert_allclose([[p["radius_m"] for p in r["pred"]] for r in on_ort], got,
                                atol=2e-3)
     np.testing.assert_allclose([[list(p["states"].values()) for p in r["pred"]]
@@ -816,3 +817,93 @@ def test_cli_monitor_missing_columns_is_an_error(ckpt: Path, tmp_path: Path, cap
     path.write_text("time,wind_speed\n0.0,1.0\n")
     assert main(["monitor", str(path), "--model", str(ckpt), "--speed", "0"]) == 2
     assert "header lacks column(s)" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------
+# Online regions through the monitor
+# --------------------------------------------------------------------------------------------
+
+def offline_online(module: MLFSTModule, arrays: dict[str, np.ndarray], ends: np.ndarray,
+                   steps: list[int], level: float, gamma: float) -> np.ndarray:
+    """(n, H) the online radii the monitor should give, from the offline pipeline: a window's
+    error at step s is paired by grid step, as the monitor pairs it (only a later full window
+    is scored)."""
+    f = forecast_windows(module, arrays, ends, Scaling.from_dict(module.hparams.scaling),
+                         progress=False)
+    grid = np.round(arrays["t"][ends] * HZ).astype(np.int64)
+    at = {int(k): i for i, k in enumerate(grid)}
+    base = f.radius(module.regions, level)
+    out = np.empty((len(ends), len(steps)))
+    for j, s in enumerate(steps):
+        later = np.array([at.get(int(k) + s + 1, -1) for k in grid])
+        err = np.full(len(ends), np.nan)
+        ok = later >= 0
+        err[ok] = np.linalg.norm(arrays["pos"][ends[ok]] + f.disp[ok, s]
+                                 - arrays["pos"][ends[later[ok]]], axis=-1)
+        out[:, j] = replay_online(base[:, s], err, np.zeros(len(ends)), grid, s + 1, 1 - level,
+                                  gamma)
+    return out
+
+
+def test_online_radius_m_is_the_offline_replay_of_the_same_rule(ckpt: Path, tmp_path: Path):
+    path = flight_csv(tmp_path / "8.csv", seed=8, gap_at_s=40.0, gap_s=1.5)
+    module = load_model(ckpt)
+    predictor = load_predictor(str(ckpt), threads=1)
+    records, _ = replay(Monitor(predictor, gamma=0.05), path.read_text(), default_id="8")
+    arrays = offline(path, module.hparams.config, predictor.meta.scaling.channels)
+    ends = full_window_ends(arrays["segment_key"], WS)
+    want = offline_online(module, arrays, ends, [9, 19, 29], 0.9, 0.05)
+    got = np.array([[p["radius_m"] for p in r["pred"]] for r in records])
+    fixed, _ = replay(Monitor(predictor, gamma=0.0), path.read_text(), default_id="8")
+    assert not np.allclose(got, [[p["radius_m"] for p in r["pred"]] for r in fixed], atol=1e-2)
+    np.testing.assert_allclose(got, want, atol=6e-4)
+
+
+class Worse:
+    """The network with its trajectory thrown off from the `start`-th window it sees on: the
+    errors grow mid-stream, as on a drone unlike the training flights."""
+
+    def __init__(self, run: Any, hs: int, start: int, sigma: float = 1.5) -> None:
+        self.run, self.hs, self.start, self.sigma, self.seen = run, hs, start, sigma, 0
+        self.rng = np.random.default_rng(0)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        out = np.array(self.run(x), copy=True)
+        late = np.arange(self.seen, self.seen + len(x)) >= self.start
+        self.seen += len(x)
+        n = len(STATES)
+        shift = self.rng.normal(0.0, self.sigma, (int(late.sum()), 3))
+        out[late, n:n + 3 * self.hs] += np.tile(shift, (1, self.hs)).astype(np.float32)
+        return out
+
+
+ONLINE_RECOVERY_S = 10.0   # the 1-s regions at the default gamma, 10 Hz
+
+
+def test_monitor_coverage_recovers_when_the_errors_grow_mid_flight(ckpt: Path, tmp_path: Path):
+    path = flight_csv(tmp_path / "9.csv", seed=9, leg_m=240.0)
+    text = path.read_text()
+    start = 400
+    base = load_predictor(str(ckpt), threads=1)
+
+    def run(gamma: float | None) -> dict[str, np.ndarray]:
+        worse = Predictor(Worse(base.run, HS, start), base.meta, "worse", "t")
+        records, _ = replay(Monitor(worse, gamma=gamma), text, default_id="9")
+        return {h: np.array(v) for h, v in covered_from_lines(records).items()}
+
+    online, fixed = run(None), run(0.0)    # the default gamma, and none
+    for h in ("1s",):
+        # covered_from_lines lists each horizon's pairs in step order; the change reaches the
+        # pairs at `start` minus the steps before the first pair
+        at = start - 10
+        assert fixed[h][at + 50:].mean() < 0.6
+        assert recovery_s(online[h], at) <= ONLINE_RECOVERY_S, h
+        assert online[h][at + int(ONLINE_RECOVERY_S * 10):].mean() >= 0.85
+
+
+def recovery_s(covered: np.ndarray, at: int, hz: float = 10.0, window_s: float = 10.0,
+               floor: float = 0.85) -> float:
+    w = int(window_s * hz)
+    roll = np.convolve(covered.astype(float), np.ones(w) / w, mode="valid")
+    late = np.flatnonzero(roll[at:] >= floor)
+    return late[0] / hz if len(late) else float("inf")
