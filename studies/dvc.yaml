@@ -107,6 +107,7 @@ stages:
       - src/mlfst/evaluation/anticipation.py
       - src/mlfst/evaluation/baseline_suite.py
       - src/mlfst/evaluation/baselines.py
+      - src/mlfst/evaluation/coverage.py
       - src/mlfst/evaluation/evaluate.py
       - src/mlfst/evaluation/forecasts.py
       - src/mlfst/evaluation/generalise.py
