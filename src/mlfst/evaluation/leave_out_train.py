@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from mlfst import atomic, tracking
-from mlfst.data.split import SPLITS
+from mlfst.data.split import SPLITS, calibration_share, with_calibration
 from mlfst.data.windows import build_windows, save_windows
 from mlfst.model.train import train_best
 from mlfst.paths import resolve
@@ -96,8 +96,10 @@ def train_held_out(cfg: Mapping[str, Any], held: str, out_dir: Path) -> dict[str
     out_dir/model.ckpt, train.json, splits.json and held.json."""
     column, value = parse_held(held)
     labelled = pd.read_parquet(resolve("data/labelled/steps.parquet"))
-    splits = leave_value_out(flight_plans(labelled, column), column, value, cfg["split"],
-                             int(cfg["split"]["seed"]))
+    seed = int(cfg["split"]["seed"])
+    splits = with_calibration(leave_value_out(flight_plans(labelled, column), column, value,
+                                              cfg["split"], seed),
+                              calibration_share(cfg["split"]), seed)
     log.info("leave %s out: %s flights", held, {s: len(v) for s, v in splits.items()})
     with tempfile.TemporaryDirectory(prefix="leave-out-") as tmp:
         windows_dir, ckpt = Path(tmp) / "windows", Path(tmp) / "checkpoints"
