@@ -32,8 +32,8 @@ data:
     - 0.5
     - 1.5
     battery_voltage_v:
-    - 0.0
-    - 35.0
+    - 18.0
+    - 26.4
     battery_current_a:
     - -50.0
     - 200.0
@@ -41,6 +41,7 @@ data:
     - 0.0
     - 60.0
     max_glitch_fraction: 0.01
+    max_time_jump_s: 60.0
   on_glitch: drop_row
 labels:
   smooth_s: 1.0

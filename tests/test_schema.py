@@ -90,11 +90,9 @@ def test_missing_column_is_named(tmp_path, flight):
     assert "missing" in str(err)
 
 
-def test_extra_column_is_named(tmp_path, flight):
+def test_extra_column_is_ignored(tmp_path, flight):
     path = write(tmp_path / "1.csv", flight.assign(altitude_agl=1.0))
-    err = error_of(path)
-    assert_names(err, path, None, "altitude_agl")
-    assert "unexpected" in str(err)
+    assert list(read_flight(path).columns) == list(flight.columns)
 
 
 def test_renamed_column_names_the_missing_and_the_unexpected_one(tmp_path, flight):
@@ -182,9 +180,11 @@ def test_no_gps_fix(tmp_path, flight):
     assert "no GPS fix" in str(err)
 
 
-def test_a_single_zero_fix_is_allowed(tmp_path, flight):
-    flight.loc[ROW, ["position_x", "position_y"]] = 0.0
-    assert len(read_flight(write(tmp_path / "1.csv", flight))) == len(flight)
+def test_a_single_zero_fix_is_a_glitch_row(tmp_path, flight):
+    # a receiver's "no fix" row in mid-flight: not a position 6,000 km away
+    flight.loc[ROW, ["position_x", "position_y", "position_z"]] = 0.0
+    err = error_of(write(tmp_path / "1.csv", flight))
+    assert err.row == ROW + 2 and "no GPS fix" in str(err)
 
 
 def parameters(ids: list[int]) -> pd.DataFrame:

@@ -79,9 +79,11 @@ def test_missing_columns_are_each_named(tmp_path, flight):
     assert all("missing column" in p.problem for p in problems)
 
 
-def test_extra_column(tmp_path, flight):
-    p = only(errors(write(tmp_path / "1.csv", flight.assign(rssi=1.0))))
-    assert p.column == "rssi" and "unexpected column" in p.problem
+def test_extra_column_is_one_warning_and_ignored(tmp_path, flight):
+    checked = check_flight(write(tmp_path / "1.csv", flight.assign(rssi=1.0, snr=2.0)))
+    assert checked.ok and list(checked.table.columns) == list(flight.columns)
+    w = only(checked.warnings)
+    assert "'rssi'" in w.problem and "'snr'" in w.problem and "ignored" in w.problem
 
 
 def test_renamed_column_names_both_names(tmp_path, flight):

@@ -35,14 +35,21 @@ plausibility:
   max_jump_speed_mps: 60.0
   max_acceleration_mps2: 50.0  # |logged linear acceleration|, gravity included (20.4 m/s^2)
   max_angular_rate_rps: 10.0   # |logged angular velocity| (3.8 rad/s)
-  height_m: [-50.0, 500.0]     # altitude relative to the first good fix (-13.8 to 107.7 m)
+  # altitude relative to the ground (-13.8 to 107.7 m above take-off): a ground_alt column or
+  # the monitor's --ground-alt when given, else the first good fix when it is on the ground;
+  # a first fix in the air widens the lower limit by the upper (the ground may be up to 500 m
+  # below it), so a drone joined mid-air can descend and land
+  height_m: [-50.0, 500.0]
   quaternion_norm: [0.5, 1.5]  # the logged quaternion's length (1 +- 2e-7); zero: no attitude
-  battery_voltage_v: [0.0, 35.0]     # a 6S pack (18.8 to 25.9 V)
+  battery_voltage_v: [18.0, 26.4]    # the 6S pack: 3.0 to 4.4 V a cell (18.8 to 25.9 V)
   battery_current_a: [-50.0, 200.0]  # (-0.3 to 47.2 A)
   wind_speed_mps: [0.0, 60.0]        # the anemometer (0 to 18.1 m/s)
   # More glitch rows than this fraction of a flight's rows: the flight is bad (on_bad_flight),
   # a column is wrong rather than a row or two.
   max_glitch_fraction: 0.01
+  # A stamp more than this ahead of the last good row is a glitch (a clock a day ahead), unless
+  # 10 rows in a row follow it (the log went on after a pause: a new segment).
+  max_time_jump_s: 60.0
 # A glitch row (a single GNSS spike is common in real logs): drop_row drops it (prepare records
 # every dropped row in reports/data_quality.json; the resampler interpolates across the 0.1 s it
 # leaves, as across any row spacing under max_gap_s), skip_flight skips the flight (recorded),

@@ -34,13 +34,22 @@ class Limits:
     max_jump_speed_mps: float = 60.0      # distance between fixes / the time between them
     max_acceleration_mps2: float = 50.0   # |logged linear acceleration|, gravity included
     max_angular_rate_rps: float = 10.0    # |logged angular velocity|
-    height_m: tuple[float, float] = (-50.0, 500.0)  # altitude relative to the first fix
+    # altitude relative to the ground: the drone's ground altitude when known (a ground_alt
+    # column, the monitor's --ground-alt), else its first fix when that is on the ground
+    # (`height_bounds`)
+    height_m: tuple[float, float] = (-50.0, 500.0)
     # the logged quaternion's length (a zero one has no orientation; renormalised otherwise)
     quaternion_norm: tuple[float, float] = (0.5, 1.5)
-    battery_voltage_v: tuple[float, float] = (0.0, 35.0)
+    battery_voltage_v: tuple[float, float] = (18.0, 26.4)  # the 6S pack: 3.0 to 4.4 V a cell
     battery_current_a: tuple[float, float] = (-50.0, 200.0)
     wind_speed_mps: tuple[float, float] = (0.0, 60.0)
     max_glitch_fraction: float = 0.01     # more glitch rows than this: the flight is bad
+    # a stamp further ahead of the last good row than this is a glitch (a day ahead), unless
+    # RESYNC_ROWS rows in a row follow it (the log went on after a pause)
+    max_time_jump_s: float = 60.0
+    # data.airborne.min_current_a: a first row drawing this much is in the air (not a plausibility
+    # key; from_config reads it from data.airborne)
+    lift_current_a: float = 10.0
 
     @classmethod
     def from_config(cls, data: Mapping[str, Any]) -> Limits:
@@ -49,10 +58,13 @@ class Limits:
         for key, value in p.items():
             if isinstance(value, Sequence) and not isinstance(value, str):
                 p[key] = tuple(float(v) for v in value)
-        unknown = set(p) - set(cls.__dataclass_fields__)
+        unknown = set(p) - set(cls.__dataclass_fields__) | ({"lift_current_a"} & set(p))
         if unknown:
             raise ValueError(f"data.plausibility has unknown key(s) {sorted(unknown)}: expected "
                              f"{', '.join(cls.__dataclass_fields__)}")
+        lift = (data.get("airborne") or {}).get("min_current_a")
+        if lift is not None:
+            p["lift_current_a"] = float(lift)
         return cls(**p)
 
     def max_glitch_rows(self, rows: int) -> int:
@@ -245,3 +257,145 @@ def height_message(alt: float, alt0: float, ref_line: int | None, height_m: Sequ
     return (f"altitude {alt:.6g} m is {alt - alt0:.4g} m from the first fix's {alt0:.6g} m"
             f"{where}, outside data.plausibility.height_m [{height_m[0]:g}, {height_m[1]:g}] m:"
             " a glitch")
+
+
+# --- the position rules, elementwise: a flight file's rows, and each live row in the monitor ----
+
+NO_FIX_DEG = 0.01  # |latitude| and |longitude| both under this (about 1 km of (0, 0)): no fix
+
+
+def bad_latitude(lat: np.ndarray) -> np.ndarray:
+    """Latitudes (position_y, degrees) outside [-90, 90]."""
+    return np.abs(lat) > 90
+
+
+def bad_longitude(lon: np.ndarray) -> np.ndarray:
+    """Longitudes (position_x, degrees) outside [-180, 180]."""
+    return np.abs(lon) > 180
+
+
+def no_fix(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+    """Positions without a GPS fix: at or near (0, 0), a receiver's "no fix" (a real flight
+    there would be in the Gulf of Guinea)."""
+    return (np.abs(lat) < NO_FIX_DEG) & (np.abs(lon) < NO_FIX_DEG)
+
+
+NO_FIX_MESSAGE = ("no GPS fix: latitude and longitude at or near (0, 0), a receiver's \"no "
+                  "fix\" row; a glitch")
+
+
+# --- the time rule: strictly increasing from the last good row, and not far ahead of it ------
+
+RESYNC_ROWS = 10   # rejected stamps in a row that follow each other: the clock is theirs
+
+
+def time_verdict(prev_t: float, t: float, max_ahead_s: float) -> str | None:
+    """None when t follows prev_t (the last good row's time); else what is wrong: "repeat",
+    "back" or "ahead" (more than max_ahead_s later)."""
+    if t == prev_t:
+        return "repeat"
+    if t < prev_t:
+        return "back"
+    if t - prev_t > max_ahead_s:
+        return "ahead"
+    return None
+
+
+def follow_run(run: tuple[float, int] | None, t: float, max_ahead_s: float
+               ) -> tuple[float, int]:
+    """The run of rejected stamps that follow each other, with t: (its latest time, length)."""
+    if run is not None and 0 < t - run[0] <= max_ahead_s:
+        return t, run[1] + 1
+    return t, 1
+
+
+class TimeGlitch(NamedTuple):
+    row: int        # index of the row
+    verdict: str    # "repeat", "back", "ahead", or "restart": a run of RESYNC_ROWS back
+    ref: int        # index of the last good row before it
+
+
+def time_glitches(t: np.ndarray, max_ahead_s: float, resync: int = RESYNC_ROWS
+                  ) -> list[TimeGlitch]:
+    """The rows whose time does not follow the last good row's (`time_verdict`), in order.
+
+    A rejected row leaves the clock where the good rows left it, so one stamp a day ahead is
+    one record, not every row after it. When `resync` rejected rows in a row follow each other,
+    the clock is theirs: the row that completes the run is good (a pause in the log, after
+    "ahead"; after "back" the clock restarted, which the monitor follows and validate names,
+    verdict "restart")."""
+    n = len(t)
+    if n < 2:
+        return []
+    dt = np.diff(t)
+    if ((dt > 0) & (dt <= max_ahead_s)).all():  # every real flight: no scan
+        return []
+    out: list[TimeGlitch] = []
+    last, run, first = 0, None, ""
+    for i in range(1, n):
+        verdict = time_verdict(float(t[last]), float(t[i]), max_ahead_s)
+        if verdict is None:
+            last, run = i, None
+            continue
+        run = follow_run(run, float(t[i]), max_ahead_s)
+        first = verdict if run[1] == 1 else first
+        if run[1] >= resync:
+            if first != "ahead":
+                out.append(TimeGlitch(i, "restart", last))
+            last, run = i, None
+            continue
+        out.append(TimeGlitch(i, verdict, last))
+    return out
+
+
+def time_message(verdict: str, t: float, prev_t: float, ref_line: int | str,
+                 max_ahead_s: float) -> str:
+    if verdict == "repeat":
+        return (f"time {t:g} repeats the previous good row's timestamp (a duplicate timestamp):"
+                " expected strictly increasing time")
+    if verdict == "back":
+        return (f"time {t:g} goes back in time from {prev_t:g} ({ref_line}): expected strictly "
+                "increasing time")
+    if verdict == "restart":
+        return (f"time {t:g} goes back in time from {prev_t:g} ({ref_line}) and "
+                f"{RESYNC_ROWS} rows in a row follow it: the clock restarted (two logs in one?)")
+    return (f"time {t:g} is {t - prev_t:.6g} s after {prev_t:g} ({ref_line}), over "
+            f"data.plausibility.max_time_jump_s = {max_ahead_s:g} s: a stamp far ahead, a glitch")
+
+
+# --- height: above the ground, not above the first fix when that is in the air ---------------
+
+AIRBORNE_SPEED_MPS = 1.0  # a first row moving this fast is in the air whatever it draws
+
+
+def airborne_start(current_a: float, speed_mps: float, limits: Limits) -> bool:
+    """Whether a first row is in the air: its motors draw lifting current, or it moves."""
+    return bool(current_a >= limits.lift_current_a or speed_mps >= AIRBORNE_SPEED_MPS)
+
+
+def height_bounds(alt0: float, airborne: bool, ground: float | None, limits: Limits
+                  ) -> tuple[float, float, str]:
+    """The absolute altitudes (m) a drone may log, and what they are relative to.
+
+    height_m is relative to the ground: the ground altitude when it is known; else the first
+    fix alt0 when that is on the ground; else, the first fix in the air somewhere between 0 and
+    height_m[1] above the ground, the widest range that allows (so a drone joined mid-air may
+    descend to its ground and land)."""
+    lo, hi = limits.height_m
+    if ground is not None and math.isfinite(ground):
+        return ground + lo, ground + hi, f"the ground altitude {ground:.6g} m"
+    if not airborne:
+        return alt0 + lo, alt0 + hi, f"the first fix's {alt0:.6g} m (on the ground)"
+    return (alt0 + lo - hi, alt0 + hi,
+            f"the first fix's {alt0:.6g} m (in the air: the ground at most {hi:g} m below)")
+
+
+def height_outside(alt: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """(N,) bool: altitudes outside [lo, hi] (NaN fails too)."""
+    return ~((alt >= lo) & (alt <= hi))
+
+
+def bounds_message(alt: float, lo: float, hi: float, what: str, limits: Limits) -> str:
+    a, b = limits.height_m
+    return (f"altitude {alt:.6g} m is outside [{lo:.6g}, {hi:.6g}] m, data.plausibility."
+            f"height_m [{a:g}, {b:g}] m from {what}: a glitch")

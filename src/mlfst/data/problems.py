@@ -8,7 +8,6 @@ and `row_shape` are the checks every CSV here gets. `mlfst.data.validate` builds
 from __future__ import annotations
 
 import csv
-import io
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Any, Literal
 
 import pandas as pd
 
+from mlfst.data.reader import open_path
 from mlfst.data.schema import DataError
 
 # Rows reported one by one per check and column; the rest are counted in one more record, so a
@@ -91,21 +91,21 @@ Rows = list[tuple[int, list[str]]]
 
 
 def read_rows(path: Path) -> tuple[list[str] | None, Rows, list[Problem]]:
-    """The header and (file line, fields) rows of a CSV, or the problem that stops reading it."""
+    """The header and (file line, fields) rows of a small CSV (parameters.csv), read through
+    the reader of telemetry text (`mlfst.data.reader`), or the problem that stops reading it."""
     f = str(path)
-    if not path.exists():
-        return None, [], [Problem(f, "file not found")]
-    data = path.read_bytes()
-    if not data:
-        return None, [], [Problem(f, "empty file: expected a header and rows")]
     try:
-        # utf-8-sig: tolerate the byte-order mark that spreadsheet tools add
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        return None, [], [Problem(f, f"not UTF-8 text (byte {exc.start}): a corrupted or "
-                                     "binary file? expected a CSV", row=line)]
-    reader = csv.reader(io.StringIO(text, newline=""))
+        lines = open_path(f)
+        with lines.stream:
+            text = [line for batch in lines.batches() for line in batch]
+    except DataError as exc:
+        return None, [], [Problem(f, exc.problem)]
+    if not text:
+        return None, [], [Problem(f, "empty file: expected a header and rows")]
+    skipped = lines.take_skipped()
+    if skipped:
+        return None, [], [Problem(f, why, row=line) for line, why in skipped[:1]]
+    reader = csv.reader(text)
     rows: Rows = []
     try:
         header = next(reader, None)
