@@ -8,8 +8,11 @@ runs the `run(cfg)` of the module `STAGE_MODULES` names for the stage.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -126,7 +129,8 @@ def _monitor(args: argparse.Namespace) -> int:
     from mlfst.monitor.stream import monitor_main
 
     return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
-                        args.id_column, args.threads, args.bf16, args.level, args.alert)
+                        args.id_column, args.threads, args.bf16, args.level, args.alert,
+                        args.ground_alt)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -220,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the prediction regions' level: radius_m holds the drone this often "
                         "(default 0.9; any calibrated level, 0.50 to 0.99 in steps of 0.01)")
     p.add_argument("--id-column", default="drone", help="the drone id column (default drone)")
+    p.add_argument("--ground-alt", type=float,
+                   help="the drones' ground altitude (m, as position_z): height is judged "
+                        "against it (a ground_alt column gives it per drone; without either, "
+                        "against the first fix, or below it when that is in the air)")
     p.add_argument("--threads", type=int, default=1,
                    help="inference threads (default 1: on a shared CPU more threads spin-wait "
                         "against other work; 2 on a dedicated 2-core machine)")
@@ -265,6 +273,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DataError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        return _stdout_gone()
+    except OSError as exc:  # the operating system says no: one line, the path and the cause
+        if exc.errno == errno.EPIPE:
+            return _stdout_gone()
+        where = exc.filename if exc.filename is not None else "<stdout>"
+        cause = "file not found" if isinstance(exc, FileNotFoundError) else (
+            exc.strerror or str(exc)).lower()
+        target = f" -> {exc.filename2}" if exc.filename2 is not None else ""
+        print(f"error: {where}{target}: {cause}", file=sys.stderr)
+        return 1
+
+
+def _stdout_gone() -> int:
+    """stdout's reader went away (`mlfst ... | head`): exit quietly, stdout on /dev/null so
+    that the interpreter's last flush does not complain."""
+    with contextlib.suppress(OSError, ValueError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
 
 
 if __name__ == "__main__":

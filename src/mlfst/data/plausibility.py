@@ -321,9 +321,9 @@ def time_glitches(t: np.ndarray, max_ahead_s: float, resync: int = RESYNC_ROWS
 
     A rejected row leaves the clock where the good rows left it, so one stamp a day ahead is
     one record, not every row after it. When `resync` rejected rows in a row follow each other,
-    the clock is theirs: the row that completes the run is good (a pause in the log, after
-    "ahead"; after "back" the clock restarted, which the monitor follows and validate names,
-    verdict "restart")."""
+    the clock is theirs: the row that completes a run ahead is good (the log went on after a
+    pause). `resync` rows in a row behind it: the clock restarted (two logs in one?), verdict
+    "restart" for the last of them, which validate names as an error of the file."""
     n = len(t)
     if n < 2:
         return []
@@ -331,19 +331,24 @@ def time_glitches(t: np.ndarray, max_ahead_s: float, resync: int = RESYNC_ROWS
     if ((dt > 0) & (dt <= max_ahead_s)).all():  # every real flight: no scan
         return []
     out: list[TimeGlitch] = []
-    last, run, first = 0, None, ""
+    last, run, back = 0, None, 0
     for i in range(1, n):
         verdict = time_verdict(float(t[last]), float(t[i]), max_ahead_s)
         if verdict is None:
-            last, run = i, None
+            last, run, back = i, None, 0
             continue
-        run = follow_run(run, float(t[i]), max_ahead_s)
-        first = verdict if run[1] == 1 else first
-        if run[1] >= resync:
-            if first != "ahead":
+        if verdict == "ahead":  # only a run ahead moves the clock (as the monitor's)
+            run = follow_run(run, float(t[i]), max_ahead_s)
+            if run[1] >= resync:
+                last, run = i, None
+                continue
+        else:
+            run = None
+            back += 1
+            if back >= resync:  # the clock restarted: validate names it, the monitor skips
                 out.append(TimeGlitch(i, "restart", last))
-            last, run = i, None
-            continue
+                last, back = i, 0
+                continue
         out.append(TimeGlitch(i, verdict, last))
     return out
 

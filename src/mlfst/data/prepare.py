@@ -18,7 +18,7 @@ from scipy.ndimage import median_filter
 from tqdm import tqdm
 
 from mlfst import atomic
-from mlfst.data.plausibility import glitch_policy
+from mlfst.data.plausibility import Limits, glitch_policy
 from mlfst.data.schema import DataError
 
 # segment_bounds and uniform_grid live in validate: its length check lays the same grid as the
@@ -177,7 +177,8 @@ def prepare_checked(raw_dir: Path, data_cfg: Mapping[str, Any],
     if policy not in POLICIES:
         raise ValueError(f"data.on_bad_flight is {policy!r}: expected one of {', '.join(POLICIES)}")
     on_glitch = glitch_policy(data_cfg)
-    rules = rules or FlightRules(float(data_cfg["max_gap_s"]), float(data_cfg["resample_hz"]))
+    rules = rules or FlightRules(float(data_cfg["max_gap_s"]), float(data_cfg["resample_hz"]),
+                                 limits=Limits.from_config(data_cfg))
     q = Quality(policy, list(routes) if routes is not None else None, on_glitch)
     try:
         plan = plan_folder(raw_dir, routes)

@@ -245,7 +245,9 @@ def _check_plausibility(cols: Mapping[str, np.ndarray], lines: np.ndarray, rules
         a, b, what = height_bounds(float(alt[k0]), airborne_start(
             float(sub["battery_current"][k0]), speed, limits), ground, limits)
         what += f" (row {int(lines[idx[k0]])})" if ground is None else ""
-        for i in keep[height_outside(alt[keep], a, b)]:
+        # the first row is the reference, not judged (as in the monitor, where it is the
+        # drone's first fix)
+        for i in keep[1:][height_outside(alt[keep[1:]], a, b)]:
             found.append((int(lines[idx[i]]), "position_z",
                           bounds_message(float(alt[i]), a, b, what, limits)))
     return found, restarts

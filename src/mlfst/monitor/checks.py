@@ -11,6 +11,16 @@ glitch, and the drone's stream starts again from the latest row, its new first f
 when RELOCATE_ROWS rows in a row agree with each other but not with the last good fix, the
 drone is where they say (a GNSS receiver that re-converged): a new segment starts there.
 
+Time follows validate's rule (`plausibility.time_glitches`): a row not after the drone's last
+good row, or more than data.plausibility.max_time_jump_s after it, is skipped and the drone's
+clock stays where its good rows left it; RESYNC_ROWS skipped rows in a row that follow each
+other move the clock to them (a new segment).
+
+Height is judged against the ground (`plausibility.height_bounds`): the drone's ground altitude
+when known (`grounds`: a ground_alt column, `--ground-alt`), else its first fix when that is
+on the ground, else a first fix in the air with the ground up to height_m[1] below it; so a
+monitor that joins a drone in the air follows it down to its landing.
+
 A stream that starts in the air makes its first fix, the ENU origin, a point above ground;
 `StartCheck` says so when the model's inputs depend on that origin.
 """
@@ -26,18 +36,25 @@ import numpy as np
 from mlfst.data.plausibility import (
     QUATERNION,
     RANGES,
+    RESYNC_ROWS,
     VECTORS,
     Limits,
+    airborne_start,
+    bounds_message,
     failing,
     first_failure,
-    height_glitches,
+    follow_run,
+    height_bounds,
+    height_outside,
     jump_column,
     jump_speed,
     row_checks,
+    time_verdict,
 )
 from mlfst.data.schema import FLIGHT_COLUMNS
 from mlfst.kinematics import ORIGIN_RELATIVE
 
+_COL = {c: i for i, c in enumerate(FLIGHT_COLUMNS)}
 FIRST_FIX_ROWS = 2    # rows that disagree with a drone's first fix, and not with each other
 RELOCATE_ROWS = 10    # rows (1 to 2 s) that disagree with the last good fix, not each other
 
@@ -69,8 +86,80 @@ class RowChecks:
         bounds = np.array([getattr(lim, f) for _, f, _, _ in RANGES], dtype=float)
         self._lo, self._hi = bounds[:, 0], bounds[:, 1]
         self.first_only: set[int] = set()   # slots whose only good row is their first fix
+        # drone -> its ground altitude (m), when known; `default_ground` for the others
+        self.grounds: dict[str, float] = {}
+        self.default_ground: float | None = None
+        # per slot: the altitudes its rows may have, what they are relative to, and whether its
+        # first row was in the air
+        self._alt_lo = np.zeros(0)
+        self._alt_hi = np.zeros(0)
+        self._alt_what: list[str] = []
+        self._airborne = np.zeros(0, dtype=bool)
+        self._ground_known = np.zeros(0, dtype=bool)
+        # slot -> (time, count) of its latest skipped stamps that follow each other
+        self._clock_runs: dict[int, tuple[float, int]] = {}
         # slot -> (time, fix, count) of its latest rejected fixes that agree with each other
         self._runs: dict[int, tuple[float, np.ndarray, int]] = {}
+
+    def start(self, slot: int, drone: str, row: np.ndarray) -> None:
+        """A drone's first row (the 21 FLIGHT_COLUMNS): the altitudes its rows may have."""
+        self.first_only.add(slot)
+        if slot >= len(self._alt_lo):
+            n = max(2 * len(self._alt_lo), slot + 1, 16)
+            for name in ("_alt_lo", "_alt_hi", "_airborne", "_ground_known"):
+                old = getattr(self, name)
+                new = np.zeros(n, dtype=old.dtype)
+                new[:len(old)] = old
+                setattr(self, name, new)
+            self._alt_what += [""] * (n - len(self._alt_what))
+        ground = self.grounds.get(drone, self.default_ground)
+        speed = float(np.linalg.norm(row[[_COL["velocity_x"], _COL["velocity_y"],
+                                          _COL["velocity_z"]]]))
+        self._airborne[slot] = airborne_start(float(row[_COL["battery_current"]]), speed,
+                                              self.limits)
+        self._ground_known[slot] = ground is not None
+        self._set_bounds(slot, float(row[_COL["position_z"]]), ground)
+
+    def _set_bounds(self, slot: int, alt0: float, ground: float | None) -> None:
+        lo, hi, what = height_bounds(alt0, bool(self._airborne[slot]), ground, self.limits)
+        self._alt_lo[slot], self._alt_hi[slot], self._alt_what[slot] = lo, hi, what
+
+    def times(self, slots: np.ndarray, prev_t: np.ndarray, t: np.ndarray,
+              ) -> tuple[np.ndarray, list[tuple[int, str]], list[tuple[int, str]]]:
+        """One round (no slot twice): (N,) bool of the rows whose time does not follow their
+        drone's last good row, (index, reason) of them, and (index, note) of the rows where a
+        drone's clock moves to a run of skipped rows (RESYNC_ROWS of them)."""
+        max_ahead = self.limits.max_time_jump_s
+        with np.errstate(invalid="ignore"):
+            late = ~((t > prev_t) & ((t - prev_t <= max_ahead) | ~np.isfinite(prev_t)))
+        if not late.any() and not self._clock_runs:
+            return late, [], []
+        reasons, notes = [], []
+        for i in np.flatnonzero(late).tolist():
+            slot, now, prev = int(slots[i]), float(t[i]), float(prev_t[i])
+            if time_verdict(prev, now, max_ahead) == "ahead":
+                # only a run ahead can move the clock: going back, the grid would run backwards
+                run = follow_run(self._clock_runs.get(slot), now, max_ahead)
+                if run[1] >= RESYNC_ROWS:
+                    late[i] = False
+                    self._clock_runs.pop(slot, None)
+                    notes.append((i, f"drone {{drone}}'s clock moves to {now:g}: {run[1]} rows "
+                                     f"in a row follow each other, {now - prev:.6g} s after its "
+                                     f"last good row ({prev:g}); a new segment starts here"))
+                    continue
+                self._clock_runs[slot] = run
+                reasons.append((i, f"time {now} is {now - prev:.6g} s after drone {{drone}}'s "
+                                   f"last good row ({prev}), over data.plausibility."
+                                   f"max_time_jump_s = {max_ahead:g} s: a stamp far ahead, a "
+                                   "glitch; the drone's clock stays"))
+            else:
+                self._clock_runs.pop(slot, None)
+                reasons.append((i, f"time {now} is not after drone {{drone}}'s previous row "
+                                   f"({prev})"))
+        if self._clock_runs:
+            for slot in slots[~late].tolist():
+                self._clock_runs.pop(slot, None)
+        return late, reasons, notes
 
     def positions(self, slots: np.ndarray, prev_t: np.ndarray, prev_fix: np.ndarray,
                   origin: np.ndarray, t: np.ndarray, fix: np.ndarray, live: np.ndarray,
@@ -81,7 +170,8 @@ class RowChecks:
         seen = np.isfinite(prev_t) & live
         speed = self.jumps(prev_t, prev_fix, t, fix)
         jump = seen & ~(speed <= self.limits.max_jump_speed_mps)
-        high = seen & ~jump & self.height(fix[:, 2], origin[:, 2])
+        high = seen & ~jump & height_outside(fix[:, 2], self._alt_lo[slots],
+                                             self._alt_hi[slots])
         bad = jump | high
         restart = np.zeros(len(slots), dtype=bool)
         first = np.zeros(len(slots), dtype=bool)
@@ -103,9 +193,12 @@ class RowChecks:
                 reasons.append((i, self.jump_reason(float(speed[i]), float(t[i] - prev_t[i]),
                                                     prev_fix[i], fix[i])))
             else:
-                reasons.append((i, self.height_reason(float(fix[i, 2]), float(origin[i, 2]))))
+                reasons.append((i, self.height_reason(float(fix[i, 2]), slot)))
         for slot in slots[restart].tolist():
             self._runs.pop(slot, None)
+        for i in np.flatnonzero(first).tolist():  # a new first fix: new bounds, unless grounded
+            if not self._ground_known[slots[i]]:
+                self._set_bounds(int(slots[i]), float(fix[i, 2]), None)
         good = seen & ~bad  # a first row (nothing seen before) leaves its slot first-only
         if self._runs or self.first_only:
             for slot in slots[good].tolist():
@@ -143,15 +236,10 @@ class RowChecks:
         return ~bad, [(int(i), f"{first_failure(checks, int(i))}; the drone's state is kept")
                       for i in np.flatnonzero(bad)]
 
-    def height(self, alt: np.ndarray, alt0: np.ndarray) -> np.ndarray:
-        """(N,) bool: altitudes outside data.plausibility.height_m of the first fixes alt0."""
-        return height_glitches(alt, alt0, self.limits.height_m)
-
-    def height_reason(self, alt: float, alt0: float) -> str:
-        lo, hi = self.limits.height_m
-        return (f"column 'position_z': altitude {alt:.6g} m is {alt - alt0:.4g} m from the "
-                f"drone's first fix ({alt0:.6g} m), outside data.plausibility.height_m "
-                f"[{lo:g}, {hi:g}] m: a glitch; the drone's state is kept")
+    def height_reason(self, alt: float, slot: int) -> str:
+        text = bounds_message(alt, float(self._alt_lo[slot]), float(self._alt_hi[slot]),
+                              f"the drone's {self._alt_what[slot]}", self.limits)
+        return f"column 'position_z': {text}; the drone's state is kept"
 
     def jumps(self, t0: np.ndarray, fix0: np.ndarray, t1: np.ndarray, fix1: np.ndarray,
               ) -> np.ndarray:

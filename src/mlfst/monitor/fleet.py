@@ -235,7 +235,7 @@ class Monitor:
         if warning:
             self.warnings.append((line, warning))
         slot = self.buffers.add(chans[:3], chans[_QI])
-        self.checks.first_only.add(slot)
+        self.checks.start(slot, drone, row)
         self.drones[drone] = slot
         self.names.append(drone)
         self._ids.append(drone_json(drone))
@@ -285,14 +285,12 @@ class Monitor:
         to fill in) of the others, and of the rows where a drone's stream starts again."""
         b = self.buffers
         prev_t = b.t[slots]
-        late = t <= prev_t
-        skipped = [(r, f"time {now} is not after drone {{drone}}'s previous row ({prev})")
-                   for r, now, prev in zip(rows[late].tolist(), t[late].tolist(),
-                                           prev_t[late].tolist(), strict=True)]
+        late, why, resynced = self.checks.times(slots, prev_t, t)
+        skipped = [(int(rows[i]), text) for i, text in why]
         glitch, reasons, restart, notes = self.checks.positions(
             slots, prev_t, b.v[slots, :3], b.origin[slots], t, chans[:, :3], ~late)
         skipped += [(int(rows[i]), why) for i, why in reasons]
-        restarts = [(int(rows[i]), why) for i, why in notes.text]
+        restarts = [(int(rows[i]), text) for i, text in notes.text + resynced]
         if restart.any():  # the stream starts again at these rows: a new segment
             prev_t = np.where(restart, -np.inf, prev_t)
             b.origin[slots[notes.first]] = chans[notes.first, :3]

@@ -4,6 +4,9 @@
 wrong with a bad row), many at once (`parse_many`) or, for the usual batch of plain good rows,
 in one call of numpy's C parser (`parse_plain`). A row is usable when its numbers are finite, it
 passes validate's position rules (latitude, longitude, a GPS fix) and its quaternion is not zero.
+The header is mapped as validate maps it (`data.reader.map_header`): columns no reader knows
+are ignored (`warning` says which), a `ground_alt` column gives each drone's ground altitude
+(`grounds`).
 """
 
 from __future__ import annotations
@@ -16,8 +19,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from mlfst.data.plausibility import NO_FIX_MESSAGE, bad_latitude, bad_longitude, no_fix
+from mlfst.data.reader import GROUND_COLUMN, map_header
 from mlfst.data.schema import FLIGHT_COLUMNS, DataError
-from mlfst.data.validate import bad_latitude, bad_longitude, no_fix
 from mlfst.kinematics import QUAT
 
 COL = {c: i for i, c in enumerate(FLIGHT_COLUMNS)}
@@ -68,17 +72,35 @@ class RowParser:
 
     def __init__(self, header: Sequence[str], source: str, id_column: str = "drone",
                  default_id: str = "0") -> None:
-        names = [h.strip() for h in header]
-        missing = [c for c in FLIGHT_COLUMNS if c not in names]
+        mapped = map_header(header, FLIGHT_COLUMNS, (id_column, GROUND_COLUMN))
+        missing = mapped.missing(FLIGHT_COLUMNS)
         if missing:
             raise DataError(source, f"header lacks column(s) {', '.join(missing)}: expected the "
                                     f"CMU per-flight columns ({', '.join(FLIGHT_COLUMNS)})"
                                     f" and optionally '{id_column}'", row=1, column=missing[0])
-        self.names = names
-        self._idx = [names.index(c) for c in FLIGHT_COLUMNS]
+        self.names = mapped.names
+        self.warning = mapped.warning()   # the columns ignored, said once
+        self._idx = [mapped.index[c] for c in FLIGHT_COLUMNS]
         self._take = operator.itemgetter(*self._idx)  # a row's numbers, picked in C
-        self._id = names.index(id_column) if id_column in names else None
+        self._id = mapped.index.get(id_column)
+        self._ground = mapped.index.get(GROUND_COLUMN)
         self.default_id = default_id
+        # drone -> the first finite ground_alt of its rows (a ground_alt column only)
+        self.grounds: dict[str, float] = {}
+
+    def note_grounds(self, rows: Sequence[Sequence[str]], drones: Sequence[str]) -> None:
+        """Each new drone's ground altitude from the ground_alt column, when there is one."""
+        if self._ground is None:
+            return
+        g, width = self._ground, len(self.names)
+        for f, d in zip(rows, drones, strict=True):
+            if d and d not in self.grounds and len(f) == width:
+                try:
+                    value = float(f[g])
+                except ValueError:
+                    continue
+                if math.isfinite(value):
+                    self.grounds[d] = value
 
     def parse(self, fields: Sequence[str], line: int = 0) -> Row:
         """One row, or BadRow saying what is wrong with it."""
@@ -109,6 +131,7 @@ class RowParser:
         width = len(self.names)
         drones = [(f[self._id].strip() if self._id is not None else self.default_id)
                   if len(f) == width else "" for f in rows]
+        self.note_grounds(rows, drones)
         try:
             values = np.array([self._take(f) if len(f) == width else _NAN_FIELDS
                                for f in rows], dtype=np.float64)
@@ -148,6 +171,8 @@ class RowParser:
             drones = [line.split(",", self._id + 1)[self._id].strip() for line in lines]
         if not all(drones) or not valid_rows(values).all():
             return None
+        if self._ground is not None:
+            self.note_grounds([line.split(",") for line in lines], drones)
         return RowBatch(drones, values, list(range(first_line, first_line + len(lines))))
 
 
@@ -204,7 +229,7 @@ def check_values(values: np.ndarray) -> None:
     if bad_latitude(lat) or bad_longitude(lon):
         raise BadRow(f"latitude {lat} / longitude {lon} out of range (position_y is latitude)")
     if no_fix(lat, lon):
-        raise BadRow("no GPS fix (latitude and longitude are 0)")
+        raise BadRow(NO_FIX_MESSAGE)
     if math.hypot(*values[_QUAT_COLS]) < MIN_QUAT_NORM:
         raise BadRow("the orientation quaternion is zero")
 

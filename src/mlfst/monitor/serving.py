@@ -1,7 +1,8 @@
 """The monitor as an MLflow model: raw telemetry rows in, the monitor's records out.
 
 `MonitorModel` is a pyfunc. Its input is a DataFrame of CMU per-flight rows (the
-FLIGHT_COLUMNS) with a `drone` column, one or many drones, in arrival order; its output has one
+FLIGHT_COLUMNS) with a `drone` column (and optionally `ground_alt`, each drone's ground altitude;
+other columns are ignored), one or many drones, in arrival order; its output has one
 row per drone and 10 Hz step whose window is full: the records `mlfst monitor` writes for those
 rows, flattened (`records.flat_record`: `states_TURN`, `pred_3s_lat`, `error_m_1s`, ...). Every
 request is one stream through a fresh `Monitor`, so a drone's track starts with the request.
@@ -29,6 +30,7 @@ from mlflow.models import ModelSignature, infer_signature
 from mlflow.protos.databricks_pb2 import INVALID_PARAMETER_VALUE
 from mlflow.types import ColSpec, Schema
 
+from mlfst.data.reader import GROUND_COLUMN
 from mlfst.data.schema import FLIGHT_COLUMNS, DataError
 from mlfst.model.export import META_FILE, ModelMeta
 from mlfst.model.module import MLFSTModule
@@ -40,7 +42,8 @@ from mlfst.monitor.rows import table_rows
 ID_COLUMN = "drone"
 NETWORK, META = "network", "meta"   # the pyfunc's artifacts: the torch model, its metadata
 INPUT_SCHEMA = Schema([ColSpec("string", ID_COLUMN),
-                       *(ColSpec("double", c) for c in FLIGHT_COLUMNS)])
+                       *(ColSpec("double", c) for c in FLIGHT_COLUMNS),
+                       ColSpec("double", GROUND_COLUMN, required=False)])
 MAX_REPORTED = 20  # bad rows named in one error
 
 
@@ -70,9 +73,15 @@ def monitor_frame(monitor: Monitor, rows: pd.DataFrame, source: str = "request",
     monitor's "skipped" could go.
     """
     batch, bad = table_rows(rows, source, ID_COLUMN)
-    records: list[dict[str, Any]] = []
-    if not bad:
-        records, bad = monitor.push(batch)
+    if GROUND_COLUMN in rows:  # each drone's ground altitude: its first finite one
+        ground = pd.to_numeric(rows[GROUND_COLUMN], errors="coerce")
+        for drone, alt in zip(rows[ID_COLUMN], ground, strict=True):
+            if alt == alt and drone is not None and drone == drone:
+                monitor.checks.grounds.setdefault(str(drone).strip(), float(alt))
+    # the good rows through the monitor even when some are bad, so that the error names every
+    # bad row, those its checks from the drone's state find too
+    records, later = monitor.push(batch)
+    bad = bad + later
     if bad:
         listed = "; ".join(f"row {i}: {why}" for i, why in sorted(bad)[:MAX_REPORTED])
         more = f" (and {len(bad) - MAX_REPORTED} more)" if len(bad) > MAX_REPORTED else ""

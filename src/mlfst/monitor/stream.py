@@ -3,11 +3,14 @@
 `run_stream` (`StreamRun`) reads CSV as its lines arrive (`line_batches`: a flight file, or stdin
 with a drone id column), paces a replay at the rows' own time (`Pacer`), reports bad rows on
 stderr and writes one JSON line per record; `monitor_main` is the CLI entry.
+
+Its text comes through the reader validate uses (`mlfst.data.reader.Lines`: gzip, byte-order
+marks, over-long and non-UTF-8 lines skipped with a message, never the stream's end), and each
+line is split as validate splits it (`columns.split_line`).
 """
 
 from __future__ import annotations
 
-import csv
 import gc
 import itertools
 import sys
@@ -19,6 +22,8 @@ from typing import IO
 
 import numpy as np
 
+from mlfst.data.columns import split_line
+from mlfst.data.reader import Lines, open_path
 from mlfst.data.schema import DataError
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
@@ -26,15 +31,10 @@ from mlfst.monitor.records import Steps
 from mlfst.monitor.rows import COL, RowBatch, RowParser
 
 
-def line_batches(stream: IO[bytes], size: int = 1 << 16) -> Iterator[list[str]]:
-    """Complete lines as they arrive: one read1 returns what is there, so a burst is one batch."""
-    rest = b""
-    while chunk := stream.read1(size):
-        *lines, rest = (rest + chunk).split(b"\n")
-        if lines:
-            yield [ln.decode("utf-8", "replace").rstrip("\r") for ln in lines]
-    if rest.strip():
-        yield [rest.decode("utf-8", "replace").rstrip("\r")]
+def line_batches(stream: IO[bytes], size: int = 1 << 16, source: str = "<stream>"
+                 ) -> Iterator[list[str]]:
+    """Complete lines as they arrive (`data.reader.Lines.batches`)."""
+    yield from Lines(stream, source).batches(size)
 
 
 class Pacer:
@@ -88,12 +88,21 @@ class StreamRun:
         self.parser: RowParser | None = None
         self.line_no = 0
         self.summary = StreamSummary()
+        self.unreadable: list[tuple[int, str]] = []   # lines the reader could not give
 
     def feed(self, lines: Sequence[str]) -> None:
         parsed = self._parse(lines)
+        early, self.unreadable = self.unreadable, []
         if parsed is None:
+            for line, why in early:
+                print(f"{self.source}: line {line}: {why}; skipped", file=self.err, flush=True)
+            self.summary.bad += len(early)
             return
         batch, bad = parsed
+        bad = bad + early
+        if self.parser is not None and self.parser.grounds:
+            for drone, alt in self.parser.grounds.items():
+                self.monitor.checks.grounds.setdefault(drone, alt)
         self.summary.rows += len(batch)
         for group in self.pacer.groups(batch):
             text, steps, skipped = self.monitor.push_lines(group)
@@ -116,12 +125,16 @@ class StreamRun:
                 self.line_no += len(lines)
                 return plain, []
         fields, numbers = [], []
-        for f in csv.reader(lines):
+        for line in lines:
             self.line_no += 1
-            if not f or not "".join(f).strip():
+            f = split_line(line)
+            if not "".join(f).strip():
                 continue
             if self.parser is None:
                 self.parser = RowParser(f, self.source, self.id_column, self.default_id)
+                if self.parser.warning:
+                    print(f"{self.source}: line {self.line_no}: warning: {self.parser.warning}",
+                          file=self.err, flush=True)
                 continue
             fields.append(f)
             numbers.append(self.line_no)
@@ -150,15 +163,18 @@ def run_stream(stream: IO[bytes], out: IO[str], err: IO[str], monitor: Monitor, 
                pacer: Pacer | None = None) -> StreamSummary:
     """Rows of a CSV stream through the monitor, one JSON line per record on `out`."""
     run = StreamRun(monitor, out, err, source, default_id, id_column, pacer or Pacer(speed))
-    for lines in line_batches(stream):
-        run.feed(lines)
+    lines = Lines(stream, source)
+    for batch in lines.batches():
+        run.unreadable = lines.take_skipped()
+        run.feed(batch)
     return run.finish()
 
 
 def monitor_main(source: str, model: str | None = None, backend: str = "auto",
                  speed: float | None = None, alert_m: float | None = None,
                  id_column: str = "drone", threads: int | None = 1, bf16: bool = False,
-                 level: float = 0.9, alert: bool = False) -> int:
+                 level: float = 0.9, alert: bool = False, ground_alt: float | None = None,
+                 ) -> int:
     """`mlfst monitor FLIGHT.csv | -`: JSON lines on stdout, bad rows and a summary on stderr."""
     predictor = load_predictor(model, backend, threads, bf16=bf16)
     try:
@@ -166,6 +182,7 @@ def monitor_main(source: str, model: str | None = None, backend: str = "auto",
     except ValueError as exc:   # an uncalibrated --level, --alert without regions
         print(f"error: {predictor.source}: {exc}", file=sys.stderr)
         return 2
+    monitor.checks.default_ground = ground_alt
     # what is loaded by now (torch, mlflow, the model: ~500k objects) lives as long as the
     # process; frozen, the collector stops rescanning it while a fleet's records come and go
     gc.freeze()
@@ -175,20 +192,14 @@ def monitor_main(source: str, model: str | None = None, backend: str = "auto",
         print(f"monitor: warning: {predictor.source} carries no calibrated prediction regions "
               "(trained before the train stage calibrated them): every radius_m is null; "
               "retrain or re-export it for regions", file=sys.stderr, flush=True)
-    try:
-        if source == "-":
-            summary = run_stream(sys.stdin.buffer, sys.stdout, sys.stderr, monitor, "<stdin>",
-                                 "stdin", id_column, speed or 0.0)
-        else:
-            path = Path(source)
-            if not path.exists():
-                raise DataError(path, "file not found")
-            with open(path, "rb") as f:
-                summary = run_stream(f, sys.stdout, sys.stderr, monitor, str(path), path.stem,
-                                     id_column, 1.0 if speed is None else speed)
-    except BrokenPipeError:
-        # the reader went away (e.g. `| head`): stop quietly
-        sys.stderr.close()
-        return 0
+    # a broken pipe on stdout (`| head`) and the OS's other refusals end in `cli.main`
+    if source == "-":
+        summary = run_stream(sys.stdin.buffer, sys.stdout, sys.stderr, monitor, "<stdin>",
+                             "stdin", id_column, speed or 0.0)
+    else:
+        lines = open_path(source)
+        with lines.stream as f:
+            summary = run_stream(f, sys.stdout, sys.stderr, monitor, source, Path(source).stem,
+                                 id_column, 1.0 if speed is None else speed)
     print(summary.line(), file=sys.stderr)
     return 0
