@@ -165,7 +165,9 @@ def _validate(args: argparse.Namespace) -> int:
           f"plausible: speed <= {lim.max_speed_mps:g} m/s, between fixes <= "
           f"{lim.max_jump_speed_mps:g} m/s, acceleration <= {lim.max_acceleration_mps2:g} "
           f"m/s^2, angular rate <= {lim.max_angular_rate_rps:g} rad/s, height "
-          f"{list(lim.height_m)} m from the first fix")
+          f"{list(lim.height_m)} m above the ground (a ground_alt column, else the first fix; "
+          f"lower by {lim.height_m[1]:g} m when that is in the air), battery "
+          f"{list(lim.battery_voltage_v)} V, stamps <= {lim.max_time_jump_s:g} s ahead")
     text, ok = format_report(validate_paths(args.paths, rules, args.routes))
     print(text)
     return 0 if ok else 1

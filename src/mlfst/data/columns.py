@@ -179,8 +179,11 @@ class _Builder:
         self.flush()
         f = self.file
         parsed.rows = self.rows
-        parsed.cols = {c: np.concatenate(self.parts[c]) if self.parts[c] else np.zeros(0)
-                       for c in self.want if c != GROUND_COLUMN}
+        for c in self.want:  # one column at a time, its chunks let go: no second copy
+            if c != GROUND_COLUMN:
+                parsed.cols[c] = (np.concatenate(self.parts[c]) if self.parts[c]
+                                  else np.zeros(0))
+                self.parts[c] = []
         parsed.lines = (np.concatenate(self.line_parts) if self.line_parts
                         else np.zeros(0, dtype=np.int64))
         if GROUND_COLUMN in self.want and self.parts[GROUND_COLUMN]:

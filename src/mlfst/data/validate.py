@@ -190,11 +190,11 @@ def _check_plausibility(cols: Mapping[str, np.ndarray], lines: np.ndarray, rules
     (`height_bounds`, from the first row that passes the rest).
     """
     lat, lon = cols["position_y"], cols["position_x"]
-    with np.errstate(invalid="ignore"):
-        ok = (np.isfinite(np.column_stack([cols[c] for c in FLIGHT_COLUMNS])).all(axis=1)
-              & ~bad_latitude(lat) & ~bad_longitude(lon))
+    ok = ~bad_latitude(lat) & ~bad_longitude(lon)
+    for c in FLIGHT_COLUMNS:  # column by column: no (rows, 21) copy of a long flight
+        ok &= np.isfinite(cols[c])
     idx = np.flatnonzero(ok)
-    sub = {c: cols[c][idx] for c in FLIGHT_COLUMNS}
+    sub = dict(cols) if len(idx) == len(ok) else {c: cols[c][idx] for c in FLIGHT_COLUMNS}
     limits, site = rules.limits, rules.site
     la, lo = sub["position_y"], sub["position_x"]
     fixless = no_fix(la, lo)
