@@ -101,6 +101,10 @@ stages:
       - src/mlfst/data/split.py
       - src/mlfst/data/plausibility.py
       - src/mlfst/data/problems.py
+      - src/mlfst/data/columns.py
+      - src/mlfst/data/folder.py
+      - src/mlfst/data/reader.py
+      - src/mlfst/data/units.py
       - src/mlfst/data/validate.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
