@@ -10,7 +10,7 @@ EXPERIMENT ?=
 OVERRIDES ?=
 PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
-.PHONY: help install data params repro studies test lint ui server dashboard bench bench-monitor \
+.PHONY: help install data params repro studies test lint ui server dashboard bench bench-monitor bench-validate \
 	data-download clean
 
 help:  ## list the targets
@@ -76,6 +76,10 @@ bench: data  ## stage wall time and peak memory, training throughput, and bench-
 
 bench-monitor: $(STAMP)  ## mlfst monitor: one drone's step latency, 10/100/1000-drone throughput
 	$(BIN)/python -m mlfst.bench_monitor
+
+bench-validate: data  ## peak memory of mlfst validate on a 200 MB flight (a real one repeated): see BENCHMARKS.md
+	$(BIN)/python -m mlfst.bench_validate build/bench/long_flight.csv --mb 200
+	/usr/bin/time -v $(BIN)/mlfst validate build/bench/long_flight.csv 2>&1 | grep -E 'usable|Maximum resident|Elapsed'
 
 data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (needs internet)
 	$(BIN)/mlfst data-download --dest data/raw
