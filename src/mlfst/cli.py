@@ -8,8 +8,11 @@ runs the `run(cfg)` of the module `STAGE_MODULES` names for the stage.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -164,7 +167,7 @@ def _monitor(args: argparse.Namespace) -> int:
 
     return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
                         args.id_column, args.threads, args.bf16, args.level, args.alert,
-                        args.gamma)
+                        args.gamma, args.ground_alt)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -199,7 +202,9 @@ def _validate(args: argparse.Namespace) -> int:
           f"plausible: speed <= {lim.max_speed_mps:g} m/s, between fixes <= "
           f"{lim.max_jump_speed_mps:g} m/s, acceleration <= {lim.max_acceleration_mps2:g} "
           f"m/s^2, angular rate <= {lim.max_angular_rate_rps:g} rad/s, height "
-          f"{list(lim.height_m)} m from the first fix")
+          f"{list(lim.height_m)} m above the ground (a ground_alt column, else the first fix; "
+          f"lower by {lim.height_m[1]:g} m when that is in the air), battery "
+          f"{list(lim.battery_voltage_v)} V, stamps <= {lim.max_time_jump_s:g} s ahead")
     text, ok = format_report(validate_paths(args.paths, rules, args.routes))
     print(text)
     return 0 if ok else 1
@@ -269,6 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "drone's and horizon's log radius by gamma * (miss - (1 - level)); 0 "
                         "keeps the calibrated radii (default 0.05)")
     p.add_argument("--id-column", default="drone", help="the drone id column (default drone)")
+    p.add_argument("--ground-alt", type=float,
+                   help="the drones' ground altitude (m, as position_z): height is judged "
+                        "against it (a ground_alt column gives it per drone; without either, "
+                        "against the first fix, or below it when that is in the air)")
     p.add_argument("--threads", type=int, default=1,
                    help="inference threads (default 1: on a shared CPU more threads spin-wait "
                         "against other work; 2 on a dedicated 2-core machine)")
@@ -319,6 +328,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DataError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        return _stdout_gone()
+    except OSError as exc:  # the operating system says no: one line, the path and the cause
+        if exc.errno == errno.EPIPE:
+            return _stdout_gone()
+        where = exc.filename if exc.filename is not None else "<stdout>"
+        cause = "file not found" if isinstance(exc, FileNotFoundError) else (
+            exc.strerror or str(exc)).lower()
+        target = f" -> {exc.filename2}" if exc.filename2 is not None else ""
+        print(f"error: {where}{target}: {cause}", file=sys.stderr)
+        return 1
+
+
+def _stdout_gone() -> int:
+    """stdout's reader went away (`mlfst ... | head`): exit quietly, stdout on /dev/null so
+    that the interpreter's last flush does not complain."""
+    with contextlib.suppress(OSError, ValueError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
 
 
 if __name__ == "__main__":
