@@ -129,6 +129,14 @@ def _monitor(args: argparse.Namespace) -> int:
                         args.id_column, args.threads, args.bf16, args.level, args.alert)
 
 
+def _live(args: argparse.Namespace) -> int:
+    from mlfst.live.app import live_main
+
+    return live_main(args.sources, args.model, args.backend, args.speed, args.alert_m,
+                     args.id_column, args.threads, args.bf16, args.level, args.alert,
+                     args.host, args.port, args.stale_s)
+
+
 def _export(args: argparse.Namespace) -> int:
     from mlfst.model.export import run_export
 
@@ -165,6 +173,31 @@ def _validate(args: argparse.Namespace) -> int:
     text, ok = format_report(validate_paths(args.paths, rules, args.routes))
     print(text)
     return 0 if ok else 1
+
+
+def _monitor_options(p: argparse.ArgumentParser) -> None:
+    """The options of `mlfst monitor`, which `mlfst live` takes too."""
+    p.add_argument("--model", help="checkpoint, .onnx, MLflow run id, runs:/ID/model or "
+                                   "models:/NAME/VERSION (default models/model.ckpt)")
+    p.add_argument("--backend", choices=("auto", "torch", "onnxruntime"), default="auto",
+                   help="auto: onnxruntime for .onnx, torch otherwise")
+    p.add_argument("--speed", type=float, help="replay speed: 1 real time, 0 as fast as it can "
+                                               "(default 1 for a file, 0 for stdin)")
+    p.add_argument("--alert-m", type=float, help="alert when the drone is more than this many "
+                                                 "metres from where it was predicted 1 s earlier")
+    p.add_argument("--alert", action="store_true",
+                   help="alert when the drone leaves the region predicted 1, 2 or 3 s earlier "
+                        "(its error_m at h over the radius_m given h s before)")
+    p.add_argument("--level", type=float, default=0.9,
+                   help="the prediction regions' level: radius_m holds the drone this often "
+                        "(default 0.9; any calibrated level, 0.50 to 0.99 in steps of 0.01)")
+    p.add_argument("--id-column", default="drone", help="the drone id column (default drone)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="inference threads (default 1: on a shared CPU more threads spin-wait "
+                        "against other work; 2 on a dedicated 2-core machine)")
+    p.add_argument("--bf16", action="store_true",
+                   help="torch backend in bfloat16: ~2-3x the fleet throughput on CPUs with AMX "
+                        "/ AVX-512 BF16; probabilities move by up to ~0.01, positions by cm")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -205,28 +238,21 @@ def build_parser() -> argparse.ArgumentParser:
                                        "(one JSON line per step)")
     p.add_argument("source", help="a flight CSV in the CMU per-flight format, or - for CSV rows "
                                   "on stdin with a drone id column (several drones at once)")
-    p.add_argument("--model", help="checkpoint, .onnx, MLflow run id, runs:/ID/model or "
-                                   "models:/NAME/VERSION (default models/model.ckpt)")
-    p.add_argument("--backend", choices=("auto", "torch", "onnxruntime"), default="auto",
-                   help="auto: onnxruntime for .onnx, torch otherwise")
-    p.add_argument("--speed", type=float, help="replay speed: 1 real time, 0 as fast as it can "
-                                               "(default 1 for a file, 0 for stdin)")
-    p.add_argument("--alert-m", type=float, help="alert when the drone is more than this many "
-                                                 "metres from where it was predicted 1 s earlier")
-    p.add_argument("--alert", action="store_true",
-                   help="alert when the drone leaves the region predicted 1, 2 or 3 s earlier "
-                        "(its error_m at h over the radius_m given h s before)")
-    p.add_argument("--level", type=float, default=0.9,
-                   help="the prediction regions' level: radius_m holds the drone this often "
-                        "(default 0.9; any calibrated level, 0.50 to 0.99 in steps of 0.01)")
-    p.add_argument("--id-column", default="drone", help="the drone id column (default drone)")
-    p.add_argument("--threads", type=int, default=1,
-                   help="inference threads (default 1: on a shared CPU more threads spin-wait "
-                        "against other work; 2 on a dedicated 2-core machine)")
-    p.add_argument("--bf16", action="store_true",
-                   help="torch backend in bfloat16: ~2-3x the fleet throughput on CPUs with AMX "
-                        "/ AVX-512 BF16; probabilities move by up to ~0.01, positions by cm")
+    _monitor_options(p)
     p.set_defaults(func=_monitor)
+    p = sub.add_parser("live", help="the monitor's fleet on a web page (loopback unless --host "
+                                    "is given): plan view, predictions, alerts")
+    p.add_argument("sources", nargs="+", metavar="SOURCE",
+                   help="flight CSVs (each a drone, replayed at --speed) and/or - for CSV rows "
+                        "on stdin with a drone id column")
+    _monitor_options(p)
+    p.add_argument("--port", type=int, default=8050, help="default 8050; 0 for a free one")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="the address to serve on (default 127.0.0.1, this machine only; "
+                        "0.0.0.0 serves other machines)")
+    p.add_argument("--stale-s", type=float, default=2.0,
+                   help="mark a drone stale after this many seconds without a row (default 2)")
+    p.set_defaults(func=_live)
     p = sub.add_parser("export", help="the model for other runtimes (ONNX for onnxruntime)")
     p.add_argument("--format", choices=("onnx",), default="onnx")
     p.add_argument("--model", help="checkpoint (default models/model.ckpt)")

@@ -2,7 +2,9 @@
 
 `run_stream` (`StreamRun`) reads CSV as its lines arrive (`line_batches`: a flight file, or stdin
 with a drone id column), paces a replay at the rows' own time (`Pacer`), reports bad rows on
-stderr and writes one JSON line per record; `monitor_main` is the CLI entry.
+stderr and writes one JSON line per record; `monitor_main` is the CLI entry, over
+`open_monitor` (the model and options) and `Source` (what a SOURCE argument names), which
+`mlfst live` shares.
 """
 
 from __future__ import annotations
@@ -155,37 +157,71 @@ def run_stream(stream: IO[bytes], out: IO[str], err: IO[str], monitor: Monitor, 
     return run.finish()
 
 
+def open_monitor(model: str | None = None, backend: str = "auto", alert_m: float | None = None,
+                 threads: int | None = 1, bf16: bool = False, level: float = 0.9,
+                 alert: bool = False, tool: str = "monitor") -> Monitor:
+    """The monitor that `mlfst monitor` (and `mlfst live`, over the same records) runs: the
+    model loaded, the options checked (ValueError naming the model for an uncalibrated
+    --level, --alert without regions), what was loaded frozen, the model said on stderr."""
+    predictor = load_predictor(model, backend, threads, bf16=bf16)
+    try:
+        monitor = Monitor(predictor, alert_m, level, alert)
+    except ValueError as exc:
+        raise ValueError(f"{predictor.source}: {exc}") from exc
+    # what is loaded by now (torch, mlflow, the model: ~500k objects) lives as long as the
+    # process; frozen, the collector stops rescanning it while a fleet's records come and go
+    gc.freeze()
+    print(f"{tool}: model {predictor.source} ({predictor.backend}), window "
+          f"{predictor.meta.ws} steps at {predictor.meta.hz:g} Hz", file=sys.stderr, flush=True)
+    if not monitor.has_regions:
+        print(f"{tool}: warning: {predictor.source} carries no calibrated prediction regions "
+              "(trained before the train stage calibrated them): every radius_m is null; "
+              "retrain or re-export it for regions", file=sys.stderr, flush=True)
+    return monitor
+
+
+@dataclass
+class Source:
+    """A stream the monitor reads: `-` (stdin rows with a drone id column, as fast as they
+    come) or a flight file (replayed at real time, its drones named by the file)."""
+
+    name: str           # as messages name it
+    default_id: str     # the drone of rows without an id column
+    speed: float        # the replay speed (0: as the rows come)
+    path: Path | None   # None for stdin
+
+    @classmethod
+    def of(cls, source: str, speed: float | None = None) -> Source:
+        if source == "-":
+            return cls("<stdin>", "stdin", speed or 0.0, None)
+        path = Path(source)
+        if not path.exists():
+            raise DataError(path, "file not found")
+        return cls(str(path), path.stem, 1.0 if speed is None else speed, path)
+
+    def open(self) -> IO[bytes]:
+        return sys.stdin.buffer if self.path is None else open(self.path, "rb")
+
+
 def monitor_main(source: str, model: str | None = None, backend: str = "auto",
                  speed: float | None = None, alert_m: float | None = None,
                  id_column: str = "drone", threads: int | None = 1, bf16: bool = False,
                  level: float = 0.9, alert: bool = False) -> int:
     """`mlfst monitor FLIGHT.csv | -`: JSON lines on stdout, bad rows and a summary on stderr."""
-    predictor = load_predictor(model, backend, threads, bf16=bf16)
     try:
-        monitor = Monitor(predictor, alert_m, level, alert)
+        monitor = open_monitor(model, backend, alert_m, threads, bf16, level, alert)
     except ValueError as exc:   # an uncalibrated --level, --alert without regions
-        print(f"error: {predictor.source}: {exc}", file=sys.stderr)
+        print(f"error: {exc}", file=sys.stderr)
         return 2
-    # what is loaded by now (torch, mlflow, the model: ~500k objects) lives as long as the
-    # process; frozen, the collector stops rescanning it while a fleet's records come and go
-    gc.freeze()
-    print(f"monitor: model {predictor.source} ({predictor.backend}), window "
-          f"{predictor.meta.ws} steps at {predictor.meta.hz:g} Hz", file=sys.stderr, flush=True)
-    if not monitor.has_regions:
-        print(f"monitor: warning: {predictor.source} carries no calibrated prediction regions "
-              "(trained before the train stage calibrated them): every radius_m is null; "
-              "retrain or re-export it for regions", file=sys.stderr, flush=True)
     try:
-        if source == "-":
-            summary = run_stream(sys.stdin.buffer, sys.stdout, sys.stderr, monitor, "<stdin>",
-                                 "stdin", id_column, speed or 0.0)
-        else:
-            path = Path(source)
-            if not path.exists():
-                raise DataError(path, "file not found")
-            with open(path, "rb") as f:
-                summary = run_stream(f, sys.stdout, sys.stderr, monitor, str(path), path.stem,
-                                     id_column, 1.0 if speed is None else speed)
+        src = Source.of(source, speed)
+        stream = src.open()
+        try:
+            summary = run_stream(stream, sys.stdout, sys.stderr, monitor, src.name,
+                                 src.default_id, id_column, src.speed)
+        finally:
+            if src.path is not None:
+                stream.close()
     except BrokenPipeError:
         # the reader went away (e.g. `| head`): stop quietly
         sys.stderr.close()
