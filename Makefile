@@ -11,7 +11,7 @@ OVERRIDES ?=
 PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
 .PHONY: help install data params repro studies test lint ui server dashboard bench bench-monitor \
-	data-download clean
+	data-download clean live vendor screenshots bench-live
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -76,6 +76,23 @@ bench: data  ## stage wall time and peak memory, training throughput, and bench-
 
 bench-monitor: $(STAMP)  ## mlfst monitor: one drone's step latency, 10/100/1000-drone throughput
 	$(BIN)/python -m mlfst.bench_monitor
+
+# make live FLIGHTS="data/raw/flights/17.csv data/raw/flights/77.csv" LIVE_ARGS="--alert"
+FLIGHTS ?= data/raw/flights/17.csv data/raw/flights/77.csv
+LIVE_ARGS ?= --alert
+LIVE_PORT ?= 8050
+
+live: $(STAMP)  ## mlfst live over two replayed test flights (FLIGHTS, LIVE_ARGS) on http://127.0.0.1:8050
+	$(BIN)/mlfst live $(FLIGHTS) --port $(LIVE_PORT) $(LIVE_ARGS)
+
+vendor:  ## fetch the page's Leaflet and uPlot from npm into src/mlfst/live/static/vendor (committed)
+	scripts/vendor.sh
+
+screenshots: $(STAMP)  ## docs/live-*.png from a real replay (needs models/model.ckpt, data/raw, chromium)
+	$(BIN)/python -m mlfst.live.screenshots $(if $(MODEL),--model '$(MODEL)')
+
+bench-live: $(STAMP)  ## mlfst live: 200 drones at 10 Hz for a minute in Chromium (lag, CPU, memory)
+	$(BIN)/python -m mlfst.live.bench
 
 data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (needs internet)
 	$(BIN)/mlfst data-download --dest data/raw

@@ -3,6 +3,7 @@ real browser (Debian's Chromium under Playwright) over two replayed synthetic fl
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import re
@@ -25,10 +26,12 @@ from mlfst import STATES
 from mlfst.cli import main
 from mlfst.live.app import Background, build, create_app
 from mlfst.live.browser import chromium
+from mlfst.live.feed import SharedMonitor
 from mlfst.live.fleet import LiveFleet
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
-from test_monitor import flight_csv, jumped, replay, tiny_checkpoint
+from mlfst.monitor.stream import StreamRun
+from test_monitor import flight_csv, jumped, tiny_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -69,32 +72,43 @@ def get(url: str) -> tuple[int, bytes, str]:
 def test_fleet_keeps_what_the_records_say(ckpt: Path, tmp_path: Path):
     path = jumped(flight_csv(tmp_path / "1.csv", seed=5), at_s=45.0, east_m=200.0)
     monitor = Monitor(load_predictor(str(ckpt), threads=1), alert=True)
-    records, _ = replay(monitor, path.read_text(), default_id="d")
     fleet = LiveFleet([1, 2, 3], 10.0, 0.9, track_s=5.0, history_s=20.0)
     fleet.add_source("s")
-    lines = [json.dumps(r) for r in records]
+    # the source's path of `mlfst live`: StreamRun on the shared monitor, the JSON lines kept
+    # here to compare with
+    out = io.StringIO()
+    run = StreamRun(SharedMonitor(monitor, threading.Lock(), fleet, "s"), out, io.StringIO(),
+                    "s", "d")
+    lines = path.read_text().splitlines()
     for i in range(0, len(lines), 7):
-        fleet.ingest("s", "\n".join(lines[i:i + 7]) + "\n")
+        run.feed(lines[i:i + 7])
+    records = [json.loads(line) for line in out.getvalue().splitlines()]
     snap = fleet.snapshot(follow="d")
     (d,) = snap["drones"]
     last = records[-1]
-    assert d["t"] == last["t"] and list(snap["origin"]) == [records[0][c] for c in ("lat", "lon",
-                                                                              "alt")]
+    assert list(snap["origin"]) == pytest.approx([records[0][c] for c in ("lat", "lon", "alt")],
+                                                 abs=1e-8)
+    for key in ("t", "lat", "lon", "alt"):
+        assert d[key] == last[key]
     e, n, _ = pymap3d.geodetic2enu(last["lat"], last["lon"], last["alt"], *snap["origin"])
     assert d["e"] == pytest.approx(e, abs=0.01) and d["n"] == pytest.approx(n, abs=0.01)
     assert d["state"] == max(last["states"], key=last["states"].get)
+    assert d["probs"] == [last["states"][s] for s in STATES]
     assert [p[2] for p in d["pred"]] == [p["radius_m"] for p in last["pred"]]
+    assert [p[3:5] for p in d["pred"]] == [[p["lat"], p["lon"]] for p in last["pred"]]
+    assert d["errors"] == list(last["error_m"].values())
     assert len(d["track"]) == 50 and d["track"][-1][0] == last["t"]       # 5 s at 10 Hz
     rows = snap["follow"]["rows"]
     assert len(rows) == 200 and rows[-1][0] == last["t"]                   # 20 s
-    assert d["alerts"] == sum("alert" in r for r in records)
-    # the radius `given` beside each error is the one the alert compares it with
+    alerts = [r for r in records if "alert" in r]
+    assert alerts and d["alerts"] == len(alerts)
+    assert d["alert"]["message"] == alerts[-1]["alert"]["message"]
+    # the radius `given` beside each error is the one that the alert compares it with
+    given = {(p["t"], p["in_s"]): p["radius_m"] for r in records for p in r["pred"]}
     for r, row in zip(records[-200:], rows, strict=True):
-        errors, given = row[6:9], row[9:12]
-        over = [h for h, e_, g in zip((1, 2, 3), errors, given, strict=True)
-                if e_ is not None and g is not None and e_ > g + 1e-3]
-        outside = [o["in_s"] for o in r.get("alert", {}).get("outside", [])]
-        assert set(over) <= set(outside), r["t"]
+        assert row[0] == r["t"]
+        assert row[9:12] == pytest.approx([given.get((r["t"], h)) for h in (1, 2, 3)],
+                                          abs=1e-3)
     assert fleet.changes()["drones"][0]["track"][-1][0] == last["t"]
     assert fleet.changes()["drones"] == []     # nothing new since
 
@@ -144,7 +158,7 @@ def browser_ready() -> None:
         except ImportError:
             missing = "no Playwright (pip install -e '.[dev]')"
     if missing:
-        if os.environ.get("CI", "").lower() == "true":
+        if os.environ.get("CI"):
             pytest.fail(f"CI runs the browser tests: {missing}")
         pytest.skip(missing)
 

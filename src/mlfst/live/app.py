@@ -17,6 +17,7 @@ import math
 import socket
 import sys
 import threading
+import time
 from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -48,7 +49,7 @@ class Client:
 
     def __init__(self, follow: str | None) -> None:
         self.follow = follow
-        self.queue: asyncio.Queue[str] = asyncio.Queue(maxsize=QUEUE)
+        self.queue: asyncio.Queue[str | None] = asyncio.Queue(maxsize=QUEUE + 1)
         self.behind = False
         self.after = -math.inf   # the followed drone's last row time sent
 
@@ -56,6 +57,8 @@ class Client:
         if self.behind:
             return
         try:
+            if self.queue.qsize() >= QUEUE:
+                raise asyncio.QueueFull
             self.queue.put_nowait(data)
         except asyncio.QueueFull:
             self.behind = True    # next: a snapshot, not the events it missed
@@ -71,15 +74,23 @@ class Broadcast:
         self.fleet, self.tick_s = fleet, tick_s
         self.clients: set[Client] = set()
         self.sent = 0
+        self.loop: asyncio.AbstractEventLoop | None = None
+
+    def close(self) -> None:
+        """End every page's stream (from any thread), before the server stops."""
+        if self.loop is not None:
+            for c in list(self.clients):
+                self.loop.call_soon_threadsafe(c.queue.put_nowait, None)
 
     async def run(self) -> None:
-        loop = asyncio.get_running_loop()
+        loop = self.loop = asyncio.get_running_loop()
         version, last = -1, 0.0
         while True:
             await asyncio.sleep(self.tick_s)
             now = loop.time()
-            if self.fleet.version == version and now - last < KEEPALIVE_S:
-                continue
+            if not self.clients or (self.fleet.version == version
+                                    and now - last < KEEPALIVE_S):
+                continue   # (a page that connects gets a snapshot; changes() then catches up)
             version, last = self.fleet.version, now
             data = _json(await asyncio.to_thread(self.fleet.changes))
             self.sent += 1
@@ -97,6 +108,8 @@ class Broadcast:
                     _advance(client, snap["follow"])
                     yield {"event": "snapshot", "data": _json(snap)}
                 data = await client.queue.get()
+                if data is None:
+                    return
                 snapshot = client.behind or not data
                 if snapshot:
                     continue
@@ -153,7 +166,7 @@ def create_app(fleet: LiveFleet, feed: LiveFeed | None = None, tick_s: float = 0
         Route("/api/health", health),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ], lifespan=lifespan)
-    app.state.broadcast = broadcast
+    app.state.broadcast, app.state.feed = broadcast, feed
     return app
 
 
@@ -183,6 +196,7 @@ class Background:
     """The server in a thread of this process (tests, benchmarks, screenshots)."""
 
     def __init__(self, app: Starlette, host: str = "127.0.0.1", port: int = 0) -> None:
+        self.app = app
         self.sock = bind(host, port)
         self.url = url_of(self.sock)
         self.server = server(app)
@@ -194,9 +208,15 @@ class Background:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        self.app.state.broadcast.close()
+        time.sleep(0.3)
         self.server.should_exit = True
         self.thread.join(10)
         self.sock.close()
+        feed = self.app.state.feed
+        if feed is not None:
+            feed.close()
+            feed.join(10)
 
 
 def build(sources: Sequence[str], model: str | None = None, backend: str = "auto",

@@ -3,9 +3,9 @@
 Each source (a flight file replayed at --speed, `-` for stdin rows with a drone column:
 `monitor.stream.Source`) runs in its own thread through the monitor's own `StreamRun`, with its
 own CSV header, line numbers and `Pacer`, exactly as `mlfst monitor` runs it. What differs is
-where the lines go: the JSON lines into the `LiveFleet` (and nowhere else), the bad rows and
-warnings onto the page as well as stderr. The sources share one `Monitor` (one model, one
-fleet) through `SharedMonitor`, which pushes under a lock.
+where the records go: into the `LiveFleet` (and nowhere else), the bad rows and warnings onto
+the page as well as stderr. The sources share one `Monitor` (one model, one fleet) through
+`SharedMonitor`, which pushes under a lock and hands each push's records to the fleet.
 """
 
 from __future__ import annotations
@@ -51,18 +51,19 @@ class SharedMonitor:
             # the first fix of a drone new in this push: its height is measured from there
             first = {m.names[s]: float(m.buffers.origin[s, 2])
                      for s in range(known, len(m.names))}
+            names = m.names
+            text, steps, _ = out
+            drones = [names[s] for s in steps.slots.tolist()]
         self._fleet.rows_arrived(self._source, rows.drones, len(rows), first)
+        self._fleet.ingest(self._source, steps, drones, text, self.format.alerting(steps))
         return out
 
 
-class FleetLines(io.TextIOBase):
-    """A source's `out`: the monitor's JSON lines, into the fleet."""
-
-    def __init__(self, fleet: LiveFleet, source: str) -> None:
-        self.fleet, self.source = fleet, source
+class Dropped(io.TextIOBase):
+    """A source's `out`: its records went into the fleet as arrays (`SharedMonitor`), the JSON
+    lines go nowhere."""
 
     def write(self, s: str) -> int:
-        self.fleet.ingest(self.source, s)
         return len(s)
 
 
@@ -120,7 +121,7 @@ class LiveFeed:
     def _run(self, src: Source) -> None:
         fleet = self.fleet
         run = StreamRun(SharedMonitor(self.monitor, self.lock, fleet, src.name),  # type: ignore[arg-type]
-                        FleetLines(fleet, src.name), FleetMessages(fleet, src.name, self.echo),
+                        Dropped(), FleetMessages(fleet, src.name, self.echo),
                         src.name, src.default_id, self.id_column,
                         Pacer(src.speed, sleep=self.stop.wait))
         error = None

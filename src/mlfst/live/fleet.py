@@ -1,6 +1,7 @@
 """What the page shows, kept from the monitor's own records: `LiveFleet`.
 
-The monitor's JSON lines come in (`ingest`, from each source's thread) and become, per drone, a
+The monitor's records come in (`ingest`, from each source's thread, as the arrays its JSON lines
+are printed from) and become, per drone, a
 summary (where it is in metres east and north of the fleet's origin, the first position the
 page saw; state and probability; speed; height above its first fix; the predicted points with
 their region radii; errors against the radius given for them; its last alert), its recent
@@ -24,6 +25,7 @@ import orjson
 import pymap3d
 
 from mlfst import STATES
+from mlfst.monitor.records import Steps
 
 N_STATES = len(STATES)
 MESSAGES = 30  # bad-row and warning messages kept for the page
@@ -39,12 +41,12 @@ class Drone:
     def __init__(self, drone_id: str, source: str, n_h: int, track_n: int, ring_n: int,
                  ) -> None:
         self.id, self.source = drone_id, source
-        self.summary: dict[str, Any] = {}
+        self.summary: dict[str, Any] | None = None
+        self.latest: tuple[Any, ...] | None = None
         self.track: deque[tuple[float, float, float, float]] = deque(maxlen=track_n)
         self.ring_t = np.full(ring_n, np.nan)                       # flight time of each row
         self.ring = np.full((ring_n, N_STATES + 2 * n_h), np.nan, np.float32)
         self.ring_at = 0                                            # rows written in all
-        self.given: dict[int, list[float]] = {}   # grid step -> the radii given for it
         self.alerts = 0
         self.last_alert: dict[str, Any] | None = None
         self.first_alt = math.nan                 # altitude of its first fix
@@ -73,7 +75,6 @@ class LiveFleet:
                  stale_s: float = 2.0, track_s: float = 30.0, history_s: float = 180.0,
                  alert_hold_s: float = 5.0, options: dict[str, Any] | None = None) -> None:
         self.horizons_s, self.hz, self.level = list(horizons_s), hz, level
-        self.h_steps = [round(h * hz) for h in self.horizons_s]
         self.track_n, self.ring_n = max(2, round(track_s * hz)), max(2, round(history_s * hz))
         self.config = {"states": list(STATES), "horizons_s": self.horizons_s, "hz": hz,
                        "level": level, "stale_s": stale_s, "track_s": track_s,
@@ -126,83 +127,111 @@ class LiveFleet:
             self.sources[source].update(done=True, error=error)
             self.version += 1
 
-    def ingest(self, source: str, text: str) -> None:
-        """The monitor's JSON lines for one push (one record per drone and step)."""
-        records = [orjson.loads(line) for line in text.splitlines() if line]
-        if not records:
+    def ingest(self, source: str, steps: Steps, drones: Sequence[str], lines: bytes = b"",
+               alerting: np.ndarray | None = None) -> None:
+        """One push's records, as the monitor's arrays (`Steps`: the numbers its JSON lines
+        print) with the drone of each; `lines`, the JSON lines, are read only where a record
+        carries an alert (`alerting`), for its message."""
+        b = len(steps)
+        if not b:
             return
-        geo = np.array([[r["lat"], r["lon"], r["alt"]] for r in records], dtype=np.float64)
-        pred = np.array([[[p["lat"], p["lon"], p["alt"]] for p in r["pred"]]
-                         for r in records], dtype=np.float64).reshape(len(records), -1, 3)
+        geo, pred = steps.geo, steps.pred
         with self.lock:
             if self.origin is None:
                 self.origin = (float(geo[0, 0]), float(geo[0, 1]), float(geo[0, 2]))
             o = self.origin
         e, n, u = pymap3d.geodetic2enu(geo[:, 0], geo[:, 1], geo[:, 2], *o)
         pe, pn, _ = pymap3d.geodetic2enu(pred[..., 0], pred[..., 1], pred[..., 2], *o)
+        messages: dict[int, str] = {}
+        if alerting is not None and alerting.any():
+            text = lines.split(b"\n")
+            for i in np.flatnonzero(alerting).tolist():
+                messages[i] = orjson.loads(text[i]).get("alert", {}).get("message", "")
+        cols = (steps.t.tolist(), e.tolist(), n.tolist(), u.tolist(), geo.tolist(),
+                steps.probs.astype(np.float64).tolist(), np.stack([pe, pn], -1).tolist(),
+                pred.tolist(), steps.radius.tolist(), steps.errors.tolist(),
+                steps.given.tolist())
         now = time.time()
         with self.lock:
-            for i, r in enumerate(records):
-                self._one(source, r, float(e[i]), float(n[i]), float(u[i]), pe[i], pn[i], now)
+            for i, row in enumerate(zip(*cols, strict=True)):
+                self._one(source, drones[i], row, messages.get(i), now)
             self.version += 1
 
-    def _one(self, source: str, r: dict[str, Any], e: float, n: float, u: float,
-             pe: np.ndarray, pn: np.ndarray, now: float) -> None:
-        d = self.drones.get(r["drone"])
+    def _one(self, source: str, drone: str, row: tuple[Any, ...], alert: str | None,
+             now: float) -> None:
+        d = self.drones.get(drone)
         if d is None:
-            d = self.drones[r["drone"]] = Drone(r["drone"], source, len(self.horizons_s),
-                                                self.track_n, self.ring_n)
-            d.first_alt = self.first_alt.get(d.id, math.nan)
-        t = float(r["t"])
-        k = round(t * self.hz)
-        probs = [float(r["states"][s]) for s in STATES]
-        radius = [p["radius_m"] for p in r["pred"]]
-        errors = [r["error_m"].get(f"{h:g}s") for h in self.horizons_s]
-        # the radius given h s ago for this step: what its error is compared with
-        given = []
-        for j, hs in enumerate(self.h_steps):
-            g = d.given.get(k - hs)
-            given.append(None if g is None else g[j])
-        d.given[k] = radius
-        for old in [s for s in d.given if s < k - max(self.h_steps, default=0)]:
-            del d.given[old]
-        speed = None
-        if d.track:
-            back = d.track[0] if len(d.track) < 11 else d.track[-10]
-            dt = t - back[0]
-            if dt > 0:
-                speed = math.dist((e, n, u), back[1:]) / dt
+            d = self.drones[drone] = Drone(drone, source, len(self.horizons_s), self.track_n,
+                                           self.ring_n)
+            d.first_alt = self.first_alt.get(drone, math.nan)
+        t, e, n, u, geo, probs, pred_en, pred_geo, radius, errors, given = row
         d.track.append((t, e, n, u))
-        row = d.ring_at % self.ring_n
-        d.ring_t[row] = t
-        d.ring[row] = [*probs, *(math.nan if x is None else x for x in errors),
-                       *(math.nan if x is None else x for x in given)]
+        at = d.ring_at % self.ring_n
+        d.ring_t[at] = t
+        d.ring[at] = probs + errors + given
         d.ring_at += 1
         d.records += 1
         self.counts["records"] += 1
-        alert = r.get("alert")
         if alert is not None:
             d.alerts += 1
             self.counts["alerts"] += 1
-            d.last_alert = {"t": t, "wall": round(now, 3), "message": alert.get("message", "")}
-        top = int(np.argmax(probs))
+            d.last_alert = {"t": t, "wall": round(now, 3), "message": alert}
+        # the page's summary is made when it is asked for, from the latest record only
+        d.latest = (source, geo, e, n, pred_en, pred_geo, probs, radius, errors, given)
+        d.summary = None
+        self._changed.add(d.id)
+
+    # the web side
+
+    def _summary(self, d: Drone) -> dict[str, Any]:
+        if d.summary is not None:
+            return d.summary
+        source, geo, e, n, pred_en, pred_geo, probs, radius, errors, given = d.latest
+        t = d.track[-1][0]
+        speed = None
+        if len(d.track) > 1:   # over the last second
+            back = d.track[0] if len(d.track) < 11 else d.track[-11]
+            if t > back[0]:
+                speed = round(math.dist(d.track[-1][1:], back[1:]) / (t - back[0]), 2)
+        top = max(range(N_STATES), key=probs.__getitem__)
+        d.summary = {
+            "id": d.id, "source": source, "t": round(t, 6), "lat": round(geo[0], 8),
+            "lon": round(geo[1], 8), "alt": round(geo[2], 3), "e": round(e, 2),
+            "n": round(n, 2), "height": _r(geo[2] - d.first_alt, 2),
+            "probs": [round(p, 4) for p in probs], "state": STATES[top],
+            "p": round(probs[top], 4),
+            "speed": speed,
+            "pred": [[round(en[0], 2), round(en[1], 2), _r(rad, 3), round(g[0], 8),
+                      round(g[1], 8), h]
+                     for en, g, rad, h in zip(pred_en, pred_geo, radius, self.horizons_s,
+                                              strict=True)],
+            "errors": [_r(x, 3) for x in errors], "given": [_r(x, 3) for x in given],
+            "alerts": d.alerts, "alert": d.last_alert, "records": d.records,
+        }
+        return d.summary
+        source, r, e, n, pe, pn, probs, radius, errors, given = d.latest
+        t = d.track[-1][0]
+        speed = None
+        if len(d.track) > 1:   # over the last second
+            back = d.track[0] if len(d.track) < 11 else d.track[-11]
+            if t > back[0]:
+                speed = round(math.dist(d.track[-1][1:], back[1:]) / (t - back[0]), 2)
+        top = max(range(N_STATES), key=probs.__getitem__)
         d.summary = {
             "id": d.id, "source": source, "t": t, "lat": r["lat"], "lon": r["lon"],
             "alt": r["alt"], "e": round(e, 2), "n": round(n, 2),
             "height": _r(float(r["alt"]) - d.first_alt, 2),
             "probs": [round(p, 4) for p in probs], "state": STATES[top], "p": probs[top],
-            "on": r.get("on", []), "speed": None if speed is None else round(speed, 2),
+            "on": r.get("on", []), "speed": speed,
             "pred": [[round(float(pe[j]), 2), round(float(pn[j]), 2), radius[j],
                       p["lat"], p["lon"], p["in_s"]] for j, p in enumerate(r["pred"])],
             "errors": errors, "given": given,
             "alerts": d.alerts, "alert": d.last_alert, "records": d.records,
         }
-        self._changed.add(d.id)
-
-    # the web side
+        return d.summary
 
     def _drone(self, d: Drone, track: list[list[float]]) -> dict[str, Any]:
-        return {**d.summary, "row_wall": round(self.row_wall.get(d.id, math.nan), 3),
+        return {**self._summary(d), "row_wall": round(self.row_wall.get(d.id, math.nan), 3),
                 "track": track}
 
     def _head(self) -> dict[str, Any]:
@@ -218,7 +247,7 @@ class LiveFleet:
             out["config"] = self.config
             out["drones"] = [self._drone(d, [[t, round(e, 2), round(n, 2)]
                                              for t, e, n, _ in d.track])
-                             for d in self.drones.values() if d.summary]
+                             for d in self.drones.values() if d.latest is not None]
             out["follow"] = self._follow(follow)
             return out
 

@@ -103,28 +103,40 @@
 
   function drawPlan(now) {
     let drawn = 0;
+    const stride = S.drones.size > 50 ? 2 : 1;
     for (const d of S.drones.values()) {
       const r = d.rec, Lr = layersFor(d), stale = isStale(d, now), alert = isAlerting(d, now);
       const col = stale ? STALE_COLOR : COLORS[r.state] || "#333";
+      const recolor = col !== d.col || alert !== d.alertDrawn;
+      d.col = col;
+      d.alertDrawn = alert;
       const here = [r.n, r.e];
-      Lr.pos.setLatLng(here).setStyle({ fillColor: col, color: alert ? "#d7191c" : "#222" });
-      Lr.track.setLatLngs(d.track.map((p) => [p[2], p[1]])).setStyle({ color: col });
+      Lr.pos.setLatLng(here);
+      if (recolor) Lr.pos.setStyle({ fillColor: col, color: alert ? "#d7191c" : "#222" });
+      // a big fleet's tracks at 5 Hz: the same lines, half the points to draw
+      const tr = d.track, n = tr.length, pts2 = [];
+      for (let i = (n - 1) % stride; i < n; i += stride) pts2.push([tr[i][2], tr[i][1]]);
+      Lr.track.setLatLngs(pts2);
+      if (recolor) Lr.track.setStyle({ color: col });
       const pts = [here];
       let preds = 0, regions = 0;
       r.pred.forEach((p, j) => {
         if (j >= Lr.preds.length || p[0] === null || p[1] === null) return;
         const at = [p[1], p[0]];
         pts.push(at);
-        Lr.preds[j].setLatLng(at).setStyle({ color: col, fillColor: col });
+        Lr.preds[j].setLatLng(at);
+        if (recolor) Lr.preds[j].setStyle({ color: col, fillColor: col });
         preds++;
         const reg = Lr.regions[j];
         if (p[2] !== null && p[2] > 0) {
-          reg.setLatLng(at).setRadius(p[2]).setStyle({ color: col, fillColor: col });
+          reg.setLatLng(at).setRadius(p[2]);
+          if (recolor) reg.setStyle({ color: col, fillColor: col });
           if (!map.hasLayer(reg)) reg.addTo(map);
           regions++;
         } else if (map.hasLayer(reg)) reg.remove();
       });
-      Lr.link.setLatLngs(pts).setStyle({ color: col });
+      Lr.link.setLatLngs(pts);
+      if (recolor) Lr.link.setStyle({ color: col });
       if (alert && !map.hasLayer(Lr.ring)) Lr.ring.addTo(map);
       if (!alert && map.hasLayer(Lr.ring)) Lr.ring.remove();
       if (alert) Lr.ring.setLatLng(here);
@@ -172,6 +184,9 @@
     if (!isFinite(s)) return "–";
     return s < 60 ? `${s.toFixed(1)} s` : s < 3600 ? `${Math.floor(s / 60)} min` : `${(s / 3600).toFixed(1)} h`;
   }
+  function put(el, html) {   // only what changed goes to the DOM
+    if (el._html !== html) { el.innerHTML = html; el._html = html; }
+  }
   function rowFor(d) {
     if (d.tr) return d.tr;
     const tr = document.createElement("tr");
@@ -188,23 +203,21 @@
     for (const d of list) {
       const r = d.rec, tr = rowFor(d), c = tr.children, stale = isStale(d, now);
       const alert = isAlerting(d, now), e3 = last(r.errors), g3 = last(r.given);
-      c[0].textContent = d.id;
-      c[1].innerHTML = `<span class="chip" style="background:${COLORS[r.state]}"></span>` +
-        `${r.state} ${(r.p * 100).toFixed(0)} %`;
-      c[2].textContent = fmt(r.speed, 1);
-      c[3].textContent = fmt(r.height, 1);
-      c[4].innerHTML = `${fmt(e3, 2)} / ${fmt(g3, 2)}`;
-      c[4].className = "num err" + (e3 !== null && g3 !== null && e3 > g3 ? " over" : "");
-      c[5].innerHTML = fmtAge(age(d, now)) + (stale ? ' <span class="badge stale">stale</span>' : "");
-      c[6].innerHTML = (alert ? '<span class="badge alert">ALERT</span> ' : "") + (r.alerts || "");
-      tr.dataset.state = r.state;
-      tr.dataset.stale = stale ? "1" : "0";
-      tr.dataset.alert = alert ? "1" : "0";
-      tr.dataset.alerts = r.alerts;
-      tr.dataset.pred = d.drawn ? d.drawn.pred : 0;
-      tr.dataset.regions = d.drawn ? d.drawn.regions : 0;
-      tr.dataset.t = r.t;
-      tr.classList.toggle("followed", S.follow === d.id);
+      put(c[0], d.id);
+      put(c[1], `<span class="chip" style="background:${COLORS[r.state]}"></span>` +
+        `${r.state} ${(r.p * 100).toFixed(0)} %`);
+      put(c[2], fmt(r.speed, 1));
+      put(c[3], fmt(r.height, 1));
+      put(c[4], `<span class="${e3 !== null && g3 !== null && e3 > g3 ? "over" : ""}">` +
+        `${fmt(e3, 2)}</span> / ${fmt(g3, 2)}`);
+      put(c[5], fmtAge(age(d, now)) + (stale ? ' <span class="badge stale">stale</span>' : ""));
+      put(c[6], (alert ? '<span class="badge alert">ALERT</span> ' : "") + (r.alerts || ""));
+      const ds = { state: r.state, stale: stale ? "1" : "0", alert: alert ? "1" : "0",
+        alerts: String(r.alerts), pred: String(d.drawn ? d.drawn.pred : 0),
+        regions: String(d.drawn ? d.drawn.regions : 0), t: String(r.t) };
+      for (const k in ds) if (tr.dataset[k] !== ds[k]) tr.dataset[k] = ds[k];
+      if (tr.classList.contains("followed") !== (S.follow === d.id))
+        tr.classList.toggle("followed", S.follow === d.id);
     }
     const order = list.map((d) => d.id).join("\u0000");
     if (order !== S.order) {
@@ -273,13 +286,13 @@
       scales: { x: { time: false }, y: { range: [0, 1] } },
       axes: [{ label: "flight time, s" }, { label: "probability" }],
       series: [{}, ...S.cfg.states.map((s) => ({ label: s, stroke: COLORS[s], width: 1.5 }))],
-      hooks: { drawClear: [bands] } }, [[], [], [], [], [], []], $("timeline"));
+      legend: { live: false }, hooks: { drawClear: [bands] } }, [[], [], [], [], [], []], $("timeline"));
     const nH = S.cfg.horizons_s.length, ser = [{}];
     S.cfg.horizons_s.forEach((hs, j) => ser.push({ label: `error ${hs} s`, stroke: H_COLORS[j], width: 1.5 }));
     S.cfg.horizons_s.forEach((hs, j) => ser.push({ label: `radius ${hs} s`, stroke: H_COLORS[j], width: 1, dash: [5, 4] }));
     errors = new uPlot({ width: w, height: h, title: `error against the ${S.cfg.level * 100} % radius given for it`,
       scales: { x: { time: false } }, axes: [{ label: "flight time, s" }, { label: "m" }],
-      series: ser }, Array.from({ length: 1 + 2 * nH }, () => []), $("errors"));
+      legend: { live: false }, series: ser }, Array.from({ length: 1 + 2 * nH }, () => []), $("errors"));
   }
   function drawFollow() {
     const d = S.follow && S.drones.get(S.follow);
@@ -364,11 +377,16 @@
   }
   function connect() {
     if (S.es) S.es.close();
-    const es = new EventSource("events" + (S.follow ? "?follow=" + encodeURIComponent(S.follow) : ""));
+    const early = window.mlfstEarly;
+    window.mlfstEarly = null;
+    const es = early && early.follow === S.follow ? early.es :
+      new EventSource("events" + (S.follow ? "?follow=" + encodeURIComponent(S.follow) : ""));
+    if (early && es !== early.es) early.es.close();
     S.es = es;
+    if (es.readyState === EventSource.OPEN) { $("conn").dataset.state = "open"; $("conn").textContent = "live"; }
     es.onopen = () => { $("conn").dataset.state = "open"; $("conn").textContent = "live"; };
     es.onerror = () => { $("conn").dataset.state = "lost"; $("conn").textContent = "connection lost, retrying"; };
-    es.addEventListener("snapshot", (ev) => {
+    const onSnapshot = (ev) => {
       const m = JSON.parse(ev.data);
       S.cfg = m.config;
       applyHead(m);
@@ -376,8 +394,8 @@
       applyFollow(m.follow);
       legend();
       dirty();
-    });
-    es.addEventListener("delta", (ev) => {
+    };
+    const onDelta = (ev) => {
       if (!S.cfg) return;
       const m = JSON.parse(ev.data), f = m.fleet;
       applyHead(f);
@@ -388,7 +406,13 @@
       }
       applyFollow(m.follow);
       dirty();
-    });
+    };
+    es.addEventListener("snapshot", onSnapshot);
+    es.addEventListener("delta", onDelta);
+    if (early && es === early.es) {   // what came before this script ran, in order
+      for (const [kind, ev] of early.queue) (kind === "snapshot" ? onSnapshot : onDelta)(ev);
+      early.queue = null;
+    }
   }
   function legend() {
     $("legend").replaceChildren(...S.cfg.states.map((s) => {
