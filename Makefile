@@ -11,8 +11,7 @@ OVERRIDES ?=
 PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
 .PHONY: help install data params repro repro-check studies test lint ui server dashboard bench \
-	bench-monitor bench-validate \
-	data-download clean
+	bench-monitor bench-validate data-download clean live vendor screenshots bench-live
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -84,6 +83,23 @@ bench-monitor: $(STAMP)  ## mlfst monitor: one drone's step latency, 10/100/1000
 bench-validate: data  ## peak memory of mlfst validate on a 200 MB flight (a real one repeated): see BENCHMARKS.md
 	$(BIN)/python -m mlfst.bench_validate build/bench/long_flight.csv --mb 200
 	/usr/bin/time -v $(BIN)/mlfst validate build/bench/long_flight.csv 2>&1 | grep -E 'usable|Maximum resident|Elapsed'
+
+# make live FLIGHTS="data/raw/flights/17.csv data/raw/flights/77.csv" LIVE_ARGS="--alert"
+FLIGHTS ?= data/raw/flights/17.csv data/raw/flights/77.csv
+LIVE_ARGS ?= --alert
+LIVE_PORT ?= 8050
+
+live: $(STAMP)  ## mlfst live over two replayed test flights (FLIGHTS, LIVE_ARGS) on http://127.0.0.1:8050
+	$(BIN)/mlfst live $(FLIGHTS) --port $(LIVE_PORT) $(LIVE_ARGS)
+
+vendor:  ## fetch the page's Leaflet and uPlot from npm into src/mlfst/live/static/vendor (committed)
+	scripts/vendor.sh
+
+screenshots: $(STAMP)  ## docs/live-*.png from a real replay (needs models/model.ckpt, data/raw, chromium)
+	$(BIN)/python -m mlfst.live.screenshots $(if $(MODEL),--model '$(MODEL)')
+
+bench-live: $(STAMP)  ## mlfst live: 200 drones at 10 Hz for a minute in Chromium (lag, CPU, memory)
+	$(BIN)/python -m mlfst.live.bench
 
 data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (needs internet)
 	$(BIN)/mlfst data-download --dest data/raw

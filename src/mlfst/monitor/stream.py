@@ -1,8 +1,10 @@
 """The monitor's thin I/O: a CSV stream through `Monitor`, and `mlfst monitor`.
 
-`run_stream` (`StreamRun`) reads CSV as its lines arrive (`line_batches`: a flight file, or stdin
+`run_stream` (`StreamRun`) reads CSV as its lines arrive (`StreamRun.read`: a flight file, or stdin
 with a drone id column), paces a replay at the rows' own time (`Pacer`), reports bad rows on
-stderr and writes one JSON line per record; `monitor_main` is the CLI entry.
+stderr and writes one JSON line per record; `monitor_main` is the CLI entry, over
+`open_monitor` (the model and options) and `Source` (what a SOURCE argument names), which
+`mlfst live` shares.
 
 Its text comes through the reader validate uses (`mlfst.data.reader.Lines`: gzip, byte-order
 marks, over-long and non-UTF-8 lines skipped with a message, never the stream's end), and each
@@ -23,18 +25,12 @@ from typing import IO
 import numpy as np
 
 from mlfst.data.columns import split_line
-from mlfst.data.reader import Lines, open_path
+from mlfst.data.reader import Lines, os_cause
 from mlfst.data.schema import DataError
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.records import Steps
 from mlfst.monitor.rows import COL, RowBatch, RowParser
-
-
-def line_batches(stream: IO[bytes], size: int = 1 << 16, source: str = "<stream>"
-                 ) -> Iterator[list[str]]:
-    """Complete lines as they arrive (`data.reader.Lines.batches`)."""
-    yield from Lines(stream, source).batches(size)
 
 
 class Pacer:
@@ -89,6 +85,16 @@ class StreamRun:
         self.line_no = 0
         self.summary = StreamSummary()
         self.unreadable: list[tuple[int, str]] = []   # lines the reader could not give
+
+    def read(self, stream: IO[bytes], stop: Callable[[], bool] | None = None) -> None:
+        """Feed the stream's lines as they arrive, with what the reader skipped, until its end
+        (or until `stop()` says so)."""
+        lines = Lines(stream, self.source)
+        for batch in lines.batches():
+            if stop is not None and stop():
+                return
+            self.unreadable = lines.take_skipped()
+            self.feed(batch)
 
     def feed(self, lines: Sequence[str]) -> None:
         parsed = self._parse(lines)
@@ -163,11 +169,63 @@ def run_stream(stream: IO[bytes], out: IO[str], err: IO[str], monitor: Monitor, 
                pacer: Pacer | None = None) -> StreamSummary:
     """Rows of a CSV stream through the monitor, one JSON line per record on `out`."""
     run = StreamRun(monitor, out, err, source, default_id, id_column, pacer or Pacer(speed))
-    lines = Lines(stream, source)
-    for batch in lines.batches():
-        run.unreadable = lines.take_skipped()
-        run.feed(batch)
+    run.read(stream)
     return run.finish()
+
+
+def open_monitor(model: str | None = None, backend: str = "auto", alert_m: float | None = None,
+                 threads: int | None = 1, bf16: bool = False, level: float = 0.9,
+                 alert: bool = False, gamma: float | None = None,
+                 ground_alt: float | None = None, tool: str = "monitor") -> Monitor:
+    """The monitor that `mlfst monitor` (and `mlfst live`, over the same records) runs: the
+    model loaded, the options checked (ValueError naming the model for an uncalibrated
+    --level, --alert without regions), what was loaded frozen, the model said on stderr."""
+    predictor = load_predictor(model, backend, threads, bf16=bf16)
+    try:
+        monitor = Monitor(predictor, alert_m, level, alert, gamma)
+    except ValueError as exc:
+        raise ValueError(f"{predictor.source}: {exc}") from exc
+    monitor.checks.default_ground = ground_alt
+    # what is loaded by now (torch, mlflow, the model: ~500k objects) lives as long as the
+    # process; frozen, the collector stops rescanning it while a fleet's records come and go
+    gc.freeze()
+    print(f"{tool}: model {predictor.source} ({predictor.backend}), window "
+          f"{predictor.meta.ws} steps at {predictor.meta.hz:g} Hz", file=sys.stderr, flush=True)
+    if not monitor.has_regions:
+        print(f"{tool}: warning: {predictor.source} carries no calibrated prediction regions "
+              "(trained before the train stage calibrated them): every radius_m is null; "
+              "retrain or re-export it for regions", file=sys.stderr, flush=True)
+    return monitor
+
+
+@dataclass
+class Source:
+    """A stream the monitor reads: `-` (stdin rows with a drone id column, as fast as they
+    come) or a flight file (replayed at real time, its drones named by the file)."""
+
+    name: str           # as messages name it
+    default_id: str     # the drone of rows without an id column
+    speed: float        # the replay speed (0: as the rows come)
+    path: Path | None   # None for stdin
+
+    @classmethod
+    def of(cls, source: str, speed: float | None = None) -> Source:
+        if source == "-":
+            return cls("<stdin>", "stdin", speed or 0.0, None)
+        path = Path(source)
+        if not path.exists():
+            raise DataError(path, "file not found")
+        return cls(str(path), path.stem, 1.0 if speed is None else speed, path)
+
+    def open(self) -> IO[bytes]:
+        """The byte stream; the OS's refusal (permission, a folder, a link loop) as one
+        DataError naming the path and the cause."""
+        if self.path is None:
+            return sys.stdin.buffer
+        try:
+            return open(self.path, "rb")
+        except OSError as exc:
+            raise DataError(self.path, os_cause(exc)) from exc
 
 
 def monitor_main(source: str, model: str | None = None, backend: str = "auto",
@@ -176,30 +234,20 @@ def monitor_main(source: str, model: str | None = None, backend: str = "auto",
                  level: float = 0.9, alert: bool = False, gamma: float | None = None,
                  ground_alt: float | None = None) -> int:
     """`mlfst monitor FLIGHT.csv | -`: JSON lines on stdout, bad rows and a summary on stderr."""
-    predictor = load_predictor(model, backend, threads, bf16=bf16)
     try:
-        monitor = Monitor(predictor, alert_m, level, alert, gamma)
+        monitor = open_monitor(model, backend, alert_m, threads, bf16, level, alert, gamma,
+                               ground_alt)
     except ValueError as exc:   # an uncalibrated --level, --alert without regions
-        print(f"error: {predictor.source}: {exc}", file=sys.stderr)
+        print(f"error: {exc}", file=sys.stderr)
         return 2
-    monitor.checks.default_ground = ground_alt
-    # what is loaded by now (torch, mlflow, the model: ~500k objects) lives as long as the
-    # process; frozen, the collector stops rescanning it while a fleet's records come and go
-    gc.freeze()
-    print(f"monitor: model {predictor.source} ({predictor.backend}), window "
-          f"{predictor.meta.ws} steps at {predictor.meta.hz:g} Hz", file=sys.stderr, flush=True)
-    if not monitor.has_regions:
-        print(f"monitor: warning: {predictor.source} carries no calibrated prediction regions "
-              "(trained before the train stage calibrated them): every radius_m is null; "
-              "retrain or re-export it for regions", file=sys.stderr, flush=True)
     # a broken pipe on stdout (`| head`) and the OS's other refusals end in `cli.main`
-    if source == "-":
-        summary = run_stream(sys.stdin.buffer, sys.stdout, sys.stderr, monitor, "<stdin>",
-                             "stdin", id_column, speed or 0.0)
-    else:
-        lines = open_path(source)
-        with lines.stream as f:
-            summary = run_stream(f, sys.stdout, sys.stderr, monitor, source, Path(source).stem,
-                                 id_column, 1.0 if speed is None else speed)
+    src = Source.of(source, speed)
+    stream = src.open()
+    try:
+        summary = run_stream(stream, sys.stdout, sys.stderr, monitor, src.name, src.default_id,
+                             id_column, src.speed)
+    finally:
+        if src.path is not None:
+            stream.close()
     print(summary.line(), file=sys.stderr)
     return 0
