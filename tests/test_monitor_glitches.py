@@ -116,8 +116,9 @@ def test_a_stream_that_starts_in_the_air_is_no_concern_of_the_default_model(ckpt
     (same,) = [r for r in map(json.loads, clean[0]) if r["t"] == later["t"]]
     for name, p in later["states"].items():
         assert abs(p - same["states"][name]) <= 2e-4, name
+    # (the radius is not compared: the online regions adapt to each stream's own history)
     for a, b in zip(later["pred"], same["pred"], strict=True):
-        assert abs(a["alt"] - b["alt"]) <= 0.01 and abs(a["radius_m"] - b["radius_m"]) <= 0.002
+        assert abs(a["alt"] - b["alt"]) <= 0.01 and abs(a["lat"] - b["lat"]) <= 1e-7
 
 
 def test_the_start_warning_only_when_the_inputs_depend_on_the_origin(cfg) -> None:

@@ -53,7 +53,10 @@ def assert_to_the_end(records: list[dict], err: str, df: pd.DataFrame) -> None:
     assert "skipped" not in err, err   # not one row taken for a glitch
     # the last record is at the last 10 Hz step of the flight
     assert max(r["t"] for r in records) >= float(df["time"].iloc[-1]) - 0.1 - 1e-9
-    assert "in the air" in err or "lifting" in err   # the join is said
+    # the default inputs hold nothing relative to the first fix, so a join in the air is no
+    # concern of the model's and needs no warning (StartCheck warns for a model that reads
+    # height or e/n: tests/test_monitor_glitches.py)
+    assert "lifting" not in err
 
 
 @pytest.mark.realdata
