@@ -112,7 +112,7 @@ train:
   w_cls: 1.0
   w_ahead: 1.0
   w_spread: 1.0
-  num_threads: 2
+  num_threads: 1
   resume: false
 trainer:
   accelerator: auto
@@ -128,7 +128,7 @@ evaluate:
   - 3
   threshold: 0.5
   region_level: 0.9
-  online_gamma: 0.02
+  online_gamma: 0.05
   onsets:
     states:
     - TURN

@@ -20,6 +20,11 @@ w_ahead: 1.0
 # `spread` (error / spread + log spread). Its input is the trunk's output detached, so it learns
 # how far off the trajectory head tends to be without changing what the trunk learns.
 w_spread: 1.0
-num_threads: 2
+# torch threads for training. The figures depend on it (a float sum split over threads adds in
+# another order), so it is a parameter DVC records: a fresh clone's `make repro` gives the
+# committed figures to the digit (`make repro-check`). One thread, because on a shared or busy
+# 2-core machine two spinning OpenMP threads run many times slower; training takes about a
+# minute longer on a quiet one.
+num_threads: 1
 # Resume from checkpoints/last.ckpt when it exists (after a killed run, same config).
 resume: false
