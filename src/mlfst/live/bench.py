@@ -3,11 +3,13 @@
 1. **Row to screen.** `mlfst live -` in its own process, as a user starts it, fed on stdin by
    this process: every drone's row of each 10 Hz step written at its time (200 drones, one
    minute by default; the rows of `bench_monitor.telemetry`, each drone on its own circle).
-   A page in Debian's Chromium opened with `?lag0=T0`, T0 being the wall-clock time of flight
-   time 0: after each draw the page notes, for every drone whose record changed, the time
-   since its row was due (the step's time after T0, whatever the producer's own delay), once
-   Leaflet has redrawn. p50 / p95 / max of those lags; the server process's CPU (user +
-   system over the run) and memory (RSS each second); how late the producer was.
+   A page in Debian's Chromium opened with `?lag0=T0` (any value turns the page's notes on):
+   after each draw, once Leaflet has redrawn, the page notes the flight time of every drone
+   whose record changed and the wall-clock time. The lag of each is taken from when its row
+   was due (T0, the wall-clock time of flight time 0, plus its time: the producer's own delay
+   counts) and from when it was written to the pipe; p50 / p95 / max of both; the server
+   process's CPU (user + system over the run) and memory (RSS each second); how late the
+   producer was.
 2. **The monitor's throughput with the page attached.** In this process, the same rows as
    fast as they go through the monitor's `StreamRun`, its JSON lines dropped (as
    `make bench-monitor` measures), against the same with the lines going into the page's
@@ -78,6 +80,7 @@ def row_to_screen(model: str, ticks: list[list[str]], hz: float) -> dict[str, An
     threading.Thread(target=proc.stderr.read, daemon=True).start()
     rss: list[float] = []
     late: list[float] = []
+    written: dict[int, float] = {}
     try:
         with browser() as chrome:
             page = chrome.new_page(viewport={"width": 1400, "height": 860})
@@ -96,12 +99,13 @@ def row_to_screen(model: str, ticks: list[list[str]], hz: float) -> dict[str, An
                 late.append(time.time() - due)
                 proc.stdin.write("\n".join(lines) + "\n")
                 proc.stdin.flush()
+                written[j] = time.time()
                 if j % round(hz) == 0:
                     rss.append(_rss_mib(proc.pid))
             time.sleep(2.0)   # the last rows drawn
             cpu = _cpu_s(proc.pid) - cpu0
             wall = time.time() - t0
-            lag = page.evaluate("() => mlfstLive.lag")
+            notes = page.evaluate("() => mlfstLive.lag")
             frames = page.evaluate("() => mlfstLive.frames")
             listed = page.evaluate("() => document.querySelectorAll('#fleet tbody tr').length")
     finally:
@@ -109,9 +113,14 @@ def row_to_screen(model: str, ticks: list[list[str]], hz: float) -> dict[str, An
         proc.terminate()
         proc.wait(30)
     n = len(ticks[0])
+    lag = [w - 1e3 * (t0 + t) for t, w in notes]
+    steps = [round(t * hz) for t, _ in notes]
+    since = [w - 1e3 * written[j] for (_, w), j in zip(notes, steps, strict=True)
+             if j in written]
     return {"drones": n, "hz": hz, "seconds": round(len(ticks) / hz, 1), "listed": listed,
             "lag_samples": len(lag), "lag_p50_ms": _pct(lag, 50), "lag_p95_ms": _pct(lag, 95),
             "lag_max_ms": round(max(lag), 1) if lag else None,
+            "lag_from_write_p50_ms": _pct(since, 50), "lag_from_write_p95_ms": _pct(since, 95),
             "page_frames_per_s": round(frames / wall, 2),
             "server_cpu_pct_of_a_core": round(100 * cpu / wall, 1),
             "server_rss_mib": {"start": round(rss0), "max": round(max(rss)),

@@ -340,7 +340,7 @@
     $("plan").dataset.frames = S.frames;
     if (S.firstFleetAt === undefined && S.drones.size) S.firstFleetAt = performance.now();
     if (fresh.length)   // after Leaflet's redraw, which it asked for in this frame
-      requestAnimationFrame(() => { const w = Date.now(); for (const t of fresh) S.lag.push(w - (lag0 + t * 1000)); });
+      requestAnimationFrame(() => { const w = Date.now(); for (const t of fresh) S.lag.push([t, w]); });
   }
   function dirty() {
     if (S.pending) return;
