@@ -88,7 +88,7 @@ live: $(STAMP)  ## mlfst live over two replayed test flights (FLIGHTS, LIVE_ARGS
 vendor:  ## fetch the page's Leaflet and uPlot from npm into src/mlfst/live/static/vendor (committed)
 	scripts/vendor.sh
 
-screenshots: $(STAMP)  ## docs/live-*.png from a real replay (needs models/model.ckpt, data/raw, chromium)
+screenshots: $(STAMP)  ## docs/live-*.png from a real replay (models/model.ckpt or MODEL=, data/raw, chromium)
 	$(BIN)/python -m mlfst.live.screenshots $(if $(MODEL),--model '$(MODEL)')
 
 bench-live: $(STAMP)  ## mlfst live: 200 drones at 10 Hz for a minute in Chromium (lag, CPU, memory)

@@ -115,7 +115,9 @@ def test_fleet_keeps_what_the_records_say(ckpt: Path, tmp_path: Path):
 
 def test_server_gives_the_page_its_files_a_snapshot_and_events(ckpt: Path, tmp_path: Path):
     a, b = flights(tmp_path)
-    fleet, feed = build([str(a), str(b)], str(ckpt), speed=0.0, echo=None)
+    broken = tmp_path / "broken.csv"   # a source that fails leaves the others running
+    broken.write_text("time,wind_speed\n0.0,1.0\n")
+    fleet, feed = build([str(a), str(broken), str(b)], str(ckpt), speed=0.0, echo=None)
     with Background(create_app(fleet, feed)) as srv:
         deadline = time.time() + 60
         while time.time() < deadline and not all(s["done"] for s in fleet.sources.values()):
@@ -131,6 +133,9 @@ def test_server_gives_the_page_its_files_a_snapshot_and_events(ckpt: Path, tmp_p
         snap = json.loads(get(srv.url + "api/fleet")[1])
         assert {d["id"] for d in snap["drones"]} == {"a", "b"}
         assert snap["counts"]["bad"] == 1
+        (failed,) = [x for x in snap["sources"] if x["error"]]
+        assert failed["name"] == str(broken) and "header lacks column(s)" in failed["error"]
+        assert any(m["kind"] == "error" and str(broken) in m["text"] for m in snap["messages"])
         assert any("'abc' is not a finite number" in m["text"] for m in snap["messages"])
         with urllib.request.urlopen(srv.url + "events?follow=a", timeout=10) as r:
             head = [r.readline().decode().strip() for _ in range(2)]

@@ -143,6 +143,8 @@ class LiveFeed:
         except Exception as exc:  # a source that breaks leaves the others running
             error = f"{type(exc).__name__}: {exc}"
             print(f"error: {src.name}: {error}", file=self.echo, flush=True)
+        if error is not None:
+            fleet.note(src.name, f"error: {error}; this source stopped", "error")
         fleet.source_done(src.name, error)
 
 
