@@ -276,6 +276,7 @@ def test_the_page_shows_the_fleet_predictions_alerts_and_stale_drones(browser_re
             assert all(u.startswith(url) or u.startswith("data:") for u in asked), asked
 
 
+@pytest.mark.slow   # a process of its own: torch and MLflow imported again
 def test_cli_live_serves_until_interrupted(ckpt: Path, tmp_path: Path):
     a, b = flights(tmp_path)
     live = LiveProcess([str(a), str(b), "--model", str(ckpt), "--speed", "0", "--port", "0"])
