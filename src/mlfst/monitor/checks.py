@@ -52,6 +52,7 @@ from mlfst.data.plausibility import (
     time_verdict,
 )
 from mlfst.data.schema import FLIGHT_COLUMNS
+from mlfst.data.units import MAX_ALTITUDE_M
 from mlfst.kinematics import ORIGIN_RELATIVE
 
 _COL = {c: i for i, c in enumerate(FLIGHT_COLUMNS)}
@@ -101,8 +102,9 @@ class RowChecks:
         # slot -> (time, fix, count) of its latest rejected fixes that agree with each other
         self._runs: dict[int, tuple[float, np.ndarray, int]] = {}
 
-    def start(self, slot: int, drone: str, row: np.ndarray) -> None:
-        """A drone's first row (the 21 FLIGHT_COLUMNS): the altitudes its rows may have."""
+    def start(self, slot: int, drone: str, row: np.ndarray) -> list[str]:
+        """A drone's first row (the 21 FLIGHT_COLUMNS): the altitudes its rows may have; a
+        warning when its altitude looks like millimetres."""
         self.first_only.add(slot)
         if slot >= len(self._alt_lo):
             n = max(2 * len(self._alt_lo), slot + 1, 16)
@@ -118,7 +120,13 @@ class RowChecks:
         self._airborne[slot] = airborne_start(float(row[_COL["battery_current"]]), speed,
                                               self.limits)
         self._ground_known[slot] = ground is not None
-        self._set_bounds(slot, float(row[_COL["position_z"]]), ground)
+        alt = float(row[_COL["position_z"]])
+        self._set_bounds(slot, alt, ground)
+        if abs(alt) > 10 * MAX_ALTITUDE_M and abs(alt) / 1000 <= MAX_ALTITUDE_M:
+            return [f"drone {drone}'s altitude {alt:.6g} is higher than any drone flies "
+                    f"({MAX_ALTITUDE_M:g} m); as millimetres it would be {alt / 1000:.6g} m: "
+                    "the altitude looks like millimetres; expected metres"]
+        return []
 
     def _set_bounds(self, slot: int, alt0: float, ground: float | None) -> None:
         lo, hi, what = height_bounds(alt0, bool(self._airborne[slot]), ground, self.limits)
@@ -148,10 +156,13 @@ class RowChecks:
                                      f"last good row ({prev:g}); a new segment starts here"))
                     continue
                 self._clock_runs[slot] = run
+                # a step about 1000x a log's 0.06 to 0.2 s: the time is in milliseconds
+                ms = (" (a step of about 100 where rows are 0.1 s apart: is the time in "
+                      "milliseconds? expected seconds)" if 60 < now - prev <= 500 else "")
                 reasons.append((i, f"time {now} is {now - prev:.6g} s after drone {{drone}}'s "
                                    f"last good row ({prev}), over data.plausibility."
                                    f"max_time_jump_s = {max_ahead:g} s: a stamp far ahead, a "
-                                   "glitch; the drone's clock stays"))
+                                   f"glitch; the drone's clock stays{ms}"))
             else:
                 self._clock_runs.pop(slot, None)
                 reasons.append((i, f"time {now} is not after drone {{drone}}'s previous row "

@@ -235,7 +235,7 @@ class Monitor:
         if warning:
             self.warnings.append((line, warning))
         slot = self.buffers.add(chans[:3], chans[_QI])
-        self.checks.start(slot, drone, row)
+        self.warnings += [(line, text) for text in self.checks.start(slot, drone, row)]
         self.drones[drone] = slot
         self.names.append(drone)
         self._ids.append(drone_json(drone))
