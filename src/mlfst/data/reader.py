@@ -105,6 +105,23 @@ class Lines:
                                             f"is 0x{raw[exc.start]:02x}): a corrupt line"))
             return ""
 
+    def _block(self, block: bytes) -> list[str]:
+        """The lines of a block of whole lines: decoded at once when it is all UTF-8 and no
+        line is over-long (the usual block), line by line otherwise."""
+        try:
+            text = block.decode("utf-8")
+        except UnicodeDecodeError:
+            return [self._text(raw) for raw in block.split(b"\n")]
+        lines = text.split("\n")
+        if len(block) > self.max_line and max(map(len, lines)) * 4 > self.max_line:
+            return [self._text(raw) for raw in block.split(b"\n")]
+        if self.line == 0 and lines[0].startswith("\ufeff"):
+            lines[0] = lines[0][1:]
+        if "\r" in text:
+            lines = [line.rstrip("\r") for line in lines]
+        self.line += len(lines)
+        return lines
+
     def _too_long(self, n: int) -> str:
         self.skipped.append((self.line, f"a line of {n:,} bytes, over the {self.max_line:,} a "
                                         "telemetry row can be: a corrupt or binary line"))
@@ -133,8 +150,11 @@ class Lines:
                 self.line += 1
                 out.append(self._too_long(dropped + nl))
                 chunk, dropping = chunk[nl + 1:], False
-            *lines, rest = (rest + chunk).split(b"\n")
-            out += [self._text(raw) for raw in lines]
+            buf = rest + chunk
+            cut = buf.rfind(b"\n")
+            if cut >= 0:
+                out += self._block(buf[:cut])
+            rest = buf[cut + 1:]
             if len(rest) > self.max_line:
                 dropping, dropped, rest = True, len(rest), b""
             if out:
