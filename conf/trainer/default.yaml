@@ -7,7 +7,7 @@ accelerator: auto
 devices: 1
 # auto (one process), or ddp: Lightning runs the command once more per extra device (on CPU over
 # gloo: make repro OVERRIDES="trainer.devices=2 trainer.strategy=ddp"); rank zero alone tracks
-# and writes (mlfst.model.distributed)
+# and writes (mlfst.model.distributed, mlfst.model.train.rank_worker)
 strategy: auto
 # Under DDP, BatchNorm statistics over every rank's batch, so that all ranks hold the same model
 # (else each rank validates with its own running statistics, and the checkpoint has rank zero's)

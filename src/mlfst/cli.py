@@ -259,7 +259,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not distributed.is_rank_zero():
         # a DDP rank that Lightning (or a launcher) started by running this command: it trains
         # with rank zero and does nothing else
-        return distributed.worker()
+        from mlfst.model.train import rank_worker
+
+        return rank_worker()
     try:
         return int(args.func(args))
     except DataError as exc:

@@ -4,10 +4,11 @@ Lightning's ddp strategy starts the other ranks of a node by running the same co
 (`mlfst train`, `mlfst lco-train`, ...) with LOCAL_RANK set; with `trainer.num_nodes` > 1 the
 command is started on every node by hand, with NODE_RANK. Such a process must not open an
 MLflow run, write models/ or reports/, or evaluate: `mlfst` hands every process of a rank other
-than zero to `worker`, which only trains. Rank zero says what to train through the environment
-(`JOB_ENV`, set just before `Trainer.fit` starts the other ranks, which inherit it); a process
-without it (another node, or a launcher such as torchrun that starts every rank itself) trains
-what the train stage trains.
+than zero to `mlfst.model.train.rank_worker`, which only trains. This module holds only the rank
+environment: which rank a process is, and the job rank zero hands the others through the
+environment (`JOB_ENV`, set just before `Trainer.fit` starts the other ranks, which inherit it);
+a process without it (another node, or a launcher such as torchrun that starts every rank
+itself) trains what the train stage trains.
 """
 
 from __future__ import annotations
@@ -34,8 +35,8 @@ def is_rank_zero() -> bool:
 
 @contextmanager
 def job_for_ranks(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path) -> Iterator[None]:
-    """What the other ranks train (`worker`), in the environment they inherit, while rank zero
-    fits."""
+    """What the other ranks train (`train.rank_worker`), in the environment they inherit, while
+    rank zero fits."""
     job = {"cfg": dict(cfg), "windows_dir": str(windows_dir), "ckpt_dir": str(ckpt_dir)}
     os.environ[JOB_ENV] = json.dumps(job)
     try:
@@ -44,18 +45,11 @@ def job_for_ranks(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path) -> 
         os.environ.pop(JOB_ENV, None)
 
 
-def worker() -> int:
-    """A rank other than zero: train with the others, then end; nothing is tracked or written
-    (checkpoints are rank zero's)."""
-    from mlfst.config import as_dict, load_params
-    from mlfst.model.train import fit
-    from mlfst.paths import resolve
 
-    if JOB_ENV in os.environ:
-        job = json.loads(os.environ[JOB_ENV])
-        cfg, windows, ckpt = job["cfg"], Path(job["windows_dir"]), Path(job["ckpt_dir"])
-    else:
-        cfg, windows, ckpt = as_dict(load_params()), resolve("data/windows"), resolve(
-            "checkpoints")
-    fit(cfg, windows, ckpt, run_id=None, progress=False)
-    return 0
+def job_from_rank_zero() -> tuple[dict[str, Any], Path, Path] | None:
+    """The job `job_for_ranks` handed this process (config, windows folder, checkpoint folder),
+    or None where no rank zero of this node set it (another node, or a launcher)."""
+    if JOB_ENV not in os.environ:
+        return None
+    job = json.loads(os.environ[JOB_ENV])
+    return job["cfg"], Path(job["windows_dir"]), Path(job["ckpt_dir"])

@@ -16,6 +16,7 @@ from pytorch_lightning.callbacks import Callback, EarlyStopping, ModelCheckpoint
 from pytorch_lightning.loggers import MLFlowLogger
 
 from mlfst import atomic, tracking
+from mlfst.config import as_dict, load_params
 from mlfst.data.batches import WindowDataModule
 from mlfst.data.windows import load_split, mirror_probability
 from mlfst.kinematics import anticipation_steps, horizon_steps
@@ -86,7 +87,7 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str |
         extra_callbacks: list[Callback] | None = None, progress: bool = True,
         ) -> tuple[pl.Trainer, ModelCheckpoint, TrainThroughput]:
     """Train into ckpt_dir (best.ckpt, last.ckpt), logging epochs to the MLflow run (none on a
-    DDP rank other than zero, `distributed.worker`)."""
+    DDP rank other than zero, `rank_worker`)."""
     t = cfg["train"]
     torch.set_num_threads(int(t["num_threads"]))
     # deterministic=True on a GPU needs cuBLAS told so; on the CPU this does nothing
@@ -133,6 +134,18 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str |
         trainer.fit(module, datamodule=dm, ckpt_path=resume)
     return trainer, ckpt, throughput
 
+
+
+def rank_worker() -> int:
+    """A DDP rank other than zero: train with the others, then end; nothing is tracked or
+    written (checkpoints are rank zero's). What to train comes from rank zero
+    (`distributed.job_from_rank_zero`), else it is what the train stage trains."""
+    job = distributed.job_from_rank_zero()
+    if job is None:
+        job = as_dict(load_params()), resolve("data/windows"), resolve("checkpoints")
+    cfg, windows, ckpt = job
+    fit(cfg, windows, ckpt, run_id=None, progress=False)
+    return 0
 
 def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models_dir: Path,
                run_id: str) -> dict[str, Any]:
