@@ -539,6 +539,28 @@ def test_bench_step_runs_the_stream_path(cfg):
     assert run.summary.steps == 9 and run.summary.rows == 3 * (WS + 2)
 
 
+def test_bench_says_the_start_warning_once_for_all_its_airborne_drones(cfg):
+    from mlfst.bench_monitor import StartWarningOnce, step, stream, telemetry
+
+    features = cfg["windows"]["features"]
+    assert "height" in features  # so the monitor warns about airborne first rows
+    meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features),
+                     neutral_scaling(features), cfg)
+    plain, once = io.StringIO(), io.StringIO()
+    err = StartWarningOnce(once)
+    for out in (plain, err, err):  # two streams through one bench stderr, as main runs them
+        run = stream(Predictor(Echo(HS), meta, "echo", "t"), out)
+        for lines in telemetry(3, 2):
+            step(run, lines)
+        print("bench: another line", file=out)
+    warned = [ln for ln in plain.getvalue().splitlines() if StartWarningOnce.PHRASE in ln]
+    assert len(warned) == 3  # the monitor itself warns once per drone
+    lines = once.getvalue().splitlines()
+    (said,) = [ln for ln in lines if StartWarningOnce.PHRASE in ln]
+    assert said.startswith(warned[0]) and "said once" in said
+    assert lines.count("bench: another line") == 2 and err.repeats == 5
+
+
 def test_features_the_monitor_cannot_compute_live_are_refused(cfg):
     features = [*cfg["windows"]["features"], "airborne"]
     sc = neutral_scaling(features)

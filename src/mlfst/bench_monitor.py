@@ -26,7 +26,7 @@ import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import pymap3d
@@ -118,9 +118,38 @@ class Discard(io.TextIOBase):
         return len(s)
 
 
-def stream(predictor: Predictor) -> StreamRun:
-    """A monitor on a CSV stream whose header has been read."""
-    run = StreamRun(Monitor(predictor), Discard(), sys.stderr, "bench")
+class StartWarningOnce(io.TextIOBase):
+    """The bench's stderr: every simulated drone starts in the air, so the monitor warns once per
+    drone and stream that its origin may be above the ground (`monitor.checks.StartCheck`);
+    that warning is passed on the first time only, every other line as it comes."""
+
+    PHRASE = "stream starts with the motors lifting"
+
+    def __init__(self, err: IO[str]) -> None:
+        self.err, self.pending, self.shown, self.repeats = err, "", False, 0
+
+    def write(self, s: str) -> int:
+        self.pending += s
+        *lines, self.pending = self.pending.split("\n")
+        for line in lines:
+            if self.PHRASE not in line:
+                self.err.write(line + "\n")
+            elif not self.shown:
+                self.shown = True
+                self.err.write(line + " (said once here: the bench's drones all start in the "
+                               "air)\n")
+            else:
+                self.repeats += 1
+        return len(s)
+
+    def flush(self) -> None:
+        self.err.flush()
+
+
+def stream(predictor: Predictor, err: IO[str] | None = None) -> StreamRun:
+    """A monitor on a CSV stream whose header has been read; its warnings go to err
+    (default stderr)."""
+    run = StreamRun(Monitor(predictor), Discard(), sys.stderr if err is None else err, "bench")
     run.feed([",".join(HEADER)])
     return run
 
@@ -132,11 +161,12 @@ def step(run: StreamRun, lines: Sequence[str]) -> int:
     return run.summary.steps - before
 
 
-def latency(predictor: Predictor, n_steps: int) -> dict[str, float]:
+def latency(predictor: Predictor, n_steps: int, err: IO[str] | None = None
+            ) -> dict[str, float]:
     """p50 / p99 of one drone's step, in ms, once its window is full."""
     ws = predictor.meta.ws
     ticks = telemetry(1, ws + 20 + n_steps, seed=1)
-    run = stream(predictor)
+    run = stream(predictor, err)
     for lines in ticks[:ws + 20]:
         step(run, lines)
     times = []
@@ -149,11 +179,12 @@ def latency(predictor: Predictor, n_steps: int) -> dict[str, float]:
             "p99_ms": round(float(np.percentile(ms, 99)), 3)}
 
 
-def throughput(predictor: Predictor, n_drones: int, seconds: float) -> dict[str, float]:
+def throughput(predictor: Predictor, n_drones: int, seconds: float,
+               err: IO[str] | None = None) -> dict[str, float]:
     """Windows per second with every drone stepping together; the model's share alone too."""
     ws = predictor.meta.ws
     warm = ws + 2
-    run = stream(predictor)
+    run = stream(predictor, err)
     ticks = telemetry(n_drones, warm + 1, seed=2)
     for lines in ticks[:warm]:
         step(run, lines)
@@ -267,14 +298,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         "size": {"ws": hp.ws, "hs": hp.hs, "features": hp.n_features, "net": dict(hp.net)},
         "drones": args.drones, "rows": []}
     print(f"model: {source}", file=sys.stderr)
+    err = StartWarningOnce(sys.stderr)
     gc.freeze()  # as `mlfst monitor` does once its model is loaded
     with tempfile.TemporaryDirectory() as tmp:
         for threads in args.threads:
             for name, pred in predictors(module, args.backends, threads, Path(tmp)).items():
                 print(f"{name}, {threads} thread(s) ...", file=sys.stderr, flush=True)
                 row = {"backend": name, "threads": threads,
-                       "latency": latency(pred, args.steps),
-                       "throughput": {str(n): throughput(pred, n, args.seconds)
+                       "latency": latency(pred, args.steps, err),
+                       "throughput": {str(n): throughput(pred, n, args.seconds, err)
                                       for n in args.drones}}
                 result["rows"].append(row)
         reduced = [b for b in args.backends if b.endswith(("int8", "bf16"))]
