@@ -35,7 +35,7 @@ params: $(STAMP)  ## compose conf/ into params.yaml (EXPERIMENT=paper, OVERRIDES
 repro: data params  ## the whole pipeline: raw flights to an evaluated, tracked model
 	$(BIN)/dvc repro
 
-studies: repro  ## single-task models, other split seeds, their report (about an hour): reports/studies/
+studies: repro  ## single-task models, other split seeds, their report (about 11 min after repro): reports/studies/
 	$(BIN)/dvc repro studies/dvc.yaml
 
 test: $(STAMP)  ## the test suite

@@ -1,6 +1,7 @@
 # Studies beside the default pipeline: `make studies` (dvc repro studies/dvc.yaml). Not part of
-# `dvc repro` / `make repro`, which reproduce only the top-level dvc.yaml; about an hour on 2 CPU
-# cores (two single-task models and one model per extra seed, each on the default budget).
+# `dvc repro` / `make repro`, which reproduce only the top-level dvc.yaml; about 11 minutes on 2
+# CPU cores after `make repro` (two single-task models and one model per extra seed, each on the
+# default budget, and their report: BENCHMARKS.md).
 # Paths are relative to the project root (wdir).
 vars:
   - ../params.yaml

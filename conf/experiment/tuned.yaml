@@ -1,6 +1,7 @@
 # @package _global_
 # Written by `mlfst tune`: the best trial of Optuna study 'default' in
-# sqlite:///optuna.db
+# sqlite:///optuna.db, the storage of that time; `make tune` now keeps its studies in
+# optuna-journal.log (conf/tune/default.yaml: storage), so a rerun starts a new study there.
 # Trial 8, best of 24 finished (12 complete, 12 pruned), objective 0.6105
 # = val FDE@3s / constant velocity's (0.561) + (1 - val macro F1 0.951), on short trials.
 # Parameters: loss_ratio=0.8801, ws=30, lr=0.001611.
