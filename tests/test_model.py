@@ -158,7 +158,7 @@ def full_path(module: MLFSTModule, scaling, arrays) -> np.ndarray:
     ends = arrays["ends"]
     x = torch.from_numpy(gather_inputs(arrays, ends, WS, scaling))
     with torch.no_grad():
-        _, traj = module.predict_metres(x)
+        traj = module.forecast(x).traj_m
     return to_displacement(traj.numpy().astype(np.float64), arrays, ends, HZ,
                            module.hparams.target, scaling.frame)
 
@@ -320,10 +320,11 @@ def test_from_config_builds_the_configured_module(cfg):
     assert isinstance(MLFSTModule.from_config(paper, scaling).net, PaperMLFST)
 
 
-def test_predict_metres_undoes_the_target_scaling():
+def test_forecast_undoes_the_target_scaling():
     module = tiny_module().eval()
     x = tiny_batch()["x"]
-    prob, metres = module.predict_metres(x)
+    f = module.forecast(x)
+    prob, metres = f.probs, f.traj_m
     scaled = module.net(x)[1]
     torch.testing.assert_close(metres, scaled * 2.0 + 0.5)
     assert ((prob >= 0) & (prob <= 1)).all()
@@ -375,8 +376,8 @@ def test_checkpoint_round_trip(cfg, windows, tmp_path: Path, net):
     module.eval()
     x = val[np.arange(min(len(val), 16))]["x"]
     with torch.no_grad():
-        before, after = module.predict_metres(x), reloaded.predict_metres(x)
-    torch.testing.assert_close(before[0], after[0], rtol=0, atol=0)
-    torch.testing.assert_close(before[1], after[1], rtol=0, atol=0)
+        before, after = module.forecast(x), reloaded.forecast(x)
+    torch.testing.assert_close(before.probs, after.probs, rtol=0, atol=0)
+    torch.testing.assert_close(before.traj_m, after.traj_m, rtol=0, atol=0)
     torch.testing.assert_close(reloaded.t_mean.flatten(),
                                torch.tensor(scaling.target_mean, dtype=torch.float32))

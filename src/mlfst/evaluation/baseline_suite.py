@@ -52,11 +52,6 @@ STATE_BASELINES = {
     "causal_rule": "labelling rule on the window",
     "forest": "random forest on window features",
 }
-ANTICIPATION_BASELINES = {
-    "persistence": "the label at t held",
-    "causal_rule": "labelling rule on the window, held",
-    "forest": "random forest for the future labels",
-}
 
 
 @dataclass(frozen=True)
@@ -183,9 +178,10 @@ class BaselineSuite:
 
     def anticipations(self, w: WindowInputs, labels: np.ndarray, ends: np.ndarray,
                       ) -> dict[str, np.ndarray]:
-        """Every anticipation baseline's probabilities (n, A, 5), keyed as
-        ANTICIPATION_BASELINES; `labels` is the split's step labels (persistence reads the
-        label at t)."""
+        """Every anticipation baseline's probabilities (n, A, 5): persistence (the label at t
+        held), causal_rule (the labelling rule on the window, held) and forest (a random forest
+        for the future labels, where fitted); `labels` is the split's step labels (persistence
+        reads the label at t)."""
         a = len(self.ahead_steps)
         out = {"persistence": ant.persistence(labels, ends, a).astype(np.float64),
                "causal_rule": ant.held(self.states(w)["causal_rule"], a)}

@@ -34,9 +34,6 @@ from mlfst.model.module import MLFSTModule
 from mlfst.model.predict import forecast_windows
 from mlfst.regions import Regions, unconditional
 
-REGION_SUBSETS = ("all", "airborne", "TURN")
-
-
 # --------------------------------------------------------------------------------------------
 # Regions
 # --------------------------------------------------------------------------------------------

@@ -16,8 +16,6 @@ from sklearn.metrics import (
 
 from mlfst import STATES
 
-ERROR_KINDS = ("3d", "horizontal", "vertical")
-
 
 def error_stats(err: np.ndarray) -> dict[str, float]:
     if len(err) == 0:

@@ -116,11 +116,6 @@ class MLFSTModule(pl.LightningModule):
         return Forecast(torch.sigmoid(logits), traj * self.t_scale + self.t_mean,
                         torch.sigmoid(ahead), spread)
 
-    def predict_metres(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """State probabilities (B, 5) and the trajectory in the target space, metres (B, HS, 3)."""
-        f = self.forecast(x)
-        return f.probs, f.traj_m
-
     LOSSES = ("loss", "loss_traj", "loss_cls", "loss_ahead", "loss_spread")
 
     def _losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
