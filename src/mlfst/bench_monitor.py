@@ -55,7 +55,7 @@ def default_module() -> MLFSTModule:
 
     cfg = as_dict(compose_config())
     w = cfg["windows"]
-    hs, features, frame = int(w["hs"]), list(w["features"]), str(w.get("frame", "enu"))
+    hs, features, frame = int(w["hs"]), list(w["features"]), str(w["frame"])
     n = len(features)
     scaling = Scaling(features, channels_for(features, frame), frame, [0.0] * n, [1.0] * n,
                       [0.0] * 3 * hs, [1.0] * 3 * hs)

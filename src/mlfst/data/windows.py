@@ -168,7 +168,7 @@ SCALER_WINDOWS = 20000  # training windows (seeded sample) the input scaler is f
 
 def fit_scaling(arrays: Mapping[str, np.ndarray], ends: np.ndarray, win_cfg: Mapping[str, Any],
                 hz: float, seed: int = 0) -> Scaling:
-    features, frame = list(win_cfg["features"]), str(win_cfg.get("frame", "enu"))
+    features, frame = list(win_cfg["features"]), str(win_cfg["frame"])
     ws, hs, target = int(win_cfg["ws"]), int(win_cfg["hs"]), str(win_cfg["target"])
     channels = kin.channels_for(features, frame)
     sample = np.sort(np.random.default_rng(seed).permutation(len(ends))[:SCALER_WINDOWS])
@@ -195,7 +195,7 @@ def mirror_probability(win_cfg: Mapping[str, Any]) -> float:
     if not 0.0 <= p <= 1.0:
         raise ValueError(f"windows.augment.mirror is a probability, got {p}")
     if p > 0:
-        if win_cfg.get("frame", "enu") != "heading":
+        if win_cfg["frame"] != "heading":
             raise ValueError("windows.augment.mirror needs windows.frame=heading (a mirror is "
                              "x -> -x in the heading frame)")
         bad = kin.mirrorable(list(win_cfg["features"]))
@@ -210,7 +210,7 @@ def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
                   ) -> tuple[dict[str, dict[str, np.ndarray]], Scaling]:
     """Arrays and window ends for each split, and the input scaling fitted on the training split."""
     ws, hs = int(win_cfg["ws"]), int(win_cfg["hs"])
-    channels = kin.channels_for(list(win_cfg["features"]), str(win_cfg.get("frame", "enu")))
+    channels = kin.channels_for(list(win_cfg["features"]), str(win_cfg["frame"]))
     strides = {"train": win_cfg["stride_train"], "val": win_cfg["stride_val"],
                "test": win_cfg["stride_test"]}
     out = {}

@@ -210,7 +210,7 @@ def regions_of(module: MLFSTModule, f: WindowForecast, errors_3d: Mapping[str, n
         log.warning("the model has no calibrated regions (trained before they existed): "
                     "retrain it to score them")
         return None
-    level = float(eval_cfg.get("region_level", 0.9))
+    level = float(eval_cfg["region_level"])
     radii = {"model": f.radius(module.regions, level)}
     errors = {"model": errors_3d["model"]}
     for name, reg in (reference.regions if reference else {}).items():

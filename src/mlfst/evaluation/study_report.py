@@ -77,7 +77,7 @@ def multitask(joint: MLFSTModule, trajectory_only: MLFSTModule, state_only: MLFS
     out["states"]["joint_minus_single"] = {
         "macro_f1": f1_difference(boot, labels, on["joint"], on["state_only"]).to_dict(),
         "TURN_f1": f1_difference(boot, labels, on["joint"], on["state_only"], turn).to_dict()}
-    level = float(cfg["evaluate"].get("region_level", 0.9))
+    level = float(cfg["evaluate"]["region_level"])
     if joint.regions is not None and trajectory_only.regions is not None:
         out["regions"] = regions_comparison(
             {k: (preds[k][1], forecasts_[k].radius(m.regions, level))

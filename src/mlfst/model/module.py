@@ -91,7 +91,7 @@ class MLFSTModule(pl.LightningModule):
             target_scale=scaling.target_scale, net=dict(cfg["model"]), lr=float(t["lr"]),
             w_traj=float(t["w_traj"]), w_cls=float(t["w_cls"]),
             traj_loss=str(t.get("traj_loss", "euclidean")),
-            lr_schedule=str(t.get("lr_schedule", "constant")),
+            lr_schedule=str(t["lr_schedule"]),
             threshold=float(cfg["evaluate"]["threshold"]), target=str(w["target"]),
             scaling=scaling.to_dict(), config=dict(cfg),
             anticipate_s=[float(a) for a in w.get("anticipate_s", [])],
