@@ -1,4 +1,6 @@
-"""Shared fixtures: the composed default configuration and a small synthetic raw dataset."""
+"""Shared fixtures: the composed default configuration, a small synthetic raw dataset, the tiny
+trained checkpoint, the tuning project, and the PostgreSQL and MLflow servers (one of each per
+test session, or per pytest-xdist worker that needs it)."""
 
 from __future__ import annotations
 
@@ -36,6 +38,33 @@ def cfg(_composed_cfg: dict[str, Any]) -> dict[str, Any]:
 def synthetic_raw(tmp_path: Path) -> Path:
     """raw/flights/1..4.csv on route R1 plus ground test 5 on route A1, and parameters.csv."""
     return write_dataset(tmp_path / "raw", n_flights=4, ground_tests=1)
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads() -> Iterator[None]:
+    """A test that sets torch's global thread count (load_predictor(threads=1) does) gives it
+    back."""
+    import torch
+
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def ckpt(_composed_cfg: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny MLF-ST checkpoint (helpers.tiny_checkpoint), trained on one thread once per test
+    session; tests only read it."""
+    import torch
+
+    from helpers import tiny_checkpoint
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny"))
+    finally:
+        torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

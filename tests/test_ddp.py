@@ -4,10 +4,7 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -15,6 +12,7 @@ import pytorch_lightning as pl
 from mlflow.tracking import MlflowClient
 from torch.utils.data import Dataset
 
+from helpers import run_in
 from mlfst.data.batches import WindowDataModule, batch_loader
 from mlfst.model.module import load_model
 from synthetic import write_dataset
@@ -23,15 +21,6 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ["model.hidden=16", "model.layers=1", "model.head_hidden=8", "model.state_hidden=8",
         "train.max_epochs=2", "train.batch_size=64", "train.patience=5", "train.num_threads=1",
         "windows.stride_train=4", "windows.stride_val=2"]
-
-
-def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFST_ROOT", "DVC_ROOT")}
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
-    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n" \
-                                 f"{proc.stderr[-3000:]}"
-    return proc
 
 
 class _Windows(Dataset):
@@ -67,10 +56,10 @@ def test_ddp_on_two_cpu_processes_gives_one_run_one_checkpoint_and_whole_set_met
     shutil.copytree(ROOT / "conf", root / "conf")
     shutil.copy(ROOT / "dvc.yaml", root / "dvc.yaml")
     write_dataset(root / "data" / "raw", n_flights=5)
-    _run(["mlfst", "params", *TINY, "trainer.devices=2", "trainer.strategy=ddp"], root)
+    run_in(["mlfst", "params", *TINY, "trainer.devices=2", "trainer.strategy=ddp"], root)
     for stage in ("prepare", "label", "split", "windows"):
-        _run(["mlfst", stage], root)
-    log = _run(["mlfst", "train"], root)
+        run_in(["mlfst", stage], root)
+    log = run_in(["mlfst", "train"], root)
     assert "Initializing distributed: GLOBAL_RANK: 1, MEMBER: 2/2" in log.stdout + log.stderr
 
     info = json.loads((root / "models/train.json").read_text())

@@ -9,16 +9,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
 
+from helpers import run_in
 from mlfst.evaluation.evaluate import headline_metrics
 from synthetic import write_dataset
 
@@ -32,15 +31,8 @@ evaluate: {bootstrap: 50, baselines: {max_windows: 300}}
 EXPS = {"evalonly": "evaluate.bootstrap=60", "shorter": "train.max_epochs=1"}
 
 
-def _run(cmd: list[str], cwd: Path, timeout: int = 1500) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFST_ROOT", "DVC_ROOT")}
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
-    env["OMP_NUM_THREADS"] = "1"
-    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=timeout)
-    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n" \
-                                 f"{proc.stderr[-3000:]}"
-    return proc
+def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    return run_in(cmd, cwd, timeout=1500, env={"OMP_NUM_THREADS": "1"})
 
 
 def _outputs(root: Path) -> dict[str, str]:

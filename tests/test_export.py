@@ -23,19 +23,11 @@ from mlfst.model.module import load_model
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.serving import log_model
-from test_monitor import (  # noqa: F401  (fixtures)
-    _restore_threads,
-    ckpt,
-    flight_csv,
-    replay,
-    tiny_checkpoint,
-)
-
-assert tiny_checkpoint  # the fixture's builder, imported with it
+from test_monitor import flight_csv, replay
 
 
 @pytest.fixture(scope="module")
-def onnx_path(ckpt: Path, tmp_path_factory) -> Path:  # noqa: F811
+def onnx_path(ckpt: Path, tmp_path_factory) -> Path:
     path, _ = export_onnx(load_model(ckpt), tmp_path_factory.mktemp("onnx") / "model.onnx")
     return path
 
@@ -44,7 +36,7 @@ def windows(n: int, ws: int, f: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).standard_normal((n, ws, f)).astype(np.float32)
 
 
-def test_export_writes_onnx_and_its_sidecar(onnx_path: Path, ckpt: Path):  # noqa: F811
+def test_export_writes_onnx_and_its_sidecar(onnx_path: Path, ckpt: Path):
     side = json.loads(sidecar_path(onnx_path).read_text())
     module = load_model(ckpt)
     assert side["format"] == META_FORMAT and side["backend"] == "onnxruntime"
@@ -53,7 +45,7 @@ def test_export_writes_onnx_and_its_sidecar(onnx_path: Path, ckpt: Path):  # noq
     assert side["config"]["data"]["max_gap_s"] == module.hparams.config["data"]["max_gap_s"]
 
 
-def test_onnxruntime_agrees_with_torch_on_the_same_windows(onnx_path: Path, ckpt: Path):  # noqa: F811
+def test_onnxruntime_agrees_with_torch_on_the_same_windows(onnx_path: Path, ckpt: Path):
     torch_p = load_predictor(str(ckpt), threads=1)
     onnx_p = load_predictor(str(onnx_path), threads=1)
     assert (torch_p.backend, onnx_p.backend) == ("torch", "onnxruntime")
@@ -63,7 +55,7 @@ def test_onnxruntime_agrees_with_torch_on_the_same_windows(onnx_path: Path, ckpt
         np.testing.assert_allclose(onnx_p.run(x), torch_p.run(x), rtol=0, atol=1e-4)
 
 
-def test_monitor_gives_the_same_records_on_both_backends(onnx_path: Path, ckpt: Path,  # noqa: F811
+def test_monitor_gives_the_same_records_on_both_backends(onnx_path: Path, ckpt: Path,
                                                          tmp_path: Path):
     text = flight_csv(tmp_path / "1.csv", seed=31).read_text()
     a, _ = replay(Monitor(load_predictor(str(ckpt), threads=1)), text)
@@ -80,7 +72,7 @@ def test_monitor_gives_the_same_records_on_both_backends(onnx_path: Path, ckpt: 
     assert [list(r["states"].values()) for r in c] == [list(r["states"].values()) for r in b]
 
 
-def test_quantised_export_runs_and_stays_close(ckpt: Path, tmp_path: Path):  # noqa: F811
+def test_quantised_export_runs_and_stays_close(ckpt: Path, tmp_path: Path):
     path, side = export_onnx(load_model(ckpt), tmp_path / "q.onnx", quantize=True)
     assert json.loads(side.read_text())["quantized"] is True
     q, full = load_predictor(str(path), threads=1), load_predictor(str(ckpt), threads=1)
@@ -88,7 +80,7 @@ def test_quantised_export_runs_and_stays_close(ckpt: Path, tmp_path: Path):  # n
     np.testing.assert_allclose(q.run(x)[:, :5], full.run(x)[:, :5], atol=0.05)
 
 
-def test_bf16_torch_stays_close_to_fp32(ckpt: Path):  # noqa: F811
+def test_bf16_torch_stays_close_to_fp32(ckpt: Path):
     bf16, full = (load_predictor(str(ckpt), threads=1, bf16=b) for b in (True, False))
     assert bf16.backend == "torch-bf16"
     x = windows(64, full.meta.ws, full.meta.n_features)
@@ -104,7 +96,7 @@ def test_onnx_without_sidecar_says_how_to_make_one(onnx_path: Path, tmp_path: Pa
         load_predictor(str(lone))
 
 
-def test_cli_export(ckpt: Path, tmp_path: Path, capsys):  # noqa: F811
+def test_cli_export(ckpt: Path, tmp_path: Path, capsys):
     out = tmp_path / "exp" / "m.onnx"
     assert main(["export", "--format", "onnx", "--model", str(ckpt), "--out", str(out)]) == 0
     assert out.exists() and sidecar_path(out).exists()
@@ -124,7 +116,7 @@ def store(tmp_path: Path):
     mlflow.set_tracking_uri(before)
 
 
-def test_registered_model_and_run_id_load_for_the_monitor(ckpt: Path, store):  # noqa: F811
+def test_registered_model_and_run_id_load_for_the_monitor(ckpt: Path, store):
     uri, exp = store
     module = load_model(ckpt)
     assert registered_model_name(module) == "mlfst"
@@ -147,7 +139,7 @@ def test_registered_model_and_run_id_load_for_the_monitor(ckpt: Path, store):  #
         load_predictor("models:/mlfst/1", backend="onnxruntime", tracking_uri=uri)
 
 
-def test_registered_name_follows_the_config(ckpt: Path):  # noqa: F811
+def test_registered_name_follows_the_config(ckpt: Path):
     module = load_model(ckpt)
     module.hparams.config["evaluate"]["registered_model"] = "fleet"
     assert registered_model_name(module) == "fleet"

@@ -3,7 +3,6 @@ bad rows, the alert, and the CLI, on synthetic flights and a tiny model trained 
 
 from __future__ import annotations
 
-import copy
 import csv
 import functools
 import io
@@ -16,29 +15,26 @@ import numpy as np
 import pandas as pd
 import pymap3d
 import pytest
-import pytorch_lightning as pl
-import torch
 
+from helpers import HS, HZ, WS
 from mlfst import STATES
 from mlfst import kinematics as kin
 from mlfst.cli import main
 from mlfst.data.labels import label_steps
-from mlfst.data.prepare import prepare_flight, prepare_folder
+from mlfst.data.prepare import prepare_flight
 from mlfst.data.schema import FLIGHT_COLUMNS
 from mlfst.data.validate import grid_ranges, read_flight, round6, uniform_grid
 from mlfst.data.windows import (
     Scaling,
-    build_windows,
     fit_scaling,
     future_targets,
     gather_inputs,
-    mirror_probability,
     split_arrays,
 )
 from mlfst.kinematics import unwrap_steps
 from mlfst.model.export import ModelMeta, export_onnx
-from mlfst.model.module import MLFSTModule, load_model
-from mlfst.model.predict import calibrate_regions, forecast_windows, write_calibrated
+from mlfst.model.module import load_model
+from mlfst.model.predict import forecast_windows
 from mlfst.monitor.backends import Predictor, load_predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.fleet import Monitor
@@ -46,61 +42,10 @@ from mlfst.monitor.records import RecordFormat, Steps
 from mlfst.monitor.rows import Row, RowBatch, RowParser
 from mlfst.monitor.stream import Pacer, run_stream
 from mlfst.regions import LEVELS, Regions
-from synthetic import make_flight, write_dataset
+from synthetic import make_flight
 
-WS, HS, HZ = 30, 30, 10.0
-TINY = {"arch": "window", "hidden": 16, "layers": 1, "head_hidden": 8, "state_hidden": 8,
-        "dropout": 0.0}
 VALID_TARGETS = [(t, f) for t in kin.TARGETS for f in kin.FRAMES
                  if (t, f) != ("absolute", "heading")]
-
-
-def tiny_checkpoint(cfg: dict[str, Any], root: Path) -> Path:
-    """A tiny MLF-ST checkpoint, trained for a few batches on synthetic flights (not accurate)."""
-    raw = write_dataset(root / "raw", n_flights=3)
-    steps, _ = prepare_folder(raw, cfg["data"], routes=["R1"], progress=False)
-    labelled = label_steps(steps, HZ, cfg["labels"])
-    cfg = copy.deepcopy(cfg)
-    cfg["windows"].update(ws=WS, hs=HS, stride_train=8, stride_val=8, stride_test=8)
-    cfg["model"] = dict(TINY)
-    per_split, scaling = build_windows(labelled, {"train": [1, 2], "val": [3], "test": [3]},
-                                       cfg["windows"], HZ)
-    torch.manual_seed(0)
-    module = MLFSTModule.from_config(cfg, scaling)
-    from mlfst.data.batches import WindowBatches, batch_loader
-
-    args = {"scaling": scaling, "ws": WS, "hs": HS, "hz": HZ, "target": cfg["windows"]["target"],
-            "ahead_steps": module.ahead_steps}
-    mirror = mirror_probability(cfg["windows"])
-    trainer = pl.Trainer(max_epochs=1, logger=False, accelerator="cpu", enable_checkpointing=False,
-                         enable_progress_bar=False, enable_model_summary=False,
-                         num_sanity_val_steps=0, limit_train_batches=3, limit_val_batches=1)
-    trainer.fit(module, batch_loader(WindowBatches(per_split["train"], mirror=mirror, **args), 32,
-                                     shuffle=True),
-                batch_loader(WindowBatches(per_split["val"], **args), 64, shuffle=False))
-    fitted, path = root / "tiny-fitted.ckpt", root / "tiny.ckpt"
-    trainer.save_checkpoint(fitted)
-    # as the train stage does: the regions calibrated on the validation windows
-    write_calibrated(fitted, calibrate_regions(module.eval(), per_split["val"]), path)
-    return path
-
-
-@pytest.fixture(autouse=True)
-def _restore_threads():
-    """load_predictor(threads=1) sets torch's global thread count: give it back."""
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def ckpt(_composed_cfg, tmp_path_factory) -> Path:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny"))
-    finally:
-        torch.set_num_threads(threads)
 
 
 def flight_csv(path: Path, **kwargs: Any) -> Path:

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
 from mlfst.data.schema import FLIGHT_COLUMNS
 from mlfst.monitor.backends import load_predictor
@@ -18,7 +17,6 @@ from mlfst.monitor.checks import RowChecks, StartCheck
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.stream import run_stream
 from synthetic import make_flight
-from test_monitor import tiny_checkpoint
 
 # kind -> (column changed, column the message names, the change), each well beyond its limit
 GLITCHES = {
@@ -30,16 +28,6 @@ GLITCHES = {
     "angular rate": ("angular_y", "angular_y", lambda v: 40.0),
     "battery": ("battery_current", "battery_current", lambda v: 1e5),
 }
-
-
-@pytest.fixture(scope="module")
-def ckpt(_composed_cfg, tmp_path_factory) -> Path:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny"))
-    finally:
-        torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

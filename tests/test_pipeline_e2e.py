@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -15,6 +13,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 sys.path.insert(0, str(Path(__file__).parent))
+from helpers import run_in
 from mlfst.evaluation.evaluate import headline_metrics
 from synthetic import write_dataset
 
@@ -25,15 +24,6 @@ TINY = [
     "windows.stride_train=4", "windows.stride_val=4", "evaluate.baselines.max_windows=500",
     "evaluate.bootstrap=200", "studies.seeds=[1]",
 ]
-
-
-def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFST_ROOT", "DVC_ROOT")}
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
-    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n" \
-                                 f"{proc.stderr[-3000:]}"
-    return proc
 
 
 @pytest.fixture(scope="module")
@@ -47,10 +37,10 @@ def tiny_project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     # stage deps; the code that runs is the installed package
     shutil.copytree(ROOT / "src", root / "src", ignore=shutil.ignore_patterns("__pycache__"))
     write_dataset(root / "data" / "raw", n_flights=7, gap_flight=2, ground_tests=1)
-    _run(["git", "init", "-q"], root)
-    _run(["dvc", "init", "-q"], root)
-    _run(["mlfst", "params", *TINY], root)
-    _run(["dvc", "repro"], root)
+    run_in(["git", "init", "-q"], root)
+    run_in(["dvc", "init", "-q"], root)
+    run_in(["mlfst", "params", *TINY], root)
+    run_in(["dvc", "repro"], root)
     return root
 
 
@@ -62,7 +52,7 @@ def test_repro_runs_every_stage_and_writes_the_declared_outputs(tiny_project: Pa
                 "reports/report.md", "reports/labels.json",
                 "reports/figures/error_cdf.png", "reports/plots/error_quantiles.csv"):
         assert (tiny_project / out).exists(), out
-    status = _run(["dvc", "status", "dvc.yaml"], tiny_project).stdout
+    status = run_in(["dvc", "status", "dvc.yaml"], tiny_project).stdout
     assert "changed" not in status, status
 
 
@@ -112,7 +102,7 @@ def test_dvc_metrics_are_the_scalar_headline_of_the_results(tiny_project: Path) 
     assert all(isinstance(v, float) for k, v in metrics.items() if not k.endswith("/name"))
     assert len(metrics) < 20
     # what DVC shows: the stages' small metric files (and the studies' one), not the results
-    shown = json.loads(_run(["dvc", "metrics", "show", "--json"], tiny_project).stdout)
+    shown = json.loads(run_in(["dvc", "metrics", "show", "--json"], tiny_project).stdout)
     files = set(shown[""]["data"]) - {"reports/studies/metrics.json"}
     assert files == {"reports/metrics.json", "reports/prepare.json", "reports/labels.json"}, files
 
@@ -143,7 +133,7 @@ def test_metrics_score_the_regions_and_the_anticipation(tiny_project: Path) -> N
 
 @pytest.mark.slow
 def test_dvc_plots_are_the_plot_data_and_the_reports_figures(tiny_project: Path) -> None:
-    shown = json.loads(_run(["dvc", "plots", "show", "--json", "--split"], tiny_project).stdout)
+    shown = json.loads(run_in(["dvc", "plots", "show", "--json", "--split"], tiny_project).stdout)
     kinds = {path: {p["type"] for p in plots} for path, plots in shown["data"].items()}
     for fig in ("error_cdf", "intervals", "confusion"):
         assert kinds[f"reports/figures/{fig}.png"] == {"image"}, kinds
@@ -186,12 +176,12 @@ def test_mlfst_evaluate_on_a_folder_of_new_flights_prints_the_table(
     df = pd.read_csv(elsewhere)
     df["position_y"] += 3.0
     df.to_csv(elsewhere, index=False)
-    proc = _run(["mlfst", "evaluate", "--flights", str(flights)], tiny_project)
+    proc = run_in(["mlfst", "evaluate", "--flights", str(flights)], tiny_project)
     out = proc.stdout
     assert "constant velocity" in out and "MLF-ST" in out and "macro F1" in out
     assert "flight 102" in proc.stderr and "outside the site" in proc.stderr
     assert "--any-site" in proc.stderr and " 2 flights;" in out
-    anywhere = _run(["mlfst", "evaluate", "--flights", str(flights), "--any-site",
+    anywhere = run_in(["mlfst", "evaluate", "--flights", str(flights), "--any-site",
                      "--no-mlflow"], tiny_project)
     assert "outside the site" not in anywhere.stderr and " 3 flights;" in anywhere.stdout
     client = MlflowClient(f"sqlite:///{tiny_project / 'mlflow.db'}")
@@ -202,7 +192,7 @@ def test_mlfst_evaluate_on_a_folder_of_new_flights_prints_the_table(
 @pytest.mark.slow
 def test_evaluate_flights_names_the_pipelines_own_training_flights(tiny_project: Path) -> None:
     splits = json.loads((tiny_project / "data/splits/splits.json").read_text())
-    proc = _run(["mlfst", "evaluate", "--flights", str(tiny_project / "data/raw"), "--no-mlflow"],
+    proc = run_in(["mlfst", "evaluate", "--flights", str(tiny_project / "data/raw"), "--no-mlflow"],
                 tiny_project)
     log = proc.stdout + proc.stderr
     for flight in splits["train"]:
@@ -230,7 +220,7 @@ def test_report_reads_without_code(tiny_project: Path) -> None:
 @pytest.mark.slow
 def test_studies_train_single_task_and_seed_models_and_write_their_report(
         tiny_project: Path) -> None:
-    _run(["dvc", "repro", "studies/dvc.yaml"], tiny_project)
+    run_in(["dvc", "repro", "studies/dvc.yaml"], tiny_project)
     for out in ("studies/single_task/trajectory/model.ckpt", "studies/single_task/state/model.ckpt",
                 "studies/seeds/1/model.ckpt", "studies/seeds/1/splits.json",
                 "reports/studies/report.md", "reports/studies/figures/seeds.png"):
@@ -258,4 +248,4 @@ def test_studies_train_single_task_and_seed_models_and_write_their_report(
     studies = sorted(r.data.tags.get("study") for r in client.search_runs([exp.experiment_id]))
     assert studies == ["report", "seeds", "single-task", "single-task"]
     # the studies are not part of the default pipeline
-    assert "single_task" not in _run(["dvc", "repro", "--dry"], tiny_project).stdout
+    assert "single_task" not in run_in(["dvc", "repro", "--dry"], tiny_project).stdout

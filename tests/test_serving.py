@@ -31,15 +31,8 @@ from mlfst.model.module import load_model
 from mlfst.monitor import serving
 from mlfst.monitor.records import flat_record
 from mlfst.paths import repo_root
-from test_monitor import (  # noqa: F401  (fixtures)
-    _restore_threads,
-    ckpt,
-    flight_csv,
-    interleaved,
-    tiny_checkpoint,
-)
+from test_monitor import flight_csv, interleaved
 
-assert tiny_checkpoint  # the fixture's builder, imported with it
 MODEL = "models:/mlfst@champion"
 
 
@@ -50,7 +43,7 @@ def free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def store(ckpt: Path, tmp_path_factory) -> tuple[Path, str]:  # noqa: F811
+def store(ckpt: Path, tmp_path_factory) -> tuple[Path, str]:
     """A project root whose mlflow.db holds the tiny model, served and registered @champion,
     as the evaluate stage logs it."""
     root = tmp_path_factory.mktemp("served")
@@ -198,7 +191,7 @@ def test_bad_rows_fail_the_request_naming_them(server: Server, fleet_rows: pd.Da
     assert resp.status_code == 400 and "battery_current" in resp.json()["message"]
 
 
-def test_monitor_frame_names_a_row_whose_time_goes_back(ckpt: Path,  # noqa: F811
+def test_monitor_frame_names_a_row_whose_time_goes_back(ckpt: Path,
                                                         fleet_rows: pd.DataFrame):
     from mlfst.monitor.backends import load_predictor
     from mlfst.monitor.fleet import Monitor
