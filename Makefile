@@ -10,8 +10,8 @@ EXPERIMENT ?=
 OVERRIDES ?=
 PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
-.PHONY: help install data params repro studies test lint ui server dashboard bench bench-monitor \
-	data-download clean
+.PHONY: help install data params repro studies test test-fast lint ui server dashboard bench \
+	bench-monitor data-download clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -38,8 +38,18 @@ repro: data params  ## the whole pipeline: raw flights to an evaluated, tracked 
 studies: repro  ## single-task models, other split seeds, their report (about 11 min after repro): reports/studies/
 	$(BIN)/dvc repro studies/dvc.yaml
 
-test: $(STAMP)  ## the test suite
-	$(BIN)/python -m pytest -q
+# The tests' files spread over TEST_WORKERS processes (pytest-xdist; auto: one per core). A file's
+# tests stay in one process, so a module's fixture (a tiny project's `dvc repro`) is built once;
+# the longest files start first (tests/conftest.py). TEST_WORKERS=1: one process, no xdist.
+TEST_WORKERS ?= auto
+PYTEST := $(BIN)/python -m pytest -q $(if $(filter 1,$(TEST_WORKERS)),-p no:xdist,-n \
+	$(TEST_WORKERS) --dist loadfile --no-loadscope-reorder)
+
+test: $(STAMP)  ## every test (CI's command): servers, DVC, DDP and all (TEST_WORKERS=auto)
+	$(PYTEST)
+
+test-fast: $(STAMP)  ## the unit and small integration tests, not marked slow: under 2 minutes
+	$(PYTEST) -m "not slow"
 
 lint: $(STAMP)  ## ruff
 	$(BIN)/ruff check src tests

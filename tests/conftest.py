@@ -5,6 +5,7 @@ test session, or per pytest-xdist worker that needs it)."""
 from __future__ import annotations
 
 import copy
+import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,6 +19,35 @@ if str(TESTS_DIR) not in sys.path:
     sys.path.insert(0, str(TESTS_DIR))
 
 from synthetic import write_dataset  # noqa: E402
+
+# The longest test files (measured: BENCHMARKS.md, "Test suite"), longest first. Under pytest-xdist
+# (`make test`: --dist loadfile --no-loadscope-reorder) files are handed to the workers in
+# collection order, so these start first and the short files fill in around them; a file not
+# named here keeps its place after them. Only the order changes, never what runs.
+LONGEST_FIRST = (
+    "test_dvc_queue.py",
+    "test_pipeline_e2e.py",
+    "test_team.py",
+    "test_tune.py",
+    "test_ddp.py",
+    "test_serving.py",
+)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under pytest-xdist, each worker's torch gets its share of the cores: two workers of
+    torch's default (every core) on two cores would each wait on the other's threads."""
+    workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if workers:
+        import torch
+
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(workers)))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    # a stable sort on the file alone: each file's tests keep their order
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 @pytest.fixture(scope="session")

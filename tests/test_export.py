@@ -116,6 +116,7 @@ def store(tmp_path: Path):
     mlflow.set_tracking_uri(before)
 
 
+@pytest.mark.slow
 def test_registered_model_and_run_id_load_for_the_monitor(ckpt: Path, store):
     uri, exp = store
     module = load_model(ckpt)

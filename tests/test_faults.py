@@ -84,6 +84,7 @@ def test_write_killed_midway_leaves_the_previous_file_or_none(tmp_path, previous
         [partial[0].name] + ([target.name] if previous is not None else []))
 
 
+@pytest.mark.slow
 def test_prepare_stage_killed_while_writing_keeps_the_last_steps(cfg, tmp_path):
     """The real stage: its parquet write made slow, then SIGKILL; the old output still reads."""
     root = tmp_path / "project"
@@ -149,6 +150,7 @@ def test_an_exception_in_a_run_marks_it_failed_with_the_message(project):
     assert mlflow.active_run() is None
 
 
+@pytest.mark.slow
 def test_sigterm_in_a_run_marks_it_failed(project):
     child = start("""
         import time

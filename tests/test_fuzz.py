@@ -105,6 +105,7 @@ def _mutate(text: str, draw) -> str:
     return "\n".join(lines)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(data=st.data())
 def test_random_row_mutations(tmp_path: Path, flight_text: str, data) -> None:

@@ -447,6 +447,7 @@ def unit_regions(factor: float = 1.0) -> Regions:
     return Regions(LEVELS, np.full((len(LEVELS), HS), factor))
 
 
+@pytest.mark.slow
 def test_a_fleet_in_one_push_gives_what_row_by_row_gives(cfg):
     features = cfg["windows"]["features"]
     scaling = neutral_scaling(features)

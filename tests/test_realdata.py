@@ -76,6 +76,7 @@ def test_labels_show_every_state_and_mostly_airborne_flight(labelled: pd.DataFra
     assert air.loc[air["state_DESCEND"] == 1, "vu"].mean() < -0.5
 
 
+@pytest.mark.slow
 def test_no_real_flight_breaks_a_plausibility_limit() -> None:
     """data.plausibility is generous: every flight of data/raw passes (glitches are damage)."""
     from mlfst.config import as_dict, compose_config

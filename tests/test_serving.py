@@ -154,6 +154,7 @@ def fleet_rows(tmp_path_factory) -> pd.DataFrame:
     return pd.read_csv(io.StringIO(interleaved(paths)), dtype={"drone": str})
 
 
+@pytest.mark.slow
 def test_served_model_answers_raw_rows_with_the_monitors_numbers(server: Server,
                                                                  project: Path,
                                                                  fleet_rows: pd.DataFrame,
@@ -179,6 +180,7 @@ def test_served_model_answers_raw_rows_with_the_monitors_numbers(server: Server,
     assert resp.json()["predictions"] == [flat_record(r) for r in records_one]
 
 
+@pytest.mark.slow
 def test_bad_rows_fail_the_request_naming_them(server: Server, fleet_rows: pd.DataFrame):
     rows = fleet_rows.head(200).copy()
     rows.loc[5, ["position_x", "position_y"]] = 0.0                  # no GPS fix

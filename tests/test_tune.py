@@ -136,6 +136,7 @@ def test_missing_inputs_say_run_split(tmp_path: Path, monkeypatch: pytest.Monkey
         repo_root.cache_clear()
 
 
+@pytest.mark.slow
 def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     builds: list[int] = []
     real_build = cache.build_cache
@@ -186,6 +187,7 @@ def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert out["epochs"] >= 1 and (root / "models" / "model.ckpt").exists()
 
 
+@pytest.mark.slow
 def test_rerun_continues_the_study(root: Path, tmp_path: Path) -> None:
     """Two trials, then the same study to four: two more, under the same parent run."""
     storage = str(tmp_path / "optuna.log")
@@ -199,6 +201,7 @@ def test_rerun_continues_the_study(root: Path, tmp_path: Path) -> None:
     assert tune.run_study(settings(4, "again", storage))["finished"] == 4  # nothing left to do
 
 
+@pytest.mark.slow
 def test_killed_study_resumes_without_duplicates(root: Path, tmp_path: Path) -> None:
     """Run, kill -9 after two trials (in the third), rerun: four finished, none lost or repeated."""
     storage = str(tmp_path / "optuna.log")
@@ -234,6 +237,7 @@ def test_killed_study_resumes_without_duplicates(root: Path, tmp_path: Path) -> 
     assert all(r.info.status != "RUNNING" for r in runs)
 
 
+@pytest.mark.slow
 def test_two_workers_share_one_study(root: Path, tmp_path: Path) -> None:
     storage = str(tmp_path / "optuna.log")
     # Trials of a few seconds, so that a worker that starts a little later still gets some.
