@@ -18,10 +18,12 @@ help:  ## list the targets
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	@# torch first, pinned to the CPU wheel; the package's range admits it
-	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	@# a pip new enough for editable pyproject installs (Python 3.11's own is: nothing to fetch)
+	$(BIN)/python -m pip install -q 'pip>=23'
+	@# torch first, pinned to the CPU wheel; the package's range admits it. --no-compile: Python
+	@# compiles a module when it is first imported, not every file of every package at install
+	$(BIN)/python -m pip install -q --no-compile torch==2.13.0
+	$(BIN)/python -m pip install -q --no-compile -e '.[dev]'
 	@touch $(STAMP)
 
 install: $(STAMP)  ## create .venv and install the project
