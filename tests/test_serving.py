@@ -31,7 +31,8 @@ from mlfst.model.module import load_model
 from mlfst.monitor import serving
 from mlfst.monitor.records import flat_record
 from mlfst.paths import repo_root
-from test_monitor import flight_csv, interleaved
+from test_monitor import flight_csv
+from test_monitor_replay import interleaved
 
 MODEL = "models:/mlfst@champion"
 
