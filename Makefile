@@ -50,7 +50,7 @@ PYTEST := $(BIN)/python -m pytest -q $(if $(filter 1,$(TEST_WORKERS)),-p no:xdis
 test: $(STAMP)  ## every test (CI's command): servers, DVC, DDP and all (TEST_WORKERS=auto)
 	$(PYTEST)
 
-test-fast: $(STAMP)  ## the unit and small integration tests, not marked slow: under 2 minutes
+test-fast: $(STAMP)  ## the unit and small integration tests, not marked slow (BENCHMARKS.md)
 	$(PYTEST) -m "not slow"
 
 lint: $(STAMP)  ## ruff
