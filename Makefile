@@ -10,18 +10,21 @@ EXPERIMENT ?=
 OVERRIDES ?=
 PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
-.PHONY: help install data params repro repro-check studies test lint ui server dashboard bench \
-	bench-monitor bench-validate data-download clean live vendor screenshots bench-live
+.PHONY: help install data params repro repro-check studies test test-fast lint ui server \
+	dashboard bench bench-monitor bench-validate data-download clean live vendor screenshots \
+	bench-live
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	@# torch first, pinned to the CPU wheel; the package's range admits it
-	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	@# a pip new enough for editable pyproject installs (Python 3.11's own is: nothing to fetch)
+	$(BIN)/python -m pip install -q 'pip>=23'
+	@# torch first, pinned to the CPU wheel; the package's range admits it. --no-compile: Python
+	@# compiles a module when it is first imported, not every file of every package at install
+	$(BIN)/python -m pip install -q --no-compile torch==2.13.0
+	$(BIN)/python -m pip install -q --no-compile -e '.[dev]'
 	@touch $(STAMP)
 
 install: $(STAMP)  ## create .venv and install the project
@@ -38,11 +41,21 @@ repro: data params  ## the whole pipeline: raw flights to an evaluated, tracked 
 repro-check: repro  ## make repro, then exit 1 unless its metrics are byte for byte the committed dvc.lock's
 	$(BIN)/mlfst repro-check
 
-studies: repro  ## single-task models, other split seeds, their report (about an hour): reports/studies/
+studies: repro  ## single-task models, other split seeds, their report (about 11 min after repro): reports/studies/
 	$(BIN)/dvc repro studies/dvc.yaml
 
-test: $(STAMP)  ## the test suite
-	$(BIN)/python -m pytest -q
+# The tests' files spread over TEST_WORKERS processes (pytest-xdist; auto: one per core). A file's
+# tests stay in one process, so a module's fixture (a tiny project's `dvc repro`) is built once;
+# the longest files start first (tests/conftest.py). TEST_WORKERS=1: one process, no xdist.
+TEST_WORKERS ?= auto
+PYTEST := $(BIN)/python -m pytest -q $(if $(filter 1,$(TEST_WORKERS)),-p no:xdist,-n \
+	$(TEST_WORKERS) --dist loadfile --no-loadscope-reorder)
+
+test: $(STAMP)  ## every test (CI's command): servers, DVC, DDP and all (TEST_WORKERS=auto)
+	$(PYTEST)
+
+test-fast: $(STAMP)  ## the unit and small integration tests, not marked slow (BENCHMARKS.md)
+	$(PYTEST) -m "not slow"
 
 lint: $(STAMP)  ## ruff
 	$(BIN)/ruff check src tests

@@ -1,8 +1,11 @@
-"""Shared fixtures: the composed default configuration and a small synthetic raw dataset."""
+"""Shared fixtures: the composed default configuration, a small synthetic raw dataset, the tiny
+trained checkpoint, the tuning project, and the PostgreSQL and MLflow servers (one of each per
+test session, or per pytest-xdist worker that needs it)."""
 
 from __future__ import annotations
 
 import copy
+import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,6 +19,35 @@ if str(TESTS_DIR) not in sys.path:
     sys.path.insert(0, str(TESTS_DIR))
 
 from synthetic import write_dataset  # noqa: E402
+
+# The longest test files (measured: BENCHMARKS.md, "Test suite"), longest first. Under pytest-xdist
+# (`make test`: --dist loadfile --no-loadscope-reorder) files are handed to the workers in
+# collection order, so these start first and the short files fill in around them; a file not
+# named here keeps its place after them. Only the order changes, never what runs.
+LONGEST_FIRST = (
+    "test_dvc_queue.py",
+    "test_pipeline_e2e.py",
+    "test_team.py",
+    "test_tune.py",
+    "test_ddp.py",
+    "test_serving.py",
+)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under pytest-xdist, each worker's torch gets its share of the cores: two workers of
+    torch's default (every core) on two cores would each wait on the other's threads."""
+    workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if workers:
+        import torch
+
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(workers)))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    # a stable sort on the file alone: each file's tests keep their order
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 @pytest.fixture(scope="session")
@@ -36,6 +68,33 @@ def cfg(_composed_cfg: dict[str, Any]) -> dict[str, Any]:
 def synthetic_raw(tmp_path: Path) -> Path:
     """raw/flights/1..4.csv on route R1 plus ground test 5 on route A1, and parameters.csv."""
     return write_dataset(tmp_path / "raw", n_flights=4, ground_tests=1)
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads() -> Iterator[None]:
+    """A test that sets torch's global thread count (load_predictor(threads=1) does) gives it
+    back."""
+    import torch
+
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def ckpt(_composed_cfg: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny MLF-ST checkpoint (helpers.tiny_checkpoint), trained on one thread once per test
+    session; tests only read it."""
+    import torch
+
+    from helpers import tiny_checkpoint
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny"))
+    finally:
+        torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

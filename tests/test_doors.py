@@ -17,7 +17,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
 from mlfst.data.plausibility import Limits
 from mlfst.data.prepare import prepare_checked
@@ -28,7 +27,6 @@ from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.serving import MAX_REPORTED, monitor_frame
 from mlfst.monitor.stream import run_stream
 from synthetic import make_flight
-from test_monitor import tiny_checkpoint
 
 DAY_S = 86_400.0
 
@@ -88,15 +86,6 @@ TEXT = {
 SPACING = 20   # rows between damaged rows: every rule judged on its own
 FIRST = 30     # the first damaged row (a drone's first fix is never one)
 
-
-@pytest.fixture(scope="module")
-def ckpt(_composed_cfg, tmp_path_factory) -> Path:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny"))
-    finally:
-        torch.set_num_threads(threads)
 
 
 def damaged(rules: dict, df: pd.DataFrame) -> tuple[pd.DataFrame, dict[int, str]]:

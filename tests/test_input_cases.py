@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
 from mlfst.cli import main
 from mlfst.data.plausibility import Limits
@@ -24,19 +23,9 @@ from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.stream import run_stream
 from synthetic import make_flight
-from test_monitor import tiny_checkpoint
 
 SITE = {"lat": [40.0, 41.0], "lon": [-80.5, -79.0], "alt": [0.0, 1500.0]}
 
-
-@pytest.fixture(scope="module")
-def ckpt(_composed_cfg, tmp_path_factory) -> Path:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny"))
-    finally:
-        torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,6 @@ from typing import Any
 import pandas as pd
 import pymap3d
 import pytest
-import torch
 
 from mlfst import STATES
 from mlfst.cli import main
@@ -31,19 +30,11 @@ from mlfst.live.fleet import LiveFleet
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.stream import StreamRun
-from test_monitor import flight_csv, jumped, tiny_checkpoint
+from test_monitor import flight_csv
+from test_monitor_replay import jumped
 
 REPO = Path(__file__).resolve().parents[1]
 
-
-@pytest.fixture(scope="module")
-def ckpt(_composed_cfg, tmp_path_factory) -> Path:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny-live"))
-    finally:
-        torch.set_num_threads(threads)
 
 
 def flights(root: Path) -> tuple[Path, Path]:

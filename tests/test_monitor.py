@@ -3,7 +3,6 @@ bad rows, the alert, and the CLI, on synthetic flights and a tiny model trained 
 
 from __future__ import annotations
 
-import copy
 import csv
 import functools
 import io
@@ -16,91 +15,34 @@ import numpy as np
 import pandas as pd
 import pymap3d
 import pytest
-import pytorch_lightning as pl
-import torch
 
+from helpers import HS, HZ, WS
 from mlfst import STATES
 from mlfst import kinematics as kin
-from mlfst.cli import main
 from mlfst.data.labels import label_steps
-from mlfst.data.prepare import prepare_flight, prepare_folder
+from mlfst.data.prepare import prepare_flight
 from mlfst.data.schema import FLIGHT_COLUMNS
 from mlfst.data.validate import grid_ranges, read_flight, round6, uniform_grid
 from mlfst.data.windows import (
     Scaling,
-    build_windows,
     fit_scaling,
     future_targets,
     gather_inputs,
-    mirror_probability,
     split_arrays,
 )
 from mlfst.kinematics import unwrap_steps
-from mlfst.model.export import ModelMeta, export_onnx
-from mlfst.model.module import MLFSTModule, load_model
-from mlfst.model.predict import calibrate_regions, forecast_windows, write_calibrated
-from mlfst.monitor.backends import Predictor, load_predictor
+from mlfst.model.export import ModelMeta
+from mlfst.monitor.backends import Predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.records import RecordFormat, Steps
 from mlfst.monitor.rows import Row, RowBatch, RowParser
 from mlfst.monitor.stream import Pacer, run_stream
-from mlfst.regions import LEVELS, Regions, replay_online
-from synthetic import make_flight, write_dataset
+from mlfst.regions import LEVELS, Regions
+from synthetic import make_flight
 
-WS, HS, HZ = 30, 30, 10.0
-TINY = {"arch": "window", "hidden": 16, "layers": 1, "head_hidden": 8, "state_hidden": 8,
-        "dropout": 0.0}
 VALID_TARGETS = [(t, f) for t in kin.TARGETS for f in kin.FRAMES
                  if (t, f) != ("absolute", "heading")]
-
-
-def tiny_checkpoint(cfg: dict[str, Any], root: Path) -> Path:
-    """A tiny MLF-ST checkpoint, trained for a few batches on synthetic flights (not accurate)."""
-    raw = write_dataset(root / "raw", n_flights=3)
-    steps, _ = prepare_folder(raw, cfg["data"], routes=["R1"], progress=False)
-    labelled = label_steps(steps, HZ, cfg["labels"])
-    cfg = copy.deepcopy(cfg)
-    cfg["windows"].update(ws=WS, hs=HS, stride_train=8, stride_val=8, stride_test=8)
-    cfg["model"] = dict(TINY)
-    per_split, scaling = build_windows(labelled, {"train": [1, 2], "val": [3], "test": [3]},
-                                       cfg["windows"], HZ)
-    torch.manual_seed(0)
-    module = MLFSTModule.from_config(cfg, scaling)
-    from mlfst.data.batches import WindowBatches, batch_loader
-
-    args = {"scaling": scaling, "ws": WS, "hs": HS, "hz": HZ, "target": cfg["windows"]["target"],
-            "ahead_steps": module.ahead_steps}
-    mirror = mirror_probability(cfg["windows"])
-    trainer = pl.Trainer(max_epochs=1, logger=False, accelerator="cpu", enable_checkpointing=False,
-                         enable_progress_bar=False, enable_model_summary=False,
-                         num_sanity_val_steps=0, limit_train_batches=3, limit_val_batches=1)
-    trainer.fit(module, batch_loader(WindowBatches(per_split["train"], mirror=mirror, **args), 32,
-                                     shuffle=True),
-                batch_loader(WindowBatches(per_split["val"], **args), 64, shuffle=False))
-    fitted, path = root / "tiny-fitted.ckpt", root / "tiny.ckpt"
-    trainer.save_checkpoint(fitted)
-    # as the train stage does: the regions calibrated on the validation windows
-    write_calibrated(fitted, calibrate_regions(module.eval(), per_split["val"]), path)
-    return path
-
-
-@pytest.fixture(autouse=True)
-def _restore_threads():
-    """load_predictor(threads=1) sets torch's global thread count: give it back."""
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def ckpt(_composed_cfg, tmp_path_factory) -> Path:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny"))
-    finally:
-        torch.set_num_threads(threads)
 
 
 def flight_csv(path: Path, **kwargs: Any) -> Path:
@@ -502,6 +444,7 @@ def unit_regions(factor: float = 1.0) -> Regions:
     return Regions(LEVELS, np.full((len(LEVELS), HS), factor))
 
 
+@pytest.mark.slow
 def test_a_fleet_in_one_push_gives_what_row_by_row_gives(cfg):
     features = cfg["windows"]["features"]
     scaling = neutral_scaling(features)
@@ -539,245 +482,34 @@ def test_bench_step_runs_the_stream_path(cfg):
     assert run.summary.steps == 9 and run.summary.rows == 3 * (WS + 2)
 
 
+def test_bench_says_the_start_warning_once_for_all_its_airborne_drones(cfg):
+    from mlfst.bench_monitor import StartWarningOnce, step, stream, telemetry
+
+    features = cfg["windows"]["features"]
+    assert "height" in features  # so the monitor warns about airborne first rows
+    meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features),
+                     neutral_scaling(features), cfg)
+    plain, once = io.StringIO(), io.StringIO()
+    err = StartWarningOnce(once)
+    for out in (plain, err, err):  # two streams through one bench stderr, as main runs them
+        run = stream(Predictor(Echo(HS), meta, "echo", "t"), out)
+        for lines in telemetry(3, 2):
+            step(run, lines)
+        print("bench: another line", file=out)
+    warned = [ln for ln in plain.getvalue().splitlines() if StartWarningOnce.PHRASE in ln]
+    assert len(warned) == 3  # the monitor itself warns once per drone
+    lines = once.getvalue().splitlines()
+    (said,) = [ln for ln in lines if StartWarningOnce.PHRASE in ln]
+    assert said.startswith(warned[0]) and "said once" in said
+    assert lines.count("bench: another line") == 2 and err.repeats == 5
+
+
 def test_features_the_monitor_cannot_compute_live_are_refused(cfg):
     features = [*cfg["windows"]["features"], "airborne"]
     sc = neutral_scaling(features)
     meta = ModelMeta(WS, HS, HZ, "displacement", 0.5, len(features), sc, cfg)
     with pytest.raises(ValueError, match="airborne"):
         Monitor(Predictor(Capture(HS), meta, "capture", "t"))
-
-
-# Replay with a trained (tiny) model
-
-
-def test_replay_lines_fields_and_lat_lon_back_from_enu(ckpt: Path, tmp_path: Path):
-    path = flight_csv(tmp_path / "7.csv", seed=7, gap_at_s=50.0, gap_s=3.0)
-    module = load_model(ckpt)
-    predictor = load_predictor(str(ckpt), threads=1)
-    records, err = replay(Monitor(predictor), path.read_text(), default_id="7")
-    assert err == ""
-    scaling = predictor.meta.scaling
-    arrays = offline(path, module.hparams.config, scaling.channels)
-    ends = full_window_ends(arrays["segment_key"], WS)
-    assert len(records) == len(ends)  # one line per step once the window is full, per segment
-    r = records[0]
-    assert set(r) == {"drone", "t", "lat", "lon", "alt", "states", "on", "pred", "error_m"}
-    assert r["drone"] == "7" and list(r["states"]) == list(STATES)
-    assert [p["in_s"] for p in r["pred"]] == [1, 2, 3]
-    assert set(r["error_m"]) == {"1s", "2s", "3s"}
-    assert all(v is None for v in r["error_m"].values())  # nothing predicted before the first
-    assert all(v is not None for v in records[40]["error_m"].values())
-    # the predictions, converted back from lat/lon/alt to ENU about the first fix, are the
-    # offline model's (current position plus predicted displacement) within a metre; in fact
-    # within the records' rounding (1e-8 degree, 1 mm)
-    assert scaling.frame == "heading"
-    f = forecast_windows(module, arrays, ends, scaling, progress=False)
-    prob, disp = f.probs, f.disp
-    origin = first_fix(path)
-    got = np.array([pred_enu(rec, origin) for rec in records])
-    want = arrays["pos"][ends][:, None, :] + disp[:, [9, 19, 29]]
-    assert np.linalg.norm(got - want, axis=-1).max() < 1.0
-    np.testing.assert_allclose(got, want, atol=5e-3)
-    np.testing.assert_allclose([list(rec["states"].values()) for rec in records], prob,
-                               atol=1e-4)
-    assert all(set(p) == {"in_s", "t", "lat", "lon", "alt", "radius_m", "states"}
-               for p in r["pred"])
-    assert r["pred"][2]["t"] == pytest.approx(r["t"] + 3)
-    # the errors are the distances to where the drone is when the time comes
-    k = 60
-    np.testing.assert_allclose(records[k]["error_m"]["1s"],
-                               np.linalg.norm(got[k - 10, 0] - arrays["pos"][ends[k]]),
-                               atol=5e-3)
-
-
-def covered_from_lines(records: list[dict[str, Any]]) -> dict[str, list[bool]]:
-    """The README's coverage check: error_m[h] at t against the radius_m that the same drone's
-    line at t - h gave for horizon h (the pred entry whose t is this line's t)."""
-    given = {(r["drone"], p["t"], f"{p['in_s']:g}s"): p["radius_m"]
-             for r in records for p in r["pred"]}
-    out: dict[str, list[bool]] = {}
-    for r in records:
-        for h, e in r["error_m"].items():
-            if e is not None:   # KeyError: an error with no earlier line to pair it with
-                out.setdefault(h, []).append(e <= given[(r["drone"], r["t"], h)])
-    return out
-
-
-def test_radius_m_equals_the_offline_region_for_the_same_window(ckpt: Path, tmp_path: Path):
-    path = flight_csv(tmp_path / "7.csv", seed=7, gap_at_s=50.0, gap_s=3.0)
-    module = load_model(ckpt)
-    assert module.regions is not None
-    predictor = load_predictor(str(ckpt), threads=1)
-    text = path.read_text()
-    records, _ = replay(Monitor(predictor, gamma=0.0), text, default_id="7")
-    scaling = predictor.meta.scaling
-    arrays = offline(path, module.hparams.config, scaling.channels)
-    ends = full_window_ends(arrays["segment_key"], WS)
-    f = forecast_windows(module, arrays, ends, scaling, progress=False)
-    steps = [9, 19, 29]
-    got = np.array([[p["radius_m"] for p in r["pred"]] for r in records])
-    # rounded to the millimetre, as every length in a line
-    np.testing.assert_allclose(got, f.radius(module.regions, 0.9)[:, steps], atol=6e-4)
-    assert module.ahead_steps == [10, 20, 30]   # so each horizon has its anticipated states
-    states = np.array([[list(p["states"].values()) for p in r["pred"]] for r in records])
-    np.testing.assert_allclose(states, f.ahead, atol=1.1e-4)
-    # another level: the same spread times that level's factor
-    at_80, _ = replay(Monitor(predictor, level=0.8, gamma=0.0), text, default_id="7")
-    np.testing.assert_allclose([[p["radius_m"] for p in r["pred"]] for r in at_80],
-                               f.radius(module.regions, 0.8)[:, steps], atol=6e-4)
-    assert (np.array([[p["radius_m"] for p in r["pred"]] for r in at_80]) <= got).all()
-    # the coverage from the lines is the offline coverage of the same windows: each error at
-    # t + h (same segment) against the radius given at t
-    key, pos = arrays["segment_key"], arrays["pos"]
-    covered = covered_from_lines(records)
-    radius = f.radius(module.regions, 0.9)
-    for h, s in zip(("1s", "2s", "3s"), steps, strict=True):
-        i = ends[(ends + s + 1 < len(key))]
-        i = i[key[i + s + 1] == key[i]]
-        err = np.linalg.norm(pos[i] + f.disp[np.searchsorted(ends, i), s] - pos[i + s + 1],
-                             axis=-1)
-        inside = err <= radius[np.searchsorted(ends, i), s]
-        assert len(covered[h]) == len(i)
-        # (the lines round to the millimetre: a tie could flip one window; none does here)
-        assert sum(covered[h]) == int(inside.sum()), h
-    # the exported model (its sidecar carries the regions and horizons) gives the same
-    onnx, _ = export_onnx(module, tmp_path / "m.onnx")
-    on_ort, _ = replay(Monitor(load_predictor(str(onnx), threads=1), gamma=0.0), text,
-                       default_id="7")
-    np.testing.assert_allclose([[p["radius_m"] for p in r["pred"]] for r in on_ort], got,
-                               atol=2e-3)
-    np.testing.assert_allclose([[list(p["states"].values()) for p in r["pred"]]
-                                for r in on_ort], states, atol=2e-4)
-
-
-def test_levels_must_be_calibrated_and_regions_present(ckpt: Path, tmp_path: Path, capsys):
-    path = flight_csv(tmp_path / "2.csv", seed=2)
-    with pytest.raises(ValueError, match=r"level 0.995 is not calibrated.*0.5, 0.51, .*0.99"):
-        Monitor(load_predictor(str(ckpt), threads=1), level=0.995)
-    assert main(["monitor", str(path), "--model", str(ckpt), "--speed", "0",
-                 "--level", "0.925"]) == 2
-    out, err = capsys.readouterr()
-    assert out == "" and "error:" in err and "0.925 is not calibrated" in err
-    # a model trained before regions were calibrated: radius_m null, said once on stderr
-    bare = ckpt.with_name("tiny-fitted.ckpt")
-    assert load_model(bare).regions is None
-    assert main(["monitor", str(path), "--model", str(bare), "--speed", "0"]) == 0
-    out, err = capsys.readouterr()
-    records = [json.loads(line) for line in out.splitlines()]
-    assert records and all(p["radius_m"] is None for r in records for p in r["pred"])
-    assert all(p["states"] is not None for r in records for p in r["pred"])
-    assert err.count("warning") == 1 and "no calibrated prediction regions" in err
-    assert main(["monitor", str(path), "--model", str(bare), "--speed", "0", "--alert"]) == 2
-    assert "--alert compares" in capsys.readouterr().err
-
-
-def interleaved(paths: dict[str, Path]) -> str:
-    frames = [pd.read_csv(p).assign(drone=d) for d, p in paths.items()]
-    merged = pd.concat(frames).sort_values("time", kind="stable")
-    return merged[["drone", *frames[0].columns[:-1]]].to_csv(index=False)
-
-
-def test_several_drones_interleaved_on_stdin(ckpt: Path, tmp_path: Path):
-    paths = {d: flight_csv(tmp_path / f"{d}.csv", seed=s, speed=sp)
-             for d, s, sp in (("a", 11, 4.0), ("b", 12, 8.0), ("c", 13, 6.0))}
-    predictor = load_predictor(str(ckpt), threads=1)
-    together, err = replay(Monitor(predictor), interleaved(paths), "<stdin>", "stdin")
-    assert err == ""
-    assert {r["drone"] for r in together} == set(paths)
-    for d, path in paths.items():
-        alone, _ = replay(Monitor(predictor), path.read_text(), default_id=d)
-        mine = [r for r in together if r["drone"] == d]
-        assert [r["t"] for r in mine] == [r["t"] for r in alone]
-        for a, b in zip(mine[::25], alone[::25], strict=True):
-            np.testing.assert_allclose(list(a["states"].values()), list(b["states"].values()),
-                                       atol=2e-4)
-            for pa, pb in zip(a["pred"], b["pred"], strict=True):
-                np.testing.assert_allclose([pa["lat"], pa["lon"], pa["alt"]],
-                                           [pb["lat"], pb["lon"], pb["alt"]], atol=1e-6)
-
-
-def test_bad_rows_are_reported_and_skipped(ckpt: Path, tmp_path: Path):
-    paths = {d: flight_csv(tmp_path / f"{d}.csv", seed=s) for d, s in (("a", 21), ("b", 22))}
-    lines = interleaved(paths).splitlines()
-    clean, _ = replay(Monitor(load_predictor(str(ckpt), threads=1)), "\n".join(lines))
-    fields = lines[300].split(",")
-    bad = [",".join([fields[0], fields[1], "abc", *fields[3:]]),    # not a number
-           ",".join(fields[:5]),                                     # too few fields
-           ",".join([fields[0], "0.05", *fields[2:]]),               # time goes back
-           ",".join([fields[0], fields[1], *fields[2:4], "nan", *fields[5:]]),
-           ""]                                                       # blank: ignored
-    stream = [*lines[:301], *bad, *lines[301:]]
-    records, err = replay(Monitor(load_predictor(str(ckpt), threads=1)), "\n".join(stream),
-                          "<stdin>")
-    messages = err.strip().splitlines()
-    assert len(messages) == 4, err
-    assert "line 302" in messages[0] and "'abc' is not a finite number" in messages[0]
-    assert "line 303" in messages[1] and "field(s)" in messages[1]
-    assert "line 304" in messages[2] and "not after" in messages[2]
-    assert "line 305" in messages[3] and "battery_voltage" in messages[3]
-    assert all(m.endswith("skipped") for m in messages)
-    assert [(r["drone"], r["t"]) for r in records] == [(r["drone"], r["t"]) for r in clean]
-
-
-DRIFT_MPS = 55.0  # under data.plausibility.max_jump_speed_mps: a drift, not a position glitch
-
-
-def jumped(path: Path, at_s: float, east_m: float) -> Path:
-    """The flight pushed east from `at_s` on, at DRIFT_MPS until it is `east_m` off (its
-    logged velocity unchanged): the drone is not where planned. (A teleport would be a glitch
-    row that the monitor skips.)"""
-    df = pd.read_csv(path)
-    late = df["time"] >= at_s
-    lat, lon, alt = (df.loc[late, c].to_numpy() for c in ("position_y", "position_x",
-                                                          "position_z"))
-    lat0, lon0, alt0 = df.loc[0, ["position_y", "position_x", "position_z"]]
-    e, n, u = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, alt0)
-    off = np.minimum(east_m, DRIFT_MPS * (df.loc[late, "time"].to_numpy() - at_s))
-    lat, lon, alt = pymap3d.enu2geodetic(e + off, n, u, lat0, lon0, alt0)
-    df.loc[late, "position_y"], df.loc[late, "position_x"], df.loc[late, "position_z"] = \
-        lat, lon, alt
-    out = path.with_name(f"jump_{path.name}")
-    df.to_csv(out, index=False)
-    return out
-
-
-def test_alert_when_the_drone_is_far_from_its_prediction(ckpt: Path, tmp_path: Path):
-    path = jumped(flight_csv(tmp_path / "1.csv", seed=5), at_s=45.0, east_m=200.0)
-    records, _ = replay(Monitor(load_predictor(str(ckpt), threads=1), alert_m=50.0),
-                        path.read_text())
-    alerts = [r for r in records if "alert" in r]
-    assert alerts, "no alert after drifting 200 m"
-    assert all(r["t"] >= 45.0 for r in alerts)
-    first = alerts[0]
-    # 1 s after the drift starts the drone is 55 m from where it was predicted
-    assert 45.0 + 50.0 / DRIFT_MPS <= first["t"] <= 46.5
-    assert first["alert"]["threshold_m"] == 50.0 and first["alert"]["error_m"] > 50.0
-    assert first["alert"]["in_s"] == 1
-    no_alerts, _ = replay(Monitor(load_predictor(str(ckpt), threads=1)), path.read_text())
-    assert not any("alert" in r for r in no_alerts)
-
-
-def test_alert_fires_exactly_when_the_drone_leaves_an_earlier_region(ckpt: Path,
-                                                                     tmp_path: Path):
-    path = jumped(flight_csv(tmp_path / "1.csv", seed=5), at_s=45.0, east_m=200.0)
-    records, _ = replay(Monitor(load_predictor(str(ckpt), threads=1), alert=True),
-                        path.read_text())
-    given = {(p["t"], f"{p['in_s']:g}s"): p["radius_m"] for r in records for p in r["pred"]}
-    for r in records:
-        # from the lines alone: error_m at h over the radius_m given h s earlier, strictly
-        left = [(int(h[:-1]), e, given[(r["t"], h)]) for h, e in r["error_m"].items()
-                if e is not None and e > given[(r["t"], h)]]
-        assert ("alert" in r) == bool(left), r["t"]
-        if left:
-            assert r["alert"]["outside"] == [{"in_s": h, "error_m": e, "radius_m": g,
-                                              "by_m": round(e - g, 3)} for h, e, g in left]
-            assert "threshold_m" not in r["alert"]   # --alert-m was not asked for
-    # 1 s into the drift the drone is 55 m from where the regions predicted 1, 2 and 3 s
-    # before it put it (before the drift): it has left all three, by far
-    jump = [r for r in records if 46.0 <= r["t"] < 46.3]
-    assert jump and all([o["in_s"] for o in r["alert"]["outside"]] == [1, 2, 3] for r in jump)
-    assert max(o["by_m"] for r in jump for o in r["alert"]["outside"]) > 40.0
-    assert "outside the 90 % region predicted 3 s earlier by" in jump[0]["alert"]["message"]
 
 
 def test_pacer_replays_at_the_given_speed():
@@ -794,116 +526,3 @@ def test_pacer_replays_at_the_given_speed():
     assert [len(g) for g in groups] == [2, 1, 1]
     np.testing.assert_allclose(slept, [0.2, 0.3])
     assert [len(g) for g in Pacer(0.0).groups(rows)] == [4]
-
-
-# The command line
-
-
-def test_cli_monitor_writes_json_lines(ckpt: Path, tmp_path: Path, capsys):
-    path = jumped(flight_csv(tmp_path / "3.csv", seed=3), at_s=45.0, east_m=200.0)
-    assert main(["monitor", str(path), "--model", str(ckpt), "--speed", "0", "--alert-m", "50",
-                 "--threads", "1", "--alert", "--level", "0.99"]) == 0
-    out, err = capsys.readouterr()
-    records = [json.loads(line) for line in out.splitlines()]
-    assert records and all(r["drone"] == "jump_3" for r in records)  # the file name
-    alerts = [r["alert"] for r in records if "alert" in r]
-    assert any("threshold_m" in a for a in alerts) and any("outside" in a for a in alerts)
-    assert "the 99 % region" in next(a for a in alerts if "outside" in a)["message"]
-    assert "step(s) written" in err and f"{len(alerts)} alert(s)" in err
-
-
-def test_cli_monitor_missing_columns_is_an_error(ckpt: Path, tmp_path: Path, capsys):
-    path = tmp_path / "bad.csv"
-    path.write_text("time,wind_speed\n0.0,1.0\n")
-    assert main(["monitor", str(path), "--model", str(ckpt), "--speed", "0"]) == 2
-    assert "header lacks column(s)" in capsys.readouterr().err
-
-
-# --------------------------------------------------------------------------------------------
-# Online regions through the monitor
-# --------------------------------------------------------------------------------------------
-
-def offline_online(module: MLFSTModule, arrays: dict[str, np.ndarray], ends: np.ndarray,
-                   steps: list[int], level: float, gamma: float) -> np.ndarray:
-    """(n, H) the online radii the monitor should give, from the offline pipeline: a window's
-    error at step s is paired by grid step, as the monitor pairs it (only a later full window
-    is scored)."""
-    f = forecast_windows(module, arrays, ends, Scaling.from_dict(module.hparams.scaling),
-                         progress=False)
-    grid = np.round(arrays["t"][ends] * HZ).astype(np.int64)
-    at = {int(k): i for i, k in enumerate(grid)}
-    base = f.radius(module.regions, level)
-    out = np.empty((len(ends), len(steps)))
-    for j, s in enumerate(steps):
-        later = np.array([at.get(int(k) + s + 1, -1) for k in grid])
-        err = np.full(len(ends), np.nan)
-        ok = later >= 0
-        err[ok] = np.linalg.norm(arrays["pos"][ends[ok]] + f.disp[ok, s]
-                                 - arrays["pos"][ends[later[ok]]], axis=-1)
-        out[:, j] = replay_online(base[:, s], err, np.zeros(len(ends)), grid, s + 1, 1 - level,
-                                  gamma)
-    return out
-
-
-def test_online_radius_m_is_the_offline_replay_of_the_same_rule(ckpt: Path, tmp_path: Path):
-    path = flight_csv(tmp_path / "8.csv", seed=8, gap_at_s=40.0, gap_s=1.5)
-    module = load_model(ckpt)
-    predictor = load_predictor(str(ckpt), threads=1)
-    records, _ = replay(Monitor(predictor, gamma=0.05), path.read_text(), default_id="8")
-    arrays = offline(path, module.hparams.config, predictor.meta.scaling.channels)
-    ends = full_window_ends(arrays["segment_key"], WS)
-    want = offline_online(module, arrays, ends, [9, 19, 29], 0.9, 0.05)
-    got = np.array([[p["radius_m"] for p in r["pred"]] for r in records])
-    fixed, _ = replay(Monitor(predictor, gamma=0.0), path.read_text(), default_id="8")
-    assert not np.allclose(got, [[p["radius_m"] for p in r["pred"]] for r in fixed], atol=1e-2)
-    np.testing.assert_allclose(got, want, atol=6e-4)
-
-
-class Worse:
-    """The network with its trajectory thrown off from the `start`-th window it sees on: the
-    errors grow mid-stream, as on a drone unlike the training flights."""
-
-    def __init__(self, run: Any, hs: int, start: int, sigma: float = 1.5) -> None:
-        self.run, self.hs, self.start, self.sigma, self.seen = run, hs, start, sigma, 0
-        self.rng = np.random.default_rng(0)
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        out = np.array(self.run(x), copy=True)
-        late = np.arange(self.seen, self.seen + len(x)) >= self.start
-        self.seen += len(x)
-        n = len(STATES)
-        shift = self.rng.normal(0.0, self.sigma, (int(late.sum()), 3))
-        out[late, n:n + 3 * self.hs] += np.tile(shift, (1, self.hs)).astype(np.float32)
-        return out
-
-
-ONLINE_RECOVERY_S = 10.0   # the 1-s regions at the default gamma, 10 Hz
-
-
-def test_monitor_coverage_recovers_when_the_errors_grow_mid_flight(ckpt: Path, tmp_path: Path):
-    path = flight_csv(tmp_path / "9.csv", seed=9, leg_m=240.0)
-    text = path.read_text()
-    start = 400
-    base = load_predictor(str(ckpt), threads=1)
-
-    def run(gamma: float | None) -> dict[str, np.ndarray]:
-        worse = Predictor(Worse(base.run, HS, start), base.meta, "worse", "t")
-        records, _ = replay(Monitor(worse, gamma=gamma), text, default_id="9")
-        return {h: np.array(v) for h, v in covered_from_lines(records).items()}
-
-    online, fixed = run(None), run(0.0)    # the default gamma, and none
-    for h in ("1s",):
-        # covered_from_lines lists each horizon's pairs in step order; the change reaches the
-        # pairs at `start` minus the steps before the first pair
-        at = start - 10
-        assert fixed[h][at + 50:].mean() < 0.6
-        assert recovery_s(online[h], at) <= ONLINE_RECOVERY_S, h
-        assert online[h][at + int(ONLINE_RECOVERY_S * 10):].mean() >= 0.85
-
-
-def recovery_s(covered: np.ndarray, at: int, hz: float = 10.0, window_s: float = 10.0,
-               floor: float = 0.85) -> float:
-    w = int(window_s * hz)
-    roll = np.convolve(covered.astype(float), np.ones(w) / w, mode="valid")
-    late = np.flatnonzero(roll[at:] >= floor)
-    return late[0] / hz if len(late) else float("inf")

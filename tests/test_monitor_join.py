@@ -10,27 +10,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
 from mlfst.data.validate import FlightRules, check_flight
 from mlfst.monitor.backends import load_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.stream import run_stream
 from synthetic import make_flight
-from test_monitor import tiny_checkpoint
 
 RAW = Path(__file__).resolve().parents[1] / "data" / "raw"
 FLIGHT = 232   # R1: climbs 108 m above take-off and descends 101 m to its landing
 
-
-@pytest.fixture(scope="module")
-def ckpt(_composed_cfg, tmp_path_factory) -> Path:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return tiny_checkpoint(_composed_cfg, tmp_path_factory.mktemp("tiny"))
-    finally:
-        torch.set_num_threads(threads)
 
 
 def joined_at_the_top(df: pd.DataFrame) -> tuple[pd.DataFrame, float]:

@@ -53,7 +53,6 @@ from mlfst.kinematics import constant_velocity, horizon_steps
 from mlfst.model.module import MLFSTModule, load_model
 from mlfst.model.predict import WindowForecast, forecast_windows
 from mlfst.paths import resolve
-from mlfst.regions import DEFAULT_GAMMA
 
 log = logging.getLogger(__name__)
 
@@ -214,8 +213,8 @@ def regions_of(module: MLFSTModule, f: WindowForecast, errors_3d: Mapping[str, n
         log.warning("the model has no calibrated regions (trained before they existed): "
                     "retrain it to score them")
         return None
-    level = float(eval_cfg.get("region_level", 0.9))
-    gamma = float(eval_cfg.get("online_gamma", DEFAULT_GAMMA))
+    level = float(eval_cfg["region_level"])
+    gamma = float(eval_cfg["online_gamma"])
     flights = np.asarray(arrays["flight"][ends])
     model = f.radius(module.regions, level)
     grid = np.round(np.asarray(arrays["t"][ends]) * float(module.hparams.hz)).astype(np.int64)

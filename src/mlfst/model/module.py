@@ -91,7 +91,7 @@ class MLFSTModule(pl.LightningModule):
             target_scale=scaling.target_scale, net=dict(cfg["model"]), lr=float(t["lr"]),
             w_traj=float(t["w_traj"]), w_cls=float(t["w_cls"]),
             traj_loss=str(t.get("traj_loss", "euclidean")),
-            lr_schedule=str(t.get("lr_schedule", "constant")),
+            lr_schedule=str(t["lr_schedule"]),
             threshold=float(cfg["evaluate"]["threshold"]), target=str(w["target"]),
             scaling=scaling.to_dict(), config=dict(cfg),
             anticipate_s=[float(a) for a in w.get("anticipate_s", [])],
@@ -115,11 +115,6 @@ class MLFSTModule(pl.LightningModule):
         logits, traj, ahead, spread = self.net(x)
         return Forecast(torch.sigmoid(logits), traj * self.t_scale + self.t_mean,
                         torch.sigmoid(ahead), spread)
-
-    def predict_metres(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """State probabilities (B, 5) and the trajectory in the target space, metres (B, HS, 3)."""
-        f = self.forecast(x)
-        return f.probs, f.traj_m
 
     LOSSES = ("loss", "loss_traj", "loss_cls", "loss_ahead", "loss_spread")
 
