@@ -17,7 +17,8 @@ from mlfst.evaluation.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINE
 
 @pytest.fixture
 def windows(synthetic_raw: Path, cfg: dict[str, Any]) -> tuple[dict, Any, dict[str, Any]]:
-    cfg["evaluate"]["baselines"].update(max_windows=300, forest_trees=10)
+    cfg["evaluate"]["baselines"].update(max_windows=300, forest_trees=10,
+                                        boosting={"max_iter": 10, "learning_rate": 0.3})
     hz = float(cfg["data"]["resample_hz"])
     steps, _ = prepare_folder(synthetic_raw, cfg["data"], routes=cfg["data"]["routes"])
     labelled = label_steps(steps, hz, cfg["labels"])
