@@ -98,12 +98,16 @@ stages:
         - src/mlfst/config.py
         - src/mlfst/data/__init__.py
         - src/mlfst/data/batches.py
+        - src/mlfst/data/columns.py
+        - src/mlfst/data/folder.py
         - src/mlfst/data/labels.py
         - src/mlfst/data/plausibility.py
         - src/mlfst/data/prepare.py
         - src/mlfst/data/problems.py
+        - src/mlfst/data/reader.py
         - src/mlfst/data/schema.py
         - src/mlfst/data/split.py
+        - src/mlfst/data/units.py
         - src/mlfst/data/validate.py
         - src/mlfst/data/windows.py
         - src/mlfst/evaluation/__init__.py

@@ -485,8 +485,9 @@ def test_bench_step_runs_the_stream_path(cfg):
 def test_bench_says_the_start_warning_once_for_all_its_airborne_drones(cfg):
     from mlfst.bench_monitor import StartWarningOnce, step, stream, telemetry
 
-    features = cfg["windows"]["features"]
-    assert "height" in features  # so the monitor warns about airborne first rows
+    # a model that reads the height above the first fix, so the monitor warns about airborne
+    # first rows (the default reads nothing relative to the first fix and is not warned about)
+    features = [*cfg["windows"]["features"], "height"]
     meta = ModelMeta(WS, HS, HZ, "cv_residual", 0.5, len(features),
                      neutral_scaling(features), cfg)
     plain, once = io.StringIO(), io.StringIO()
