@@ -6,7 +6,8 @@ import numpy as np
 import pandas as pd
 
 from mlfst import STATES
-from mlfst.evaluation.evaluate import best_baselines, flight_parameters, window_groups
+from mlfst.evaluation.evaluate import flight_parameters, window_groups
+from mlfst.evaluation.metrics import best_baselines
 from mlfst.evaluation.report import verdict
 
 
@@ -44,3 +45,29 @@ def test_window_groups_follow_labels_airborne_and_flight_parameters() -> None:
     assert set(groups["planned altitude"]) == {"25 m", "50 m"}
     assert "planned payload" not in groups
     assert set(window_groups(arrays, np.arange(4), None)) == {"state at t", "airborne at t"}
+
+
+def test_the_opening_table_names_the_best_baseline_and_reads_the_paired_interval() -> None:
+    from types import SimpleNamespace
+
+    from mlfst.evaluation.report import opening_table
+
+    def tm(all_m: float, air_m: float) -> dict:
+        return {s: {"3d": {"3s": {"mean": m}}} for s, m in (("all", all_m), ("airborne", air_m))}
+
+    def d(est: float, low: float, high: float) -> dict:
+        return {"3s": {"estimate": est, "low": low, "high": high}}
+
+    results = SimpleNamespace(
+        horizons=["3s"],
+        trajectory={"model": tm(0.8, 1.0), "ridge": tm(0.9, 1.4), "knn": tm(1.0, 1.2)},
+        trajectory_intervals={
+            "model_minus": {"ridge": d(-0.1, -0.2, -0.05), "knn": d(-0.2, -0.3, -0.1)},
+            "model_minus_airborne": {"ridge": d(-0.4, -0.5, -0.3), "knn": d(-0.2, -0.3, 0.1)}})
+    head, rule, all_3s, air_3s = opening_table(results)
+    assert head.startswith("| windows | horizon | model (m) | best baseline")
+    assert all_3s.startswith("| all | 3 s | 0.800 | ridge on the window 0.900 | -0.100")
+    assert all_3s.endswith("| better | none |")
+    # on airborne windows kNN is the best baseline, and its interval reaches above zero
+    assert "k nearest neighbours (heading frame) 1.200" in air_3s
+    assert air_3s.endswith("| within noise | k nearest neighbours (heading frame) |")

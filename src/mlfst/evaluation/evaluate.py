@@ -41,6 +41,7 @@ from mlfst.evaluation import coverage, forecasts, generalise, report
 from mlfst.evaluation.anticipation import persistence
 from mlfst.evaluation.baseline_suite import BaselineSuite
 from mlfst.evaluation.metrics import (
+    best_baselines,
     breakdown,
     label_set_names,
     state_metrics,
@@ -124,13 +125,6 @@ def state_intervals(boot: FlightBootstrap, labels: np.ndarray,
                 "macro": f1_difference(boot, labels, predicted["model"], pred).to_dict(),
                 "TURN": f1_difference(boot, labels, predicted["model"], pred, turn).to_dict()}
     return out
-
-
-def best_baselines(trajectory: Mapping[str, Any]) -> dict[str, str]:
-    """Per horizon, the baseline with the lowest mean 3-D error on all windows."""
-    horizons = list(trajectory["model"]["all"]["3d"])
-    return {h: min((n for n in trajectory if n != "model"),
-                   key=lambda n: trajectory[n]["all"]["3d"][h]["mean"]) for h in horizons}
 
 
 def evaluate_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends: np.ndarray,

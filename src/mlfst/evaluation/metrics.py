@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -94,3 +95,10 @@ def label_set_names(multi_hot: np.ndarray) -> list[str]:
     """"ASCEND+HMSL"-style names of each row's label set, for an exact-match confusion plot."""
     names = np.array(STATES)
     return ["+".join(names[row.astype(bool)]) or "(none)" for row in multi_hot]
+
+
+def best_baselines(trajectory: Mapping[str, Any], subset: str = "all") -> dict[str, str]:
+    """Per horizon, the baseline with the lowest mean 3-D error on `subset` windows."""
+    horizons = list(trajectory["model"][subset]["3d"])
+    return {h: min((n for n in trajectory if n != "model"),
+                   key=lambda n: trajectory[n][subset]["3d"][h]["mean"]) for h in horizons}

@@ -15,6 +15,7 @@ import numpy as np
 from mlfst import STATES
 from mlfst.evaluation import report_forecasts
 from mlfst.evaluation.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
+from mlfst.evaluation.metrics import best_baselines
 from mlfst.evaluation.plotting import plt, save_figure
 from mlfst.evaluation.report_generalise import protocol_verdict, section
 from mlfst.evaluation.result import Evaluation
@@ -30,7 +31,6 @@ PAPER_TABLE3 = {
 PAPER_TABLE4 = {"micro": (0.9877, 0.9825, 0.9851), "macro": (0.9021, 0.8556, 0.8687)}
 NAMES = {"model": "MLF-ST (ours)", **TRAJECTORY_BASELINES, **STATE_BASELINES}
 # The issue's state-identification target on our labels.
-TARGET_F1 = {"macro": 0.93, "TURN": 0.80}
 
 
 def name(key: str) -> str:
@@ -207,64 +207,68 @@ def figures(results: Evaluation, out_dir: Path) -> list[Path]:
 # report.md
 # ------------------------------------------------------------------------------------------
 
-def _overlap(a: Mapping[str, float], b: Mapping[str, float]) -> bool:
-    return not (a["high"] < b["low"] or b["high"] < a["low"])
+def opening_table(results: Evaluation) -> list[str]:
+    """The report's first lines: the model against the best baseline at each horizon, all and
+    airborne windows, with the paired interval and its verdict."""
+    traj, ivs = results.trajectory, results.trajectory_intervals
+    lines = ["| windows | horizon | model (m) | best baseline (m) | model − it, 95 % interval "
+             "(paired) | verdict | baselines the model does not beat |",
+             "|---|---|---|---|---|---|---|"]
+    for subset, key in (("all", "model_minus"), ("airborne", "model_minus_airborne")):
+        best = best_baselines(traj, subset)
+        for h in results.horizons:
+            b = best[h]
+            d = ivs[key][b][h]
+            unbeaten = [name(k) for k, per_h in ivs[key].items()
+                        if verdict(per_h[h]) != "better"]
+            lines.append(
+                f"| {subset} | {_h(h)} | {traj['model'][subset]['3d'][h]['mean']:.3f} | "
+                f"{name(b)} {traj[b][subset]['3d'][h]['mean']:.3f} | {d['estimate']:+.3f} "
+                f"[{d['low']:+.3f}, {d['high']:+.3f}] | {verdict(d)} | "
+                f"{', '.join(unbeaten) or 'none'} |")
+    return lines
 
 
 def summary(results: Evaluation) -> str:
-    """The plain-language paragraph: what beats what, with the intervals' verdicts."""
-    traj, ivs = results.trajectory, results.trajectory_intervals
-    horizons = results.horizons
-    best = results.best_baseline
-    flights = results.flights
-    parts = [
-        f"On {flights} test flight{'s' if flights != 1 else ''} ({results.windows:,} "
-        "windows), the model's mean 3-D position error is "
-        + " / ".join(f"{traj['model']['all']['3d'][h]['mean']:.2f}" for h in horizons)
-        + " m at " + " / ".join(_h(h) for h in horizons) + "."
-    ]
-    for h in horizons:
-        b = best[h]
-        d = ivs["model_minus"][b][h]
-        interval = f"difference {d['estimate']:+.3f} m, 95 % interval {d['low']:+.3f} to " \
-                   f"{d['high']:+.3f} m"
-        how = {"better": f"the model beats it ({interval})",
-               "worse": f"the model loses to it ({interval})"}.get(
-            verdict(d), f"the model is within noise of it ({interval})")
-        parts.append(f"At {_h(h)} the best baseline is {name(b)} "
-                     f"({traj[b]['all']['3d'][h]['mean']:.2f} m): {how}.")
-    # the issue's target: every baseline beaten from 2 s on, the intervals apart
-    for h in horizons[1:]:
-        pred = ivs["predictors"]
-        unbeaten = [b for b in pred if b != "model"
-                    and (_overlap(pred["model"][h]["mean"], pred[b][h]["mean"])
-                         or pred[b][h]["mean"]["estimate"] < pred["model"][h]["mean"]["estimate"])]
-        if unbeaten:
-            parts.append(f"So at {_h(h)} the model does not beat " + ", ".join(
-                f"{name(b)} ({pred[b][h]['mean']['estimate']:.2f} m; the model "
-                f"{pred['model'][h]['mean']['estimate']:.2f} m)" for b in unbeaten)
-                + " with intervals apart.")
-        else:
-            parts.append(f"At {_h(h)} the model beats every baseline with intervals apart.")
-    parts += [protocol_verdict(k, s) for k, s in (results.protocols or {}).items()
-              if k != "default"]
+    """At most five plain sentences under the opening table: what was scored, whether the
+    model beats every baseline (by the paired intervals: the report's one test), state
+    identification and the regions."""
+    ivs = results.trajectory_intervals
+    flights, horizons = results.flights, results.horizons
+    parts = [f"Every predictor is scored on the same {results.windows:,} windows of {flights} "
+             f"test flight{'s' if flights != 1 else ''}; \"better\" means the 95 % interval of "
+             "the paired difference (resampling flights) lies below zero."]
+    lost = [f"{name(k)} at {_h(h)} ({subset})"
+            for subset, key in (("all", "model_minus"), ("airborne", "model_minus_airborne"))
+            for k, per_h in ivs[key].items() for h in horizons
+            if verdict(per_h[h]) != "better"]
+    parts.append("The model is better than every trajectory baseline at every horizon, on all "
+                 "and on airborne windows." if not lost else
+                 "The model is better than every trajectory baseline except "
+                 + "; ".join(lost) + " (within noise or worse there).")
     sivs = results.state_intervals
-    macro, turn = sivs["predictors"]["model"]["macro"], sivs["predictors"]["model"]["TURN"]
-    met = macro["estimate"] >= TARGET_F1["macro"] and turn["estimate"] >= TARGET_F1["TURN"]
-    parts.append(
-        f"State identification: macro F1 {ci(macro, '.3f')} and TURN F1 {ci(turn, '.3f')}, "
-        f"{'meeting' if met else 'short of'} the targets of {TARGET_F1['macro']} and "
-        f"{TARGET_F1['TURN']}.")
-    for key, sb in results.state_baselines.items():
-        d = sivs["model_minus"][key]["macro"]
-        v = verdict(d, lower_is_better=False)
-        how = {"better": "better than it", "worse": "worse than it"}.get(v, "within noise of it")
-        parts.append(
-            f"The {name(key)} reaches macro F1 {sb['macro']['f1']:.3f} (TURN "
-            f"{sb['per_class']['TURN']['f1']:.3f}); the model is {how} (macro F1 difference "
-            f"{d['estimate']:+.3f}, 95 % interval {d['low']:+.3f} to {d['high']:+.3f}).")
-    parts += report_forecasts.verdict(results)
+    macro = sivs["predictors"]["model"]["macro"]
+    against = []
+    for key in results.state_baselines:
+        v = verdict(sivs["model_minus"][key]["macro"], lower_is_better=False)
+        against.append(f"{v} than the {name(key)}" if v != "within noise"
+                       else f"within noise of the {name(key)}")
+    parts.append(f"State identification: macro F1 {ci(macro, '.3f')}, "
+                 + ", ".join(against) + ".")
+    regions = report_forecasts.verdict(results)
+    if regions:
+        parts.append(regions[0])
+    parts.append("The generalisation protocols, the regions' conditional coverage, "
+                 "anticipation and onsets follow below, each with its own verdicts.")
     return " ".join(parts)
+
+
+def details(results: Evaluation) -> list[str]:
+    """The longer account under the opening: each protocol's and each forecast's verdict."""
+    parts = [protocol_verdict(k, s) for k, s in (results.protocols or {}).items()
+             if k != "default"]
+    parts += report_forecasts.verdict(results)[1:]
+    return [" ".join(parts), ""] if parts else []
 
 
 def _trajectory_table(results: Evaluation) -> list[str]:
@@ -387,10 +391,13 @@ def markdown(results: Evaluation, title: str) -> str:
     lines = [
         f"# MLF-ST evaluation: {title}",
         "",
-        "## In short",
+        "## In short: does the model beat every baseline, on which windows",
+        "",
+        *opening_table(results),
         "",
         summary(results),
         "",
+        *details(results),
         f"Every predictor is scored on exactly the same {results.windows:,} windows. Errors "
         "are Euclidean distances in metres between the predicted and the flown position. "
         f"Intervals are {iv['level']:.0%} percentile intervals from {iv['resamples']} bootstrap "
