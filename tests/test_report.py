@@ -64,7 +64,7 @@ def test_the_opening_table_names_the_best_baseline_and_reads_the_paired_interval
         trajectory_intervals={
             "model_minus": {"ridge": d(-0.1, -0.2, -0.05), "knn": d(-0.2, -0.3, -0.1)},
             "model_minus_airborne": {"ridge": d(-0.4, -0.5, -0.3), "knn": d(-0.2, -0.3, 0.1)}})
-    head, rule, all_3s, air_3s = opening_table(results)
+    head, _, all_3s, air_3s = opening_table(results)
     assert head.startswith("| windows | horizon | model (m) | best baseline")
     assert all_3s.startswith("| all | 3 s | 0.800 | ridge on the window 0.900 | -0.100")
     assert all_3s.endswith("| better | none |")
