@@ -43,7 +43,7 @@ from mlfst.monitor.backends import Predictor, onnx_predictor, torch_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.stream import StreamRun
 from mlfst.paths import resolve
-from mlfst.regions import LEVELS, Regions
+from mlfst.regions import LEVELS, Groups, Regions
 
 ORIGIN = (40.4590233, -79.7827988, 267.9)
 HEADER = ["drone", *FLIGHT_COLUMNS]
@@ -72,8 +72,10 @@ def load_module(model: str | None) -> tuple[MLFSTModule, str]:
     else:
         module, source = default_module(), "untrained, default size (no models/model.ckpt)"
     if module.regions is None:
-        hs = int(module.hparams.hs)
-        module.with_regions(Regions(LEVELS, np.ones((len(LEVELS), hs))))
+        hs, groups = int(module.hparams.hs), Groups()
+        # per cell, as calibrated regions are: the monitor looks each window's cell up
+        module.with_regions(Regions(LEVELS, np.ones((len(LEVELS), hs)),
+                                    np.ones((len(LEVELS), groups.n, hs)), groups))
         source += "; unit regions (uncalibrated)"
     return module, source
 
