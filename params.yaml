@@ -128,7 +128,7 @@ evaluate:
   - 3
   threshold: 0.5
   region_level: 0.9
-  online_gamma: 0.02
+  online_gamma: 0.05
   onsets:
     states:
     - TURN

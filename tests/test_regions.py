@@ -157,7 +157,7 @@ def test_conditional_subsets_and_per_flight_spread():
     airborne = np.r_[np.zeros(5, bool), np.ones(25, bool)]
     speed = np.r_[np.zeros(10), np.full(10, 5.0), np.full(10, 12.0)]
     subsets = conditional_subsets(labels, ends, airborne, speed, transition_steps=5)
-    assert subsets["airborne 0-3 m/s"].sum() == 5 and subsets["airborne >=9 m/s"].sum() == 10
+    assert subsets["airborne_0-3mps"].sum() == 5 and subsets["airborne_9mps_up"].sum() == 10
     np.testing.assert_array_equal(np.flatnonzero(subsets["transition"]), np.arange(20, 25))
     assert (subsets["transition"] ^ subsets["steady"]).all()
     errors = np.r_[np.zeros(150), np.ones(150)][:, None] * np.array([[1.0]])

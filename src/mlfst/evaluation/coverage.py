@@ -24,8 +24,9 @@ from mlfst.regions import Groups, replay_online
 
 
 def speed_band_names(edges: tuple[float, ...]) -> list[str]:
+    """Subset names, usable in metric names: airborne_0-3mps, ..., airborne_9mps_up."""
     lows = [0.0, *edges]
-    return [f"airborne {lo:g}-{edges[i]:g} m/s" if i < len(edges) else f"airborne >={lo:g} m/s"
+    return [f"airborne_{lo:g}-{edges[i]:g}mps" if i < len(edges) else f"airborne_{lo:g}mps_up"
             for i, lo in enumerate(lows)]
 
 

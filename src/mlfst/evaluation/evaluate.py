@@ -314,6 +314,9 @@ def headline(results: Evaluation) -> dict[str, float]:
         if o.get("threshold") is not None:
             out[f"test/onset_{state}_median_lead_s"] = o["median_lead_s"]
             out[f"test/onset_{state}_false_per_hour"] = o["false_per_hour"]
+            low, high = o["false_per_hour_interval"]
+            out[f"test/onset_{state}_false_per_hour_low"] = low
+            out[f"test/onset_{state}_false_per_hour_high"] = high
             out[f"test/onset_{state}_recall"] = o["recall"]
     return out
 
@@ -338,11 +341,14 @@ def headline_metrics(full: Mapping[str, Any]) -> dict[str, float | str]:
         if f"{protocol}/model/fde_{last}_m" in flat:
             out[f"{protocol}/fde_{last}_m"] = flat[f"{protocol}/model/fde_{last}_m"]
             out[f"{protocol}/f1_macro"] = flat[f"{protocol}/model/f1_macro"]
-    # the forecasts: the region's coverage and radius at the longest horizon, anticipation
-    # 1 s ahead on transition windows, and TURN onsets
+    # the forecasts: the region's coverage and radius at the longest horizon (all windows and
+    # transition windows; online), anticipation 1 s ahead on transition windows, and TURN
+    # onsets' false-alarm rate with its exact interval
     for key in (f"test/coverage_{last}_all", f"test/radius_{last}_all_m",
+                f"test/coverage_{last}_transition", f"test_model_online/coverage_{last}_all",
                 "test/ahead_1s_f1_macro_transition", "test/onset_TURN_median_lead_s",
-                "test/onset_TURN_false_per_hour"):
+                "test/onset_TURN_false_per_hour", "test/onset_TURN_false_per_hour_low",
+                "test/onset_TURN_false_per_hour_high"):
         if key in flat:
             out[key] = flat[key]
     return out

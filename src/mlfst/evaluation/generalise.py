@@ -72,7 +72,9 @@ def summary(results: Evaluation) -> dict[str, Any]:
                                                               "error_m", "radius_over_error")}
                                         for h, v in per_h.items()}
                                   for sub, per_h in subs.items()}
-                           for name, subs in results.regions["predictors"].items()}}
+                           for name, subs in results.regions["predictors"].items()},
+            # the coverage per flight (evaluation.coverage.per_flight): worst, p10, median
+            "per_flight": results.regions.get("per_flight", {})}
     if results.anticipation is not None:
         out["anticipation_f1_macro"] = {
             name: {sub: {h: v["f1_macro"] for h, v in per_h.items()}

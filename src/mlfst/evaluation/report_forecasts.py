@@ -145,14 +145,20 @@ def _flight_table(reg: Mapping[str, Any]) -> list[str]:
     return lines
 
 
+def band_words(sub: str) -> str:
+    """airborne_3-9mps -> 3-9 m/s; airborne_9mps_up -> 9 m/s and faster."""
+    band = sub.removeprefix("airborne_")
+    return band.replace("mps_up", " m/s and faster").replace("mps", " m/s")
+
+
 def radius_by_speed(reg: Mapping[str, Any]) -> str:
     """What the figures say about the radius against speed (airborne, the last horizon)."""
     per = reg["predictors"]["model"]
-    bands = [s for s in per if s.startswith("airborne ") and s.endswith("m/s")]
+    bands = [s for s in per if s.startswith("airborne_") and "mps" in s]
     if not bands:
         return ""
     h = list(per["all"])[-1]
-    parts = [f"{per[b][h]['radius_m']['estimate']:.2f} m at {b.removeprefix('airborne ')}"
+    parts = [f"{per[b][h]['radius_m']['estimate']:.2f} m at {band_words(b)}"
              for b in bands if per[b][h]["windows"]]
     return (f"In airborne flight the model's mean {h} radius is " + ", ".join(parts)
             + " (the error: " + ", ".join(f"{per[b][h]['error_m']['estimate']:.2f} m"
