@@ -50,13 +50,14 @@ class FleetBuffers:
     """
 
     def __init__(self, ws: int, n_step: int, horizon_steps: Sequence[int],
-                 n_chan: int = len(RESAMPLED)) -> None:
-        self.ws, self.n_step, self.n_chan = ws, n_step, n_chan
+                 n_chan: int = len(RESAMPLED), n_local: int = 0) -> None:
+        self.ws, self.n_step, self.n_chan, self.n_local = ws, n_step, n_chan, n_local
         self.h = np.asarray(horizon_steps, dtype=np.int64)
         self.ring = int(self.h.max(initial=0)) + 1
         self.n = 0
         self.steps: np.ndarray     # (drones, 2 WS, F) scaled steps, mirrored ring
         self.pos: np.ndarray       # (drones, 2 WS, 3) ENU, likewise
+        self.local: np.ndarray     # (drones, 2 WS, n_local) scaled step-local features, likewise
         self.origin: np.ndarray    # (drones, 3) first fix: lat, lon, alt
         self.pend_k: np.ndarray    # (drones, H, ring) target step of a pending prediction
         self.pend_pos: np.ndarray  # (drones, H, ring, 3) its ENU position
@@ -84,6 +85,7 @@ class FleetBuffers:
         # a new drone: no row yet (time -inf, so its first row starts segment 0)
         layout = {"steps": ((2 * self.ws, self.n_step), np.float32, 0.0),
                   "pos": ((2 * self.ws, 3), f64, 0.0), "origin": ((3,), f64, 0.0),
+                  "local": ((2 * self.ws, self.n_local), np.float32, 0.0),
                   "pend_k": ((len(self.h), self.ring), i64, -1),
                   "pend_pos": ((len(self.h), self.ring, 3), f64, 0.0),
                   "pend_rad": ((len(self.h), self.ring), f64, np.nan),
@@ -112,11 +114,22 @@ class FleetBuffers:
             self.q_raw[slot] = q_raw
         return slot
 
-    def write(self, slots: np.ndarray, p: np.ndarray, steps: np.ndarray, pos: np.ndarray) -> None:
-        """The p-th step of each drone's current window run (one step per drone)."""
+    def write(self, slots: np.ndarray, p: np.ndarray, steps: np.ndarray, pos: np.ndarray,
+              local: np.ndarray | None = None) -> None:
+        """The p-th step of each drone's current window run (one step per drone), with its
+        step-local features (scaled) when the buffers keep them."""
         j = p % self.ws
         self.steps[slots, j] = self.steps[slots, j + self.ws] = steps
         self.pos[slots, j] = self.pos[slots, j + self.ws] = pos
+        if local is not None:
+            self.local[slots, j] = self.local[slots, j + self.ws] = local
+
+    def local_windows(self, slots: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """(B, WS, n_local) the step-local features of the windows ending at step p."""
+        if not self.n_local:
+            return np.zeros((len(slots), self.ws, 0), np.float32)
+        idx = (slots * 2 * self.ws + (p + 1) % self.ws)[:, None] + np.arange(self.ws)[None, :]
+        return np.take(self.local.reshape(-1, self.n_local), idx, axis=0)
 
     def windows(self, slots: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, WS, F) scaled steps and (B, WS, 3) ENU of the windows ending at step p."""

@@ -36,7 +36,7 @@ import pymap3d
 
 from mlfst import STATES
 from mlfst.data.validate import grid_ranges
-from mlfst.data.windows import scale_inputs, to_displacement
+from mlfst.data.windows import to_displacement
 from mlfst.kinematics import (
     LINEAR_CHANNELS,
     QUAT,
@@ -63,6 +63,21 @@ _QI = np.array([_I[c] for c in QUAT])
 # Step columns the streaming preparation computes; the airborne flag (a centred filter) and
 # per-flight parameters are not known live.
 STREAMABLE = frozenset(STEP_CHANNELS)
+
+
+def step_local(channels: Sequence[str], features: Sequence[str], ws: int) -> np.ndarray:
+    """(F,) bool: the features whose value at a step depends on that step alone (attitude,
+    battery, rates, ...), not on the window's last step (positions relative to t, the heading
+    frame): found by `window_features` itself on random windows, so that a feature added there
+    is classified without a list here. The monitor computes those once per step, not once per
+    window they are in."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2, ws, len(channels))).astype(np.float32)
+    pos = rng.normal(size=(2, ws, 3))
+    whole = window_features(x, pos, channels, features)
+    alone = window_features(x.reshape(-1, 1, len(channels)), pos.reshape(-1, 1, 3), channels,
+                            features).reshape(whole.shape)
+    return (whole == alone).all(axis=(0, 1))
 
 
 def interp_channels(values: np.ndarray) -> np.ndarray:
@@ -128,6 +143,7 @@ class Windows:
     k: np.ndarray            # grid step index (t * hz)
     t: np.ndarray
     x: np.ndarray            # (B, WS, C) the windows' channels, unscaled
+    local: np.ndarray        # (B, WS, n_local) the step-local features, scaled
     pos: np.ndarray          # (B, WS, 3) ENU
     vel: np.ndarray          # (B, 3) ENU velocity at t, float32 as in the step arrays
     yaw: np.ndarray          # (B,) yaw at t, the heading frame's angle
@@ -178,7 +194,16 @@ class Monitor:
         self._ids: list[bytes] = []         # slot -> drone id as JSON (ASCII)
         # the buffers hold each step's channels, unscaled, as the windows stage stores them; the
         # features, which depend on the window's last step, are computed per window
-        self.buffers = FleetBuffers(self.ws, len(self.channels), [s for _, s in self.horizons])
+        features = list(self.scaling.features)
+        self.local = step_local(self.channels, features, self.ws)
+        self._local_names = [f for f, keep in zip(features, self.local, strict=True) if keep]
+        self._window_names = [f for f, keep in zip(features, self.local, strict=True) if not keep]
+        mean = np.asarray(self.scaling.feature_mean, np.float32)
+        scale = np.asarray(self.scaling.feature_scale, np.float32)
+        self._local_scale = (mean[self.local], scale[self.local])
+        self._window_scale = (mean[~self.local], scale[~self.local])
+        self.buffers = FleetBuffers(self.ws, len(self.channels), [s for _, s in self.horizons],
+                                    n_local=int(self.local.sum()))
 
     def _factor(self, regions: Regions | None, level: float, alert: bool) -> np.ndarray | None:
         """(G, H) the conformal factor at `level` of each cell for each horizon's step (radius =
@@ -355,7 +380,11 @@ class Monitor:
         steps = np.column_stack([cols[c] for c in self.channels]).astype(np.float32)
         pos = np.column_stack([cols["e"], cols["n"], cols["u"]])
         b = self.buffers
-        got, xs, ps = [], [], []
+        # the step-local features, each step once (scaled as `scale_inputs` scales them)
+        mean, scale = self._local_scale
+        local = ((window_features(steps[:, None, :], pos[:, None, :], self.channels,
+                                  self._local_names)[:, 0, :] - mean) / scale).astype(np.float32)
+        got, xs, ps, ls = [], [], [], []
         # a drone's second step in this push must not overwrite its first window before it
         # is gathered: write and gather one step per drone at a time
         for m in by_round:
@@ -365,21 +394,23 @@ class Monitor:
             b.buf_segment[slots] = seg
             p = b.seg_steps[slots]
             b.seg_steps[slots] = p + 1
-            b.write(slots, p, steps[m], pos[m])
+            b.write(slots, p, steps[m], pos[m], local[m])
             full = p >= self.ws - 1
             x, w_pos = b.windows(slots[full], p[full])
             got.append(m[full])
             xs.append(x)
             ps.append(w_pos)
+            ls.append(b.local_windows(slots[full], p[full]))
         which = np.concatenate(got)
-        x, w_pos = (xs[0], ps[0]) if len(xs) == 1 else (np.concatenate(xs), np.concatenate(ps))
+        x, w_pos, w_local = ((xs[0], ps[0], ls[0]) if len(xs) == 1 else
+                             (np.concatenate(xs), np.concatenate(ps), np.concatenate(ls)))
         if len(xs) > 1:   # back in step order
             order = np.argsort(which, kind="stable")
-            which, x, w_pos = which[order], x[order], w_pos[order]
+            which, x, w_pos, w_local = which[order], x[order], w_pos[order], w_local[order]
         k = samples.k[which]
         return Windows(
             slots=samples.slots[which], occurrence=occ[which], k=k, t=k / self.hz, x=x,
-            pos=w_pos,
+            local=w_local, pos=w_pos,
             vel=np.column_stack([cols["ve"], cols["vn"], cols["vu"]])[which].astype(np.float32),
             yaw=cols["yaw"][which],
             geo=np.column_stack([cols["lat"], cols["lon"], cols["alt"]])[which])
@@ -387,9 +418,19 @@ class Monitor:
     # prediction
 
     def _inputs(self, w: Windows) -> np.ndarray:
-        """(B, WS, F) scaled model inputs: the windows stage's own arithmetic."""
-        return scale_inputs(window_features(w.x, w.pos, self.channels, self.scaling.features),
-                            self.scaling)
+        """(B, WS, F) scaled model inputs: the windows stage's own arithmetic, the step-local
+        features from the buffers and the others (relative to the window's last step) now."""
+        out = np.empty((len(w), self.ws, len(self.local)), np.float32)
+        # column by column: a boolean mask on the last axis scatters element by element
+        for j, i in enumerate(np.flatnonzero(self.local)):
+            out[..., i] = w.local[..., j]
+        if self._window_names:
+            mean, scale = self._window_scale
+            rel = window_features(w.x, w.pos, self.channels, self._window_names)
+            rel = (rel - mean) / scale
+            for j, i in enumerate(np.flatnonzero(~self.local)):
+                out[..., i] = rel[..., j]
+        return out
 
     def _outputs(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
         """The network's output blocks (`ExportedMLFST`): state probabilities (B, 5), the
