@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from mlfst.data.split import SPLITS, split_flights
+from mlfst.data.split import SPLITS, split_flights, with_calibration
 
 FRACTIONS = {"train": 0.70, "val": 0.15, "test": 0.15}
 FLIGHTS = list(range(1, 101))
@@ -55,3 +55,18 @@ def test_repeated_ids_count_once():
 def test_fewer_than_three_flights_raises(flights):
     with pytest.raises(ValueError, match="at least 3 flights"):
         split_flights(flights, FRACTIONS, seed=0)
+
+
+def test_calibration_part_of_the_validation_flights_leaves_train_and_test_as_they_were():
+    splits = split_flights(FLIGHTS, FRACTIONS, seed=0)
+    with_calib = with_calibration(splits, 0.5, seed=0)
+    assert with_calib["train"] == splits["train"] and with_calib["test"] == splits["test"]
+    assert sorted(with_calib["val"] + with_calib["calib"]) == splits["val"]
+    assert not set(with_calib["val"]) & set(with_calib["calib"])
+    assert abs(len(with_calib["calib"]) - len(splits["val"]) / 2) <= 0.5
+    assert with_calibration(splits, 0.5, seed=0) == with_calib      # deterministic
+    assert with_calibration(splits, 0.0, seed=0) == splits          # off: val calibrates too
+    one = {**splits, "val": splits["val"][:1]}
+    assert "calib" not in with_calibration(one, 0.5, seed=0)        # one flight: nothing to cut
+    with pytest.raises(ValueError, match="share"):
+        with_calibration(splits, 1.0, seed=0)
