@@ -341,14 +341,12 @@ def headline_metrics(full: Mapping[str, Any]) -> dict[str, float | str]:
         if f"{protocol}/model/fde_{last}_m" in flat:
             out[f"{protocol}/fde_{last}_m"] = flat[f"{protocol}/model/fde_{last}_m"]
             out[f"{protocol}/f1_macro"] = flat[f"{protocol}/model/f1_macro"]
-    # the forecasts: the region's coverage and radius at the longest horizon (all windows and
-    # transition windows; online), anticipation 1 s ahead on transition windows, and TURN
-    # onsets' false-alarm rate with its exact interval
+    # the forecasts: the region's coverage and radius at the longest horizon, anticipation
+    # 1 s ahead on transition windows, and TURN onsets (the conditional and online coverages and
+    # the false-alarm rate's interval are among the MLflow metrics, `headline`)
     for key in (f"test/coverage_{last}_all", f"test/radius_{last}_all_m",
-                f"test/coverage_{last}_transition", f"test_model_online/coverage_{last}_all",
                 "test/ahead_1s_f1_macro_transition", "test/onset_TURN_median_lead_s",
-                "test/onset_TURN_false_per_hour", "test/onset_TURN_false_per_hour_low",
-                "test/onset_TURN_false_per_hour_high"):
+                "test/onset_TURN_false_per_hour"):
         if key in flat:
             out[key] = flat[key]
     return out
