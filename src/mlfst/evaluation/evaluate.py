@@ -307,6 +307,9 @@ def headline(results: Evaluation) -> dict[str, float]:
         if o.get("threshold") is not None:
             out[f"test/onset_{state}_median_lead_s"] = o["median_lead_s"]
             out[f"test/onset_{state}_false_per_hour"] = o["false_per_hour"]
+            low, high = o["false_per_hour_interval"]
+            out[f"test/onset_{state}_false_per_hour_low"] = low
+            out[f"test/onset_{state}_false_per_hour_high"] = high
             out[f"test/onset_{state}_recall"] = o["recall"]
     return out
 
@@ -333,7 +336,8 @@ def headline_metrics(full: Mapping[str, Any]) -> dict[str, float | str]:
             out[f"{protocol}/cv_fde_{last}_m"] = flat.get(
                 f"{protocol}/constant_velocity/fde_{last}_m", float("nan"))
     # the forecasts: the region's coverage and radius at the longest horizon, anticipation
-    # 1 s ahead on transition windows, and TURN onsets
+    # 1 s ahead on transition windows, and TURN onsets (the conditional and online coverages and
+    # the false-alarm rate's interval are among the MLflow metrics, `headline`)
     for key in (f"test/coverage_{last}_all", f"test/radius_{last}_all_m",
                 "test/ahead_1s_f1_macro_transition", "test/onset_TURN_median_lead_s",
                 "test/onset_TURN_false_per_hour"):
