@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytorch_lightning as pl
 import torch
 
@@ -72,3 +73,12 @@ def tiny_checkpoint(cfg: dict[str, Any], root: Path) -> Path:
     trainer.save_checkpoint(fitted)
     write_calibrated(fitted, calibrate_regions(module.eval(), per_split["val"]), path)
     return path
+
+
+def recovery_s(covered: np.ndarray, at: int, hz: float = 10.0, window_s: float = 10.0,
+               floor: float = 0.85) -> float:
+    """Seconds after `at` until the coverage over the next `window_s` reaches `floor`."""
+    w = int(window_s * hz)
+    roll = np.convolve(covered.astype(float), np.ones(w) / w, mode="valid")
+    late = np.flatnonzero(roll[at:] >= floor)
+    return late[0] / hz if len(late) else float("inf")

@@ -14,7 +14,7 @@ import pandas as pd
 import pymap3d
 import pytest
 
-from helpers import HS, HZ, WS
+from helpers import HS, HZ, WS, recovery_s
 from mlfst import STATES
 from mlfst.cli import main
 from mlfst.data.windows import Scaling
@@ -363,10 +363,3 @@ def test_monitor_coverage_recovers_when_the_errors_grow_mid_flight(ckpt: Path, t
         assert recovery_s(online[h], at) <= ONLINE_RECOVERY_S, h
         assert online[h][at + int(ONLINE_RECOVERY_S * 10):].mean() >= 0.85
 
-
-def recovery_s(covered: np.ndarray, at: int, hz: float = 10.0, window_s: float = 10.0,
-               floor: float = 0.85) -> float:
-    w = int(window_s * hz)
-    roll = np.convolve(covered.astype(float), np.ones(w) / w, mode="valid")
-    late = np.flatnonzero(roll[at:] >= floor)
-    return late[0] / hz if len(late) else float("inf")

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from helpers import recovery_s
 from mlfst.evaluation.coverage import conditional_subsets, per_flight
 from mlfst.evaluation.forecasts import poisson_rate_interval, region_scores
 from mlfst.regions import (
@@ -180,15 +181,6 @@ def scaled_up_stream(n: int, seed: int, at: int, factor: float = 2.0) -> np.ndar
     e = np.linalg.norm(np.random.default_rng(seed).normal(size=(n, 3)), axis=1)
     e[at:] *= factor
     return e
-
-
-def recovery_s(covered: np.ndarray, at: int, hz: float = 10.0, window_s: float = 10.0,
-               floor: float = 0.85) -> float:
-    """Seconds after `at` until the coverage over the next `window_s` reaches `floor`."""
-    w = int(window_s * hz)
-    roll = np.convolve(covered.astype(float), np.ones(w) / w, mode="valid")
-    late = np.flatnonzero(roll[at:] >= floor)
-    return late[0] / hz if len(late) else float("inf")
 
 
 @pytest.mark.parametrize("seed", range(5))

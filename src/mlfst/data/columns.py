@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mlfst.data.problems import MAX_ROWS_PER_CHECK, OTHER_DELIMITERS, Problem, capped
+from mlfst.data.problems import MAX_ROWS_PER_CHECK, Problem, capped, one_column
 from mlfst.data.reader import GROUND_COLUMN, Header, Lines, map_header, open_path
 from mlfst.data.schema import FLIGHT_COLUMNS, DataError
 
@@ -94,12 +94,9 @@ def header_problems(file: str, header: Header, expected: tuple[str, ...]
     or a column missing). Columns no reader knows are one warning, and ignored, unless a
     column is missing (then they are named as what it may have been renamed to)."""
     names = header.names
-    if len(names) == 1 and len(expected) > 1:
-        delim = next((d for d in OTHER_DELIMITERS if d in names[0]), None)
-        what = (f"the header is separated by {delim!r}" if delim
-                else f"one column '{names[0]}' only")
-        return [Problem(file, f"{what}: expected a comma-separated header with "
-                              f"{', '.join(expected)}")], True
+    one = one_column(file, names, expected)
+    if one is not None:
+        return [one], True
     missing = header.missing(expected)
     extra = header.unknown
     hint = f" (found unexpected {', '.join(repr(c) for c in extra)}: renamed?)" if extra else ""

@@ -8,7 +8,7 @@ and `row_shape` are the checks every CSV here gets. `mlfst.data.validate` builds
 from __future__ import annotations
 
 import csv
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -135,15 +135,22 @@ def capped(file: str, rows: Iterable[int], column: str | None, message: Any,
     return out
 
 
+def one_column(file: str, names: Sequence[str], expected: Sequence[str]) -> Problem | None:
+    """The problem of a header read as one column where several are expected: another
+    delimiter, or a single name; None otherwise."""
+    if not (len(names) == 1 and len(expected) > 1):
+        return None
+    delim = next((d for d in OTHER_DELIMITERS if d in names[0]), None)
+    what = f"the header is separated by {delim!r}" if delim else f"one column '{names[0]}' only"
+    return Problem(file, f"{what}: expected a comma-separated header with {', '.join(expected)}")
+
+
 def check_header(file: str, header: list[str], expected: tuple[str, ...]
                  ) -> tuple[list[Problem], bool]:
     """Problems of a header, and whether reading on is hopeless (one column: wrong delimiter)."""
-    if len(header) == 1 and len(expected) > 1:
-        delim = next((d for d in OTHER_DELIMITERS if d in header[0]), None)
-        what = (f"the header is separated by {delim!r}" if delim
-                else f"one column '{header[0]}' only")
-        return [Problem(file, f"{what}: expected a comma-separated header with "
-                              f"{', '.join(expected)}")], True
+    one = one_column(file, header, expected)
+    if one is not None:
+        return [one], True
     problems = []
     missing = [c for c in expected if c not in header]
     extra = [c for c in header if c not in expected]

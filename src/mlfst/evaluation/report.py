@@ -17,7 +17,7 @@ from mlfst.evaluation import report_forecasts
 from mlfst.evaluation.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
 from mlfst.evaluation.metrics import best_baselines
 from mlfst.evaluation.plotting import plt, save_figure
-from mlfst.evaluation.report_generalise import protocol_verdict, section
+from mlfst.evaluation.report_generalise import protocol_verdict, section, side_by_side
 from mlfst.evaluation.result import Evaluation
 
 # Palamas et al., Dataset-1: Table II (mean Euclidean error, m), Table III, Table IV.
@@ -290,19 +290,6 @@ def _trajectory_table(results: Evaluation) -> list[str]:
     return lines
 
 
-def _side_by_side(fde: Mapping[str, Mapping[str, Mapping[str, float]]],
-                  horizons: list[str]) -> list[str]:
-    """Rows of mean 3-D error, all windows then airborne windows, per predictor."""
-    lines = ["| predictor | " + " | ".join(f"all, t+{_h(h)}" for h in horizons) + " | "
-             + " | ".join(f"airborne, t+{_h(h)}" for h in horizons) + " |",
-             "|---|" + "---|" * 2 * len(horizons)]
-    for key, subsets in fde.items():
-        label = f"**{name(key)}**" if key == "model" else name(key)
-        lines.append(f"| {label} | " + " | ".join(
-            f"{subsets[s][h]:.3f}" for s in ("all", "airborne") for h in horizons) + " |")
-    return lines
-
-
 def _difference_table(results: Evaluation) -> list[str]:
     diffs = results.trajectory_intervals["model_minus"]
     horizons = results.horizons
@@ -411,7 +398,7 @@ def markdown(results: Evaluation, title: str) -> str:
         "About a quarter of the windows are on the ground, where every predictor is nearly "
         "perfect: the airborne columns are the harder test.",
         "",
-        *_side_by_side({k: {s: {h: v["mean"] for h, v in tm[s]["3d"].items()}
+        *side_by_side({k: {s: {h: v["mean"] for h, v in tm[s]["3d"].items()}
                             for s in ("all", "airborne")}
                         for k, tm in results.trajectory.items()}, results.horizons),
         "",

@@ -85,9 +85,9 @@ def best_baseline(s: Mapping[str, Any], subset: str, h: str) -> str:
     return min((b for b in fde if b != "model"), key=lambda b: fde[b][subset][h])
 
 
-def _table(s: Mapping[str, Any]) -> list[str]:
-    fde = s["fde_m"]
-    horizons = list(fde["model"]["all"])
+def side_by_side(fde: Mapping[str, Mapping[str, Mapping[str, float]]],
+                 horizons: list[str]) -> list[str]:
+    """Rows of mean 3-D error, all windows then airborne windows, per predictor."""
     lines = ["| predictor | " + " | ".join(f"all, t+{_h(h)}" for h in horizons) + " | "
              + " | ".join(f"airborne, t+{_h(h)}" for h in horizons) + " |",
              "|---|" + "---|" * 2 * len(horizons)]
@@ -96,6 +96,10 @@ def _table(s: Mapping[str, Any]) -> list[str]:
         lines.append(f"| {label} | " + " | ".join(
             f"{subsets[sub][h]:.3f}" for sub in ("all", "airborne") for h in horizons) + " |")
     return lines
+
+
+def _table(s: Mapping[str, Any]) -> list[str]:
+    return side_by_side(s["fde_m"], list(s["fde_m"]["model"]["all"]))
 
 
 def _gaps(s: Mapping[str, Any]) -> list[str]:

@@ -209,26 +209,6 @@ class LiveFleet:
             "alerts": d.alerts, "alert": d.last_alert, "records": d.records,
         }
         return d.summary
-        source, r, e, n, pe, pn, probs, radius, errors, given = d.latest
-        t = d.track[-1][0]
-        speed = None
-        if len(d.track) > 1:   # over the last second
-            back = d.track[0] if len(d.track) < 11 else d.track[-11]
-            if t > back[0]:
-                speed = round(math.dist(d.track[-1][1:], back[1:]) / (t - back[0]), 2)
-        top = max(range(N_STATES), key=probs.__getitem__)
-        d.summary = {
-            "id": d.id, "source": source, "t": t, "lat": r["lat"], "lon": r["lon"],
-            "alt": r["alt"], "e": round(e, 2), "n": round(n, 2),
-            "height": _r(float(r["alt"]) - d.first_alt, 2),
-            "probs": [round(p, 4) for p in probs], "state": STATES[top], "p": probs[top],
-            "on": r.get("on", []), "speed": speed,
-            "pred": [[round(float(pe[j]), 2), round(float(pn[j]), 2), radius[j],
-                      p["lat"], p["lon"], p["in_s"]] for j, p in enumerate(r["pred"])],
-            "errors": errors, "given": given,
-            "alerts": d.alerts, "alert": d.last_alert, "records": d.records,
-        }
-        return d.summary
 
     def _drone(self, d: Drone, track: list[list[float]]) -> dict[str, Any]:
         return {**self._summary(d), "row_wall": round(self.row_wall.get(d.id, math.nan), 3),
