@@ -24,7 +24,7 @@ TINY = [
     "windows.stride_train=4", "windows.stride_val=4", "evaluate.baselines.max_windows=500",
     "evaluate.bootstrap=200", "studies.seeds=[1]",
     # the synthetic flights are all planned at 25 m: leave out a speed instead
-    "evaluate.leave_out.pipeline='speed=10'",
+    "evaluate.leave_out.pipeline='speed=10'", "evaluate.leave_out.studies=['speed=8']",
 ]
 
 
@@ -63,7 +63,7 @@ def test_metrics_cover_model_and_baselines_in_metres(tiny_project: Path) -> None
     metrics = json.loads((tiny_project / "reports/results.json").read_text())
     assert set(metrics["trajectory"]) == {"model", "hold", "constant_velocity",
                                           "finite_difference", "constant_acceleration",
-                                          "kalman", "ridge", "knn"}
+                                          "kalman", "ridge", "knn", "boosting"}
     assert set(metrics["state_baselines"]) == {"causal_rule", "forest"}
     # every headline figure has its flight-bootstrap interval, around the estimate
     model = metrics["intervals"]["trajectory"]["predictors"]["model"]["3s"]["mean"]
@@ -115,7 +115,8 @@ def test_metrics_score_the_regions_and_the_anticipation(tiny_project: Path) -> N
     metrics = json.loads((tiny_project / "reports/results.json").read_text())
     regions = metrics["regions"]
     assert regions["level"] == 0.9
-    assert set(regions["predictors"]) == {"model", "model_constant", "constant_velocity"}
+    assert set(regions["predictors"]) == {"model", "model_constant", "model_online",
+                                          "constant_velocity"}
     for sub in ("all", "airborne", "TURN"):
         cell = regions["predictors"]["model"][sub]["3s"]
         assert 0.0 <= cell["coverage"]["estimate"] <= 1.0 and cell["radius_m"]["estimate"] > 0
@@ -209,7 +210,7 @@ def test_evaluate_flights_names_the_pipelines_own_training_flights(tiny_project:
 def test_report_reads_without_code(tiny_project: Path) -> None:
     text = (tiny_project / "reports/report.md").read_text()
     for section in ("## In short", "## Headline", "airborne, t+3 s", "## Generalisation",
-                    "turned (and half mirrored)", "leave-configuration-out",
+                    "Joined mid-air, altitude drifting", "Leave one value out",
                     "paper Table II", "## The model against each baseline",
                     "## Horizontal and vertical", "## Where the model errs",
                     "Tables III and IV", "k nearest neighbours", "labelling rule on the window",
@@ -226,7 +227,8 @@ def test_studies_train_single_task_and_seed_models_and_write_their_report(
     run_in(["dvc", "repro", "studies/dvc.yaml"], tiny_project)
     for out in ("studies/single_task/trajectory/model.ckpt", "studies/single_task/state/model.ckpt",
                 "studies/seeds/1/model.ckpt", "studies/seeds/1/splits.json",
-                "reports/studies/report.md", "reports/studies/figures/seeds.png"):
+                "reports/studies/report.md", "reports/studies/figures/seeds.png",
+                "studies/leave_out/speed=8/results.json"):
         assert (tiny_project / out).exists(), out
     metrics = json.loads((tiny_project / "reports/studies/results.json").read_text())
     assert set(metrics["seeds"]) == {"42", "1"}
