@@ -82,6 +82,7 @@ stages:
       - src/mlfst/data/labels.py
       - src/mlfst/data/schema.py
       - src/mlfst/data/split.py
+      - src/mlfst/data/streams.py
       - src/mlfst/data/windows.py
       - src/mlfst/kinematics.py
       - src/mlfst/paths.py
@@ -104,6 +105,7 @@ stages:
       - src/mlfst/data/labels.py
       - src/mlfst/data/schema.py
       - src/mlfst/data/split.py
+      - src/mlfst/data/streams.py
       - src/mlfst/data/windows.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
@@ -142,6 +144,7 @@ stages:
       - src/mlfst/data/labels.py
       - src/mlfst/data/schema.py
       - src/mlfst/data/split.py
+      - src/mlfst/data/streams.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
       - src/mlfst/evaluation/leave_out_train.py
@@ -190,6 +193,7 @@ stages:
       - src/mlfst/data/reader.py
       - src/mlfst/data/units.py
       - src/mlfst/data/validate.py
+      - src/mlfst/data/streams.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
       - src/mlfst/evaluation/anticipation.py
@@ -269,7 +273,7 @@ stages:
       - src/mlfst/evaluation/report_generalise.py
       - src/mlfst/evaluation/result.py
       - src/mlfst/evaluation/stage.py
-      - src/mlfst/evaluation/streams.py
+      - src/mlfst/data/streams.py
       - src/mlfst/evaluation/uncertainty.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py

@@ -73,8 +73,8 @@ windows:
   - vel_z
   - yaw_rel_sin
   - yaw_rel_cos
-  - roll
   - pitch
+  - roll
   - wind_x
   - wind_y
   - wind_speed
@@ -93,6 +93,7 @@ windows:
   - 3
   augment:
     mirror: 0.5
+    hold_s: 20.0
 model:
   arch: window
   hidden: 512

@@ -22,6 +22,7 @@ stages:
         - src/mlfst/data/labels.py
         - src/mlfst/data/schema.py
         - src/mlfst/data/split.py
+        - src/mlfst/data/streams.py
         - src/mlfst/data/windows.py
         - src/mlfst/evaluation/__init__.py
         - src/mlfst/evaluation/studies.py
@@ -59,6 +60,7 @@ stages:
         - src/mlfst/data/labels.py
         - src/mlfst/data/schema.py
         - src/mlfst/data/split.py
+        - src/mlfst/data/streams.py
         - src/mlfst/data/windows.py
         - src/mlfst/evaluation/__init__.py
         - src/mlfst/evaluation/studies.py
@@ -109,6 +111,7 @@ stages:
         - src/mlfst/data/split.py
         - src/mlfst/data/units.py
         - src/mlfst/data/validate.py
+        - src/mlfst/data/streams.py
         - src/mlfst/data/windows.py
         - src/mlfst/evaluation/__init__.py
         - src/mlfst/evaluation/anticipation.py
@@ -175,6 +178,7 @@ stages:
       - src/mlfst/data/reader.py
       - src/mlfst/data/units.py
       - src/mlfst/data/validate.py
+      - src/mlfst/data/streams.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
       - src/mlfst/evaluation/anticipation.py

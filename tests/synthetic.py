@@ -148,15 +148,16 @@ BODY_VECTORS = ("angular", "linear_acceleration")
 
 def random_world(n: int, steps: int, seed: int = 0) -> dict[str, np.ndarray]:
     """`n` independent tracks of `steps` 10 Hz steps: ENU positions and velocities, a body-to-ENU
-    attitude (yaw, pitch, roll), the anemometer's flow (speed, compass bearing), body-frame
-    rates and accelerations, height and battery. Step `ws - 1` of a track is a window's t."""
+    attitude (yaw, roll about the body's forward y axis, pitch about its right x axis), the
+    anemometer's flow (speed, compass bearing), body-frame rates and accelerations (FRD: x
+    forward, y right, z down), height and battery. Step `ws - 1` of a track is a window's t."""
     rng = np.random.default_rng(seed)
     acc = rng.normal(0.0, 1.0, (n, steps, 3)) * [1.0, 1.0, 0.3]
     vel = rng.normal(0.0, 4.0, (n, 1, 3)) * [1.0, 1.0, 0.3] + np.cumsum(acc * 0.1, axis=1)
     pos = rng.uniform(-300.0, 300.0, (n, 1, 3)) + np.cumsum(vel * 0.1, axis=1)
     yaw = rng.uniform(-np.pi, np.pi, (n, 1)) + np.cumsum(rng.normal(0, 0.08, (n, steps)), axis=1)
-    pitch, roll = rng.normal(0.0, 0.15, (2, n, steps))
-    quat = Rotation.from_euler("ZYX", np.stack([yaw, pitch, roll], -1).reshape(-1, 3)).as_quat()
+    roll, pitch = rng.normal(0.0, 0.15, (2, n, steps))
+    quat = Rotation.from_euler("ZYX", np.stack([yaw, roll, pitch], -1).reshape(-1, 3)).as_quat()
     return {
         "pos": pos, "vel": vel, "yaw": yaw, "quat": quat.reshape(n, steps, 4),
         "wind_speed": rng.uniform(0.5, 6.0, (n, steps)),
@@ -206,11 +207,14 @@ def mirror_world(world: dict[str, np.ndarray], t: int) -> dict[str, np.ndarray]:
     """Each track reflected in the vertical plane through its position at step t that holds the
     heading frame's y axis (x -> -x in the frame of the yaw at t). The reflected drone keeps a
     right-handed body frame by negating its body x axis: attitude R -> M R D with M the world
-    reflection and D = diag(-1, 1, 1); body vectors v -> D v, body rates (a pseudovector)
-    w -> -D w; the yaw relative to t and the pitch change sign, the roll does not."""
+    reflection and D = diag(-1, 1, 1). The logged rates and accelerations are FRD (x forward,
+    y right, z down), whose y axis is the one that flips: with F = diag(1, -1, 1), body vectors
+    a -> F a and body rates (a pseudovector) w -> -F w. The yaw relative to t and the roll
+    change sign, the pitch does not."""
     n, steps = world["yaw"].shape
     yaw_t = world["yaw"][:, t]
     d = np.diag([-1.0, 1.0, 1.0])
+    frd = np.diag([1.0, -1.0, 1.0])
     m = _rz(yaw_t) @ d @ _rz(-yaw_t)
     pos_t = world["pos"][:, t:t + 1]
     r = Rotation.from_quat(world["quat"].reshape(-1, 4)).as_matrix().reshape(n, steps, 3, 3)
@@ -222,8 +226,8 @@ def mirror_world(world: dict[str, np.ndarray], t: int) -> dict[str, np.ndarray]:
     return {**world, "pos": pos_t + _apply(m, world["pos"] - pos_t),
             "vel": _apply(m, world["vel"]), "yaw": 2 * yaw_t[:, None] - world["yaw"],
             "quat": quat, "wind_bearing": np.arctan2(flow[..., 0], flow[..., 1]),
-            "angular": -world["angular"] @ d,
-            "linear_acceleration": world["linear_acceleration"] @ d}
+            "angular": -world["angular"] @ frd,
+            "linear_acceleration": world["linear_acceleration"] @ frd}
 
 
 def world_channel(world: dict[str, np.ndarray], name: str) -> np.ndarray:

@@ -68,17 +68,29 @@ def test_the_heading_frame_is_the_body_x_axis_on_the_ground():
                                atol=1e-12)
 
 
-def test_roll_pitch_do_not_depend_on_yaw_or_the_quaternions_sign():
+def test_pitch_roll_do_not_depend_on_yaw_or_the_quaternions_sign():
+    # ZYX Euler angles of a body frame x right, y forward, z up: about y (forward) is the roll,
+    # about x (right) the pitch
     rng = np.random.default_rng(2)
-    ypr = np.column_stack([rng.uniform(-np.pi, np.pi, 200), rng.uniform(-1.2, 1.2, 200),
-                           rng.uniform(-2.5, 2.5, 200)])
-    q = Rotation.from_euler("ZYX", ypr).as_quat()
-    roll, pitch = kin.roll_pitch(q)
-    np.testing.assert_allclose(pitch, ypr[:, 1], atol=1e-9)
-    np.testing.assert_allclose(roll, ypr[:, 2], atol=1e-9)
-    r2, p2 = kin.roll_pitch(-q)
+    yaw_roll_pitch = np.column_stack([rng.uniform(-np.pi, np.pi, 200),
+                                      rng.uniform(-1.2, 1.2, 200), rng.uniform(-2.5, 2.5, 200)])
+    q = Rotation.from_euler("ZYX", yaw_roll_pitch).as_quat()
+    pitch, roll = kin.pitch_roll(q)
+    np.testing.assert_allclose(roll, yaw_roll_pitch[:, 1], atol=1e-9)
+    np.testing.assert_allclose(pitch, yaw_roll_pitch[:, 2], atol=1e-9)
+    p2, r2 = kin.pitch_roll(-q)
     np.testing.assert_allclose(r2, roll, atol=1e-12)
     np.testing.assert_allclose(p2, pitch, atol=1e-12)
+
+
+def test_nose_up_is_a_positive_pitch_and_right_side_down_a_positive_roll():
+    # the M100's body frame: x right, y forward, z up
+    nose_up = Rotation.from_euler("x", 0.2)       # turns forward (y) towards up (z)
+    right_down = Rotation.from_euler("y", 0.3)    # turns up (z) towards right (x)
+    assert nose_up.apply([0.0, 1.0, 0.0])[2] > 0 and right_down.apply([1.0, 0.0, 0.0])[2] < 0
+    pitch, roll = kin.pitch_roll(np.stack([nose_up.as_quat(), right_down.as_quat()]))
+    np.testing.assert_allclose(pitch, [0.2, 0.0], atol=1e-12)
+    np.testing.assert_allclose(roll, [0.0, 0.3], atol=1e-12)
 
 
 def test_horizon_steps_and_constant_velocity():

@@ -16,6 +16,7 @@ from mlfst.data.windows import (
     ARRAY_NAMES,
     Scaling,
     build_windows,
+    future_displacement,
     future_targets,
     gather_inputs,
     load_split,
@@ -108,8 +109,12 @@ def labelled(cfg, synthetic_raw) -> pd.DataFrame:
     return label_steps(steps, HZ, cfg["labels"])
 
 
+def with_hold(win: dict, hold_s: float) -> dict:
+    return {**win, "augment": {**win["augment"], "hold_s": hold_s}}
+
+
 def test_build_windows_array_shapes(cfg, labelled):
-    win = cfg["windows"]
+    win = with_hold(cfg["windows"], 0.0)  # the held hovers: below
     per_split, scaling = build_windows(labelled, SPLITS, win, HZ)
     channels = kin.channels_for(win["features"], win["frame"])
     assert scaling.channels == channels and scaling.frame == win["frame"] == "heading"
@@ -132,14 +137,48 @@ def test_build_windows_array_shapes(cfg, labelled):
     assert scaling.features == list(win["features"])
 
 
+def test_held_hovers_join_the_training_split_only_as_flights_of_their_own(cfg, labelled):
+    win = cfg["windows"]
+    plain, _ = build_windows(labelled, SPLITS, with_hold(win, 0.0), HZ)
+    held, _ = build_windows(labelled, SPLITS, with_hold(win, 20.0), HZ)
+    for name in ("val", "test"):
+        for key in ARRAY_NAMES:
+            np.testing.assert_array_equal(held[name][key], plain[name][key])
+    train, real = held["train"], plain["train"]
+    n = len(real["t"])
+    for key in ARRAY_NAMES:
+        if key != "ends":
+            np.testing.assert_array_equal(train[key][:n], real[key])
+    extra = train["ends"][len(real["ends"]):]
+    np.testing.assert_array_equal(train["ends"][:len(real["ends"])], real["ends"])
+    # each held flight is a training flight's own hover, 20 s long, under minus its id
+    ids = sorted({int(f) for f in train["flight"][n:]})
+    assert ids and all(-f in SPLITS["train"] for f in ids)
+    assert len(train["t"]) - n == 200 * len(ids)
+    assert len(extra) and (extra >= n).all()
+    # what they teach: in the air, hovering, and the drone stays where it is
+    assert train["airborne"][extra].all()
+    assert (train["labels"][extra][:, 0] == 1).all() and (train["labels"][extra][:, 1:] == 0).all()
+    future = future_displacement(train, extra, win["hs"])
+    assert np.linalg.norm(future[:, -1, :2], axis=-1).mean() < 0.3
+    assert np.abs(future[:, -1, 2]).max() < 0.5
+
+
+def test_hold_seconds_must_not_be_negative(cfg, labelled):
+    with pytest.raises(ValueError, match="hold_s"):
+        build_windows(labelled, SPLITS, with_hold(cfg["windows"], -1.0), HZ)
+
+
 def test_step_arrays_hold_the_labelled_channels_unscaled(cfg, labelled):
     per_split, scaling = build_windows(labelled, SPLITS, cfg["windows"], HZ)
     part = labelled[labelled["flight"].isin(SPLITS["train"])].sort_values(["flight", "segment",
                                                                            "t"])
     train = per_split["train"]
-    np.testing.assert_array_equal(train["steps"], part[scaling.channels].to_numpy(np.float32))
-    np.testing.assert_array_equal(train["yaw"], part["yaw"].to_numpy())
-    np.testing.assert_array_equal(train["pos"], part[["e", "n", "u"]].to_numpy())
+    # the training flights' own steps first; the held hovers after them (below)
+    np.testing.assert_array_equal(train["steps"][:len(part)],
+                                  part[scaling.channels].to_numpy(np.float32))
+    np.testing.assert_array_equal(train["yaw"][:len(part)], part["yaw"].to_numpy())
+    np.testing.assert_array_equal(train["pos"][:len(part)], part[["e", "n", "u"]].to_numpy())
 
 
 def test_training_inputs_are_standardised(cfg, labelled):
@@ -163,7 +202,8 @@ def test_with_mirroring_what_flips_sign_has_mean_zero(cfg, labelled):
     win = cfg["windows"]
     assert mirror_probability(win) > 0
     _, mirrored = build_windows(labelled, SPLITS, win, HZ)
-    _, plain = build_windows(labelled, SPLITS, {**win, "augment": {"mirror": 0.0}}, HZ)
+    unmirrored = {**win, "augment": {**win["augment"], "mirror": 0.0}}
+    _, plain = build_windows(labelled, SPLITS, unmirrored, HZ)
     assert mirrored.feature_scale == plain.feature_scale
     for f, m, p in zip(win["features"], mirrored.feature_mean, plain.feature_mean, strict=True):
         assert m == (0.0 if f in kin.MIRROR_NEGATES else p), f

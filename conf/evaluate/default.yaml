@@ -49,7 +49,7 @@ registered_model: mlfst
 leave_out:
   pipeline: altitude=100
   studies: [speed=12, speed=8, altitude=50, date=2019-07-15]
-# The protocols built from the test flights (`mlfst.evaluation.streams`), each seeded by `seed`.
+# The protocols built from the test flights (`mlfst.data.streams`), each seeded by `seed`.
 protocols:
   joined_midair:
     drift_m: [3.0, 7.0]     # size of the linear altitude drift over the stream (seeded sign)

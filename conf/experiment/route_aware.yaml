@@ -5,7 +5,7 @@
 # memory misleads. Mirroring is off (a mirrored route is another route). Reported beside the
 # default: `make repro EXPERIMENT=route_aware`.
 windows:
-  features: [rel_x, rel_y, rel_z, vel_x, vel_y, vel_z, yaw_rel_sin, yaw_rel_cos, roll, pitch,
+  features: [rel_x, rel_y, rel_z, vel_x, vel_y, vel_z, yaw_rel_sin, yaw_rel_cos, pitch, roll,
              wind_x, wind_y, wind_speed, battery_current_rel, battery_voltage_rel, angular_x,
              angular_y, angular_z, linear_acceleration_x, linear_acceleration_y,
              linear_acceleration_z, e, n]

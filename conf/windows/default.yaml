@@ -12,11 +12,12 @@ frame: heading
 #   rel_x, rel_y, rel_z: position relative to t, heading frame
 #   vel_x, vel_y, vel_z: velocity, heading frame
 #   yaw_rel_sin, yaw_rel_cos: yaw relative to the yaw at t
-#   roll, pitch: attitude without its yaw
+#   pitch, roll: attitude without its yaw (about the body's x axis, right, and y, forward)
 #   wind_x, wind_y: the anemometer's flow as a vector in the heading frame
 #   battery_current_rel, battery_voltage_rel: the change from the value at t over the window's
 #     mean level (throttle changes, whatever the pack or airframe)
-#   and, as they are: wind speed, body-frame rates and accelerations (physical units).
+#   and, as they are: wind speed, body-frame rates and accelerations (physical units; FRD:
+#     x forward, y right, z down).
 # No input at an absolute level that ties the model to one route, airframe, pack or mission: no
 # position or heading (experiment=route_aware adds e and n back), no height above the first fix
 # (a log that starts in the air, or whose GPS altitude drifts, would move it), no battery level.
@@ -29,8 +30,8 @@ features:
   - vel_z
   - yaw_rel_sin
   - yaw_rel_cos
-  - roll
   - pitch
+  - roll
   - wind_x
   - wind_y
   - wind_speed
@@ -54,5 +55,9 @@ anticipate_s: [1, 2, 3]
 # M100 flies along its body y axis) with this probability,
 # so that a route flown one way round teaches turns both ways. Rotation and translation need no
 # augmentation: the heading frame and the positions relative to t are invariant to them.
+# hold_s: each training flight's longest airborne hover looped into this many seconds of held
+# hover, added as a flight of its own (data/streams.py's hover hold). R1's hovers all end in a
+# departure within seconds; without these, a hover teaches that a departure is coming.
 augment:
   mirror: 0.5
+  hold_s: 20.0

@@ -93,12 +93,14 @@ def from_heading(vectors_frame: np.ndarray, yaw_t: np.ndarray) -> np.ndarray:
     return rotate_xy(vectors_frame, yaw_t)
 
 
-def roll_pitch(quat_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Roll and pitch (rad, ZYX Euler) of body-to-ENU quaternions (..., 4): yaw-free attitude."""
+def pitch_roll(quat_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pitch and roll (rad) of body-to-ENU quaternions (..., 4): the yaw-free attitude, as ZYX
+    Euler angles about the body's x and y axes. The CMU body frame is x right, y forward, z up,
+    so the angle about x (nose up) is the pitch and the one about y (right side down) the roll."""
     x, y, z, w = (quat_xyzw[..., i] for i in range(4))
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    return roll, pitch
+    pitch = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    roll = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    return pitch, roll
 
 
 # --------------------------------------------------------------------------------------------
@@ -224,7 +226,7 @@ DERIVED: dict[str, tuple[str, ...]] = {
     # yaw relative to the yaw at t
     "yaw_rel_sin": ("yaw",), "yaw_rel_cos": ("yaw",),
     # attitude without its yaw
-    "roll": QUAT, "pitch": QUAT,
+    "pitch": QUAT, "roll": QUAT,
     # the anemometer's flow (a compass bearing) as a vector in the heading frame
     "wind_x": ("wind_speed", "wind_angle_sin", "wind_angle_cos", "yaw"),
     "wind_y": ("wind_speed", "wind_angle_sin", "wind_angle_cos", "yaw"),
@@ -235,16 +237,18 @@ DERIVED: dict[str, tuple[str, ...]] = {
 
 # Features that change sign when a window is mirrored in the heading frame's y-z plane (x -> -x,
 # the body's x axis with it). The M100 flies along its body's y axis, so this mirror swaps left
-# and right and keeps ahead ahead. Under it the yaw and pitch rotations reverse their sense and
-# roll keeps it; angular velocity is a pseudovector, so its y and z components flip.
+# and right and keeps ahead ahead. Under it the yaw and the roll reverse their sense and the
+# pitch keeps it. The logged rates and accelerations are in another body frame, FRD (x forward,
+# y right, z down, as in PX4 and ArduPilot): the mirror flips its y axis, so the lateral
+# acceleration changes sign and, angular velocity being a pseudovector, the roll and yaw rates.
 MIRROR_NEGATES = frozenset({
-    "rel_x", "vel_x", "wind_x", "yaw_rel_sin", "pitch", "angular_y", "angular_z",
-    "linear_acceleration_x",
+    "rel_x", "vel_x", "wind_x", "yaw_rel_sin", "roll", "angular_x", "angular_z",
+    "linear_acceleration_y",
 })
 # Features whose mirror image is themselves.
 MIRROR_KEEPS = frozenset({
-    "rel_y", "rel_z", "vel_y", "vel_z", "yaw_rel_cos", "wind_y", "roll", "angular_x",
-    "linear_acceleration_y", "linear_acceleration_z", "height", "wind_speed",
+    "rel_y", "rel_z", "vel_y", "vel_z", "yaw_rel_cos", "wind_y", "pitch", "angular_y",
+    "linear_acceleration_x", "linear_acceleration_z", "height", "wind_speed",
     "battery_voltage", "battery_current", "battery_current_rel", "battery_voltage_rel",
     # the flight plan (parameters.csv): planned cruise speed, altitude and payload
     "speed", "altitude", "payload",
@@ -310,10 +314,10 @@ def window_features(steps: np.ndarray, pos: np.ndarray, channels: Sequence[str],
         return cache["wind_frame"]
 
     def attitude() -> tuple[np.ndarray, np.ndarray]:
-        if "roll" not in cache:
+        if "pitch" not in cache:
             q = np.stack([col[c] for c in QUAT], axis=-1).astype(np.float64)
-            cache["roll"], cache["pitch"] = roll_pitch(q)
-        return cache["roll"], cache["pitch"]
+            cache["pitch"], cache["roll"] = pitch_roll(q)
+        return cache["pitch"], cache["roll"]
 
     def yaw_rel() -> np.ndarray:
         return np.asarray(col["yaw"], dtype=np.float64) - yaw_t()[:, None]
@@ -328,7 +332,7 @@ def window_features(steps: np.ndarray, pos: np.ndarray, channels: Sequence[str],
         "vel_x": lambda: vel_frame()[..., 0], "vel_y": lambda: vel_frame()[..., 1],
         "vel_z": lambda: col["vu"],
         "yaw_rel_sin": lambda: np.sin(yaw_rel()), "yaw_rel_cos": lambda: np.cos(yaw_rel()),
-        "roll": lambda: attitude()[0], "pitch": lambda: attitude()[1],
+        "pitch": lambda: attitude()[0], "roll": lambda: attitude()[1],
         "wind_x": lambda: wind_frame()[..., 0], "wind_y": lambda: wind_frame()[..., 1],
         "battery_current_rel": lambda: level_rel("battery_current", CURRENT_FLOOR_A),
         "battery_voltage_rel": lambda: level_rel("battery_voltage", VOLTAGE_FLOOR_V),
@@ -407,9 +411,11 @@ def last_step(arrays: Mapping[str, np.ndarray], ends: np.ndarray,
 # --------------------------------------------------------------------------------------------
 
 BODY_MIRROR = {  # body-frame channels under the mirror x -> -x (body x axis too)
-    "velocity_x": -1.0, "linear_acceleration_x": -1.0,
-    # angular velocity is a pseudovector: under a mirror its other two components flip
-    "angular_y": -1.0, "angular_z": -1.0,
+    # the velocity is in the quaternion's body frame (x right, y forward, z up)
+    "velocity_x": -1.0,
+    # the rates and accelerations are FRD (x forward, y right, z down): its y axis flips, and
+    # angular velocity, a pseudovector, flips its other two components
+    "linear_acceleration_y": -1.0, "angular_x": -1.0, "angular_z": -1.0,
 }
 
 

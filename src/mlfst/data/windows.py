@@ -23,6 +23,7 @@ from mlfst import STATES, atomic
 from mlfst import kinematics as kin
 from mlfst.data.labels import LABEL_COLUMNS
 from mlfst.data.split import CALIB, SPLITS
+from mlfst.data.streams import hover_hold
 from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
@@ -163,6 +164,9 @@ def gather_inputs(arrays: Mapping[str, np.ndarray], ends: np.ndarray, ws: int,
                         scaling)
 
 
+# the held hovers' downward altitude drift, at most this fast: GPS altitude drifting as on hover
+# logs, up to 7 m in two minutes (the hover-hold protocol's)
+HOLD_DRIFT_MPS = 7.0 / 120.0
 SCALER_WINDOWS = 20000  # training windows (seeded sample) the input scaler is fitted on
 
 
@@ -205,10 +209,48 @@ def mirror_probability(win_cfg: Mapping[str, Any]) -> float:
     return p
 
 
+def hold_seconds(win_cfg: Mapping[str, Any]) -> float:
+    """Seconds of held hover added per training flight (`windows.augment.hold_s`; 0: none)."""
+    s = float((win_cfg.get("augment") or {}).get("hold_s", 0.0))
+    if s < 0:
+        raise ValueError(f"windows.augment.hold_s is a duration in seconds, got {s}")
+    return s
+
+
+def with_held_hovers(arrays: dict[str, np.ndarray], labelled: pd.DataFrame,
+                     flights: Sequence[int], channels: Sequence[str], ws: int, hs: int,
+                     stride: int, hz: float, hold_s: float, seed: int = 0,
+                     ) -> dict[str, np.ndarray]:
+    """Training arrays with each training flight's longest airborne hover looped into `hold_s`
+    seconds (`streams.hover_hold`, the hover-hold protocol's construction) appended as a flight
+    of its own (id: minus the flight's), windowed at the training stride.
+
+    R1's airborne hovers end in a departure within seconds, every one, so without these a hover
+    window teaches "a departure is coming": a drone that holds a hover would be predicted to
+    leave it. A held hover is a real hover stretch whose truth is that it goes on."""
+    part = labelled[labelled["flight"].isin(list(flights))]
+    try:
+        held, _ = hover_hold(part, seed, hz, hold_s=hold_s,
+                             drift_m=(0.0, HOLD_DRIFT_MPS * hold_s))
+    except ValueError as exc:  # no training flight has an airborne hover to hold
+        log.warning("windows: no held-hover training windows (windows.augment.hold_s=%g): %s",
+                    hold_s, exc)
+        return arrays
+    held = held.assign(flight=-held["flight"])
+    extra = flight_windows(held, sorted(held["flight"].unique()), channels, ws, hs, stride)
+    offset = len(arrays["t"])
+    out = {k: np.concatenate([arrays[k], extra[k]]) for k in arrays if k != "ends"}
+    out["ends"] = np.concatenate([arrays["ends"], extra["ends"] + offset])
+    log.info("windows: %d held-hover training windows from %d flights (%g s each)",
+             len(extra["ends"]), held["flight"].nunique(), hold_s)
+    return out
+
+
 def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
                   win_cfg: Mapping[str, Any], hz: float,
                   ) -> tuple[dict[str, dict[str, np.ndarray]], Scaling]:
-    """Arrays and window ends for each split, and the input scaling fitted on the training split."""
+    """Arrays and window ends for each split, and the input scaling fitted on the training split
+    (held hovers included when `windows.augment.hold_s` asks for them)."""
     ws, hs = int(win_cfg["ws"]), int(win_cfg["hs"])
     channels = kin.channels_for(list(win_cfg["features"]), str(win_cfg["frame"]))
     # the calibration flights (when the split has them) give every window: the regions' and the
@@ -221,6 +263,10 @@ def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
         if len(arrays["ends"]) == 0:
             raise ValueError(f"the {name} flights give no window of {ws} + {hs} steps")
         out[name] = arrays
+    hold_s = hold_seconds(win_cfg)
+    if hold_s > 0:
+        out["train"] = with_held_hovers(out["train"], labelled, splits["train"], channels, ws,
+                                        hs, int(strides["train"]), hz, hold_s)
     scaling = fit_scaling(out["train"], out["train"]["ends"], win_cfg, hz)
     return out, scaling
 

@@ -5,7 +5,7 @@ so a random split by flight puts a same-plan twin of every test flight in traini
 stream starts on the ground, its height above a take-off fix, on one airframe's battery. The
 protocols take those away one at a time, and every baseline is scored on the same windows:
 
-- joined mid-air, hover hold, another pack (`mlfst.evaluation.streams`, in the evaluate stage):
+- joined mid-air, hover hold, another pack (`mlfst.data.streams`, in the evaluate stage):
   the test flights as a monitor would see them joined in the air with GPS altitude drifting, a
   hover held for minutes, another airframe's battery;
 - leave one value out (stages `leave-out-train`, `leave-out`; more in `make studies`): a model

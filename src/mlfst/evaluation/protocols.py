@@ -1,5 +1,5 @@
 """The evaluate stage's generalisation protocols: the model and every baseline on streams built
-from the test flights (`mlfst.evaluation.streams`), and the leave-one-value-out stage's figures
+from the test flights (`mlfst.data.streams`), and the leave-one-value-out stage's figures
 gathered beside them (`mlfst.evaluation.leave_out`).
 
 Every protocol is scored with `evaluate.evaluate_windows`: every predictor on exactly the same
@@ -16,8 +16,9 @@ from typing import Any
 
 import pandas as pd
 
+from mlfst.data import streams
 from mlfst.data.windows import flight_windows
-from mlfst.evaluation import forecasts, generalise, streams
+from mlfst.evaluation import forecasts, generalise
 from mlfst.evaluation.baseline_suite import BaselineSuite
 from mlfst.evaluation.evaluate import evaluate_windows
 from mlfst.evaluation.result import Evaluation

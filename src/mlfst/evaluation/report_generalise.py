@@ -41,7 +41,10 @@ ABOUT: dict[str, tuple[str, str, str]] = {
         "announces one (the truth is a hold: constant velocity is nearly exact here).",
         "real minutes of hover: the stretch repeats every few seconds (seams in battery and "
         "attitude), so wind gusts, drift and battery sag over minutes are not those of a real "
-        "long hover; and only flights with such a stretch take part."),
+        "long hover; and only flights with such a stretch take part. The model is trained "
+        "with held hovers of the training flights built the same way "
+        "(windows.augment.hold_s), so on the model this checks what that teaches rather than "
+        "testing it blind."),
     "another_pack": (
         "Each test flight's battery current scaled by a seeded factor of 0.5 to 2 plus an "
         "offset of up to 3 A, and its voltage that of a pack of 3, 4, 8 or 12 cells instead "
