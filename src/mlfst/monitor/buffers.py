@@ -57,7 +57,9 @@ class FleetBuffers:
         self.n = 0
         self.steps: np.ndarray     # (drones, 2 WS, F) scaled steps, mirrored ring
         self.pos: np.ndarray       # (drones, 2 WS, 3) ENU, likewise
-        self.local: np.ndarray     # (drones, 2 WS, n_local) scaled step-local features, likewise
+        # (drones, 2 WS, n_local) likewise: the scaled step-local features, each in its column
+        # of the model's input (the monitor fills the other columns per window)
+        self.local: np.ndarray
         self.origin: np.ndarray    # (drones, 3) first fix: lat, lon, alt
         self.pend_k: np.ndarray    # (drones, H, ring) target step of a pending prediction
         self.pend_pos: np.ndarray  # (drones, H, ring, 3) its ENU position
@@ -124,20 +126,25 @@ class FleetBuffers:
         if local is not None:
             self.local[slots, j] = self.local[slots, j + self.ws] = local
 
+    def _index(self, slots: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """(B, WS) rows of the buffers flattened to (drones * 2 WS, ...) of the windows ending at
+        step p: np.take gathers them faster than a two-array fancy index."""
+        return (slots * 2 * self.ws + (p + 1) % self.ws)[:, None] + np.arange(self.ws)[None, :]
+
+    @staticmethod
+    def _take(ring: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        if not ring.shape[-1]:
+            return np.zeros((*idx.shape, 0), ring.dtype)
+        return np.take(ring.reshape(-1, ring.shape[-1]), idx, axis=0)
+
     def local_windows(self, slots: np.ndarray, p: np.ndarray) -> np.ndarray:
         """(B, WS, n_local) the step-local features of the windows ending at step p."""
-        if not self.n_local:
-            return np.zeros((len(slots), self.ws, 0), np.float32)
-        idx = (slots * 2 * self.ws + (p + 1) % self.ws)[:, None] + np.arange(self.ws)[None, :]
-        return np.take(self.local.reshape(-1, self.n_local), idx, axis=0)
+        return self._take(self.local, self._index(slots, p))
 
     def windows(self, slots: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, WS, F) scaled steps and (B, WS, 3) ENU of the windows ending at step p."""
-        # rows of the buffers flattened to (drones * 2 WS, ...): np.take gathers them faster
-        # than a two-array fancy index
-        idx = (slots * 2 * self.ws + (p + 1) % self.ws)[:, None] + np.arange(self.ws)[None, :]
-        return (np.take(self.steps.reshape(-1, self.n_step), idx, axis=0),
-                np.take(self.pos.reshape(-1, 3), idx, axis=0))
+        idx = self._index(slots, p)
+        return self._take(self.steps, idx), self._take(self.pos, idx)
 
     def score(self, slots: np.ndarray, k: np.ndarray, pos: np.ndarray,
               ) -> tuple[np.ndarray, np.ndarray]:

@@ -36,12 +36,14 @@ import pymap3d
 
 from mlfst import STATES
 from mlfst.data.validate import grid_ranges
-from mlfst.data.windows import to_displacement
 from mlfst.kinematics import (
     LINEAR_CHANNELS,
     QUAT,
     RESAMPLED,
     STEP_CHANNELS,
+    channels_for,
+    constant_velocity,
+    from_target,
     horizon_step,
     sign_steps,
     step_channels,
@@ -142,8 +144,8 @@ class Windows:
     occurrence: np.ndarray   # 0 for a drone's first step in the push, 1 for its second, ...
     k: np.ndarray            # grid step index (t * hz)
     t: np.ndarray
-    x: np.ndarray            # (B, WS, C) the windows' channels, unscaled
-    local: np.ndarray        # (B, WS, n_local) the step-local features, scaled
+    x: np.ndarray            # (B, WS, C) the channels of `Monitor._window_channels`, unscaled
+    local: np.ndarray        # (B, WS, F) the step-local features, scaled, in their columns
     pos: np.ndarray          # (B, WS, 3) ENU
     vel: np.ndarray          # (B, 3) ENU velocity at t, float32 as in the step arrays
     yaw: np.ndarray          # (B,) yaw at t, the heading frame's angle
@@ -192,18 +194,25 @@ class Monitor:
         self.drones: dict[str, int] = {}    # drone id -> slot
         self.names: list[str] = []          # slot -> drone id
         self._ids: list[bytes] = []         # slot -> drone id as JSON (ASCII)
-        # the buffers hold each step's channels, unscaled, as the windows stage stores them; the
-        # features, which depend on the window's last step, are computed per window
+        # the buffers hold each step's channels that the features relative to the window's
+        # last step need, unscaled, as the windows stage stores them (those features are
+        # computed per window), and each step's step-local features, scaled, in their columns of
+        # the model's input (computed once per step)
         features = list(self.scaling.features)
         self.local = step_local(self.channels, features, self.ws)
         self._local_names = [f for f, keep in zip(features, self.local, strict=True) if keep]
         self._window_names = [f for f, keep in zip(features, self.local, strict=True) if not keep]
+        self._window_channels = [c for c in channels_for(self._window_names,
+                                                         self.scaling.frame)
+                                 if c in self.channels] if self._window_names else []
+        self._local_cols = np.flatnonzero(self.local)
+        self._window_cols = np.flatnonzero(~self.local)
         mean = np.asarray(self.scaling.feature_mean, np.float32)
         scale = np.asarray(self.scaling.feature_scale, np.float32)
         self._local_scale = (mean[self.local], scale[self.local])
         self._window_scale = (mean[~self.local], scale[~self.local])
-        self.buffers = FleetBuffers(self.ws, len(self.channels), [s for _, s in self.horizons],
-                                    n_local=int(self.local.sum()))
+        self.buffers = FleetBuffers(self.ws, len(self._window_channels),
+                                    [s for _, s in self.horizons], n_local=len(features))
 
     def _factor(self, regions: Regions | None, level: float, alert: bool) -> np.ndarray | None:
         """(G, H) the conformal factor at `level` of each cell for each horizon's step (radius =
@@ -378,10 +387,15 @@ class Monitor:
         steps = np.column_stack([cols[c] for c in self.channels]).astype(np.float32)
         pos = np.column_stack([cols["e"], cols["n"], cols["u"]])
         b = self.buffers
-        # the step-local features, each step once (scaled as `scale_inputs` scales them)
+        # the step-local features, each step once (scaled as `scale_inputs` scales them), in
+        # their columns of the model's input
         mean, scale = self._local_scale
-        local = ((window_features(steps[:, None, :], pos[:, None, :], self.channels,
-                                  self._local_names)[:, 0, :] - mean) / scale).astype(np.float32)
+        local = np.zeros((len(samples), len(self.local)), np.float32)
+        local[:, self._local_cols] = (window_features(
+            steps[:, None, :], pos[:, None, :], self.channels, self._local_names)[:, 0, :]
+            - mean) / scale
+        steps = np.column_stack([cols[c] for c in self._window_channels]).astype(
+            np.float32) if self._window_channels else np.zeros((len(samples), 0), np.float32)
         got, xs, ps, ls = [], [], [], []
         # a drone's second step in this push must not overwrite its first window before it
         # is gathered: write and gather one step per drone at a time
@@ -417,17 +431,13 @@ class Monitor:
 
     def _inputs(self, w: Windows) -> np.ndarray:
         """(B, WS, F) scaled model inputs: the windows stage's own arithmetic, the step-local
-        features from the buffers and the others (relative to the window's last step) now."""
-        out = np.empty((len(w), self.ws, len(self.local)), np.float32)
-        # column by column: a boolean mask on the last axis scatters element by element
-        for j, i in enumerate(np.flatnonzero(self.local)):
-            out[..., i] = w.local[..., j]
+        features from the buffers (already in their columns) and the others (relative to the
+        window's last step) now."""
+        out = w.local   # a fresh array, gathered from the buffers
         if self._window_names:
             mean, scale = self._window_scale
-            rel = window_features(w.x, w.pos, self.channels, self._window_names)
-            rel = (rel - mean) / scale
-            for j, i in enumerate(np.flatnonzero(~self.local)):
-                out[..., i] = rel[..., j]
+            rel = window_features(w.x, w.pos, self._window_channels, self._window_names)
+            out[..., self._window_cols] = (rel - mean) / scale
         return out
 
     def _outputs(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -446,13 +456,25 @@ class Monitor:
         return (out[:, :n], out[:, n:a0].reshape(b, hs, 3).astype(np.float64),
                 out[:, a0:a1].reshape(b, -1, n), out[:, a1:].astype(np.float64))
 
+    def _displacement(self, traj: np.ndarray, pos: np.ndarray, vel: np.ndarray,
+                      yaw: np.ndarray) -> np.ndarray:
+        """(B, H, 3) ENU displacements from t at the horizons' steps: `to_displacement` of the
+        (B, HS, 3) predictions (`kinematics.from_target`), on those steps only, with the same
+        arithmetic for each (the turn back to ENU is per step; constant velocity is added as
+        `from_target` adds it)."""
+        pos, vel = np.asarray(pos, np.float64), np.asarray(vel, np.float64)
+        yaw, target = np.asarray(yaw, np.float64), self.meta.target
+        at = traj[:, self.h_idx]
+        if target != "cv_residual":
+            return from_target(at, pos, vel, yaw, self.hz, target, self.scaling.frame)
+        disp = from_target(at, pos, vel, yaw, self.hz, "displacement", self.scaling.frame)
+        return disp + constant_velocity(vel, self.hs, self.hz)[:, self.h_idx]
+
     def _predict(self, w: Windows) -> Steps:
         b, n_h = len(w), len(self.horizons)
         probs, traj, ahead_all, spread = self._outputs(self._inputs(w))
-        last = {"pos": w.pos[:, -1], "vel": w.vel, "yaw": w.yaw}
-        disp = to_displacement(traj, last, np.arange(b), self.hz, self.meta.target,
-                               self.scaling.frame)
-        at = last["pos"][:, None, :] + disp[:, self.h_idx, :]           # (B, H, 3) ENU
+        pos_t = w.pos[:, -1]
+        at = pos_t[:, None, :] + self._displacement(traj, pos_t, w.vel, w.yaw)  # (B, H, 3) ENU
         origin = self.buffers.origin[w.slots][:, None, :]
         lat, lon, alt = pymap3d.enu2geodetic(at[..., 0], at[..., 1], at[..., 2], origin[..., 0],
                                              origin[..., 1], origin[..., 2])
@@ -473,7 +495,7 @@ class Monitor:
         bufs = self.buffers
         for m in rounds(w.occurrence):
             slots = w.slots[m]
-            errors[m], given[m] = bufs.score(slots, w.k[m], last["pos"][m])
+            errors[m], given[m] = bufs.score(slots, w.k[m], pos_t[m])
             if online:
                 # each error paired with the radius given h earlier moves the drone's scale
                 paired = np.isfinite(errors[m]) & np.isfinite(given[m])
