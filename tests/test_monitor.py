@@ -338,6 +338,10 @@ def test_json_lines_are_the_records():
     text = fmt.lines(steps, [json.dumps(d).encode() for d in drones])
     assert text.endswith(b"\n") and text.isascii()
     assert [json.loads(line) for line in text.decode().splitlines()] == records
+    # the lines are filled in one `%` over all of them: a drone id's % and newline are its own
+    odd = ["%s %d 100%", "a\nb", "%%"]
+    odd_text = fmt.lines(steps, [json.dumps(d).encode() for d in odd])
+    assert [json.loads(line) for line in odd_text.decode().splitlines()] == fmt.dicts(steps, odd)
     first, second, third = records
     assert first["on"] == ["IDLE-HOVER", "HMSL"] and first["states"]["TURN"] == 0.1235
     assert first["error_m"] == {"1s": 2.0, "2s": None, "3s": 1.235}

@@ -59,7 +59,9 @@ class RecordFormat:
     record of placeholders, filled with the numbers that orjson formats for the whole batch in
     one call: the shortest decimal that reads back as the same float, as json's (though spelled
     0.00001 where json writes 1e-05), and NaN as null. A horizon that the anticipation head does
-    not predict has `"states": null` in the template itself.
+    not predict has `"states": null` in the template itself. The batch's lines are filled in one
+    `%` over one template of them all: each line's template with its drone and `on` already in
+    it, the numbers in the order they appear.
 
     `anticipated[j]`: whether horizon j has anticipated states; `region_alert`: alert when a
     step's error at any horizon is over the radius given with that prediction (`--alert`);
@@ -87,11 +89,25 @@ class RecordFormat:
             [[f"@{c}{j}@" for c in _PRED] for j in h],
             [[f"@a{j}_{i}@" for i in range(n)] if self.anticipated[j] else None for j in h],
             [f"@err{j}@" for j in h])
-        text = _JSON.encode(holes).replace("%", "%%")
-        self._order = _HOLE.findall(text)
-        self._template = _HOLE.sub("%s", text).encode()
-        self._on = [_JSON.encode([s for b, s in enumerate(STATES) if mask >> b & 1]).encode()
-                    for mask in range(1 << n)]
+        # the line's template: constant text (with % escaped) between the holes that are
+        # filled per line (the drone, `on`), each with the numbers' holes (%s) in it
+        pieces = _HOLE.split(_JSON.encode(holes))   # text, hole, text, hole, ..., text
+        segments, self._fills, line_cols = [], [], []
+        text = pieces[0].replace("%", "%%")
+        for name, after in zip(pieces[1::2], pieces[2::2], strict=True):
+            if name in col:
+                text += "%s"
+                line_cols.append(col[name])
+            else:
+                segments.append(text.encode())
+                self._fills.append(name)
+                text = ""
+            text += after.replace("%", "%%")
+        self._segments = [*segments, (text + "\n").encode()]
+        self._line_cols = np.array(line_cols, dtype=np.int64)   # numbers in the line's order
+        # the `on` list of each combination of states, as it goes into a line's template
+        self._on = [_JSON.encode([s for b, s in enumerate(STATES) if mask >> b & 1]).replace(
+            "%", "%%").encode() for mask in range(1 << n)]
         self._bits = 1 << np.arange(n)
 
     def record(self, drone: str, t: float, lat: float, lon: float, alt: float,
@@ -200,21 +216,28 @@ class RecordFormat:
         if not len(s):
             return b""
         b = len(s)
-        nums = self._numbers(s)
-        # one orjson call formats every number; no number holds a comma
-        tokens = orjson.dumps(np.ascontiguousarray(nums.T.ravel()),
-                              option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
-        cols = {name: tokens[c * b:(c + 1) * b] for c, name in enumerate(self.numeric)}
-        cols["drone"] = list(drones_json)
+        # one orjson call formats every number, in the order of the lines; no number holds a
+        # comma
+        nums = np.ascontiguousarray(self._numbers(s)[:, self._line_cols])
+        tokens = orjson.dumps(nums.ravel(), option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
         mask = ((s.probs >= self.threshold) * self._bits).sum(axis=1).tolist()
-        cols["on"] = [self._on[m] for m in mask]
-        rows = zip(*(cols[n] for n in self._order), strict=True)
-        lines = list(map(self._template.__mod__, rows))
-        for i, alert in self._alerts(s).items():
+        fills = {"drone": [d.replace(b"%", b"%%") for d in drones_json],
+                 "on": [self._on[m] for m in mask]}
+        # every line's template, one after the other: constant text and each line's fills
+        width = 2 * len(self._fills) + 1
+        parts: list[bytes] = [b""] * (width * b)
+        for j, segment in enumerate(self._segments):
+            parts[2 * j::width] = [segment] * b
+        for j, name in enumerate(self._fills):
+            parts[2 * j + 1::width] = fills[name]
+        text = b"".join(parts) % tuple(tokens)
+        alerts = self._alerts(s)
+        if not alerts:
+            return text
+        lines = text.split(b"\n")   # JSON escapes a newline in a drone id
+        for i, alert in alerts.items():
             lines[i] = lines[i][:-1] + b',"alert":' + orjson.dumps(alert) + b"}"
-        lines.append(b"")
         return b"\n".join(lines)
-
 
 
 def flat_record(record: Mapping[str, Any]) -> dict[str, Any]:
