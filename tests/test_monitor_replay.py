@@ -5,6 +5,7 @@ test_monitor.py)."""
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 from typing import Any
@@ -21,10 +22,20 @@ from mlfst.data.windows import Scaling
 from mlfst.model.export import export_onnx
 from mlfst.model.module import MLFSTModule, load_model
 from mlfst.model.predict import forecast_windows
+from mlfst.monitor import fleet
 from mlfst.monitor.backends import Predictor, load_predictor
 from mlfst.monitor.fleet import Monitor
+from mlfst.monitor.stream import run_stream
 from mlfst.regions import replay_online
-from test_monitor import first_fix, flight_csv, full_window_ends, offline, pred_enu, replay
+from test_monitor import (
+    RAW,
+    first_fix,
+    flight_csv,
+    full_window_ends,
+    offline,
+    pred_enu,
+    replay,
+)
 
 # Replay with a trained (tiny) model
 
@@ -363,3 +374,52 @@ def test_monitor_coverage_recovers_when_the_errors_grow_mid_flight(ckpt: Path, t
         assert recovery_s(online[h], at) <= ONLINE_RECOVERY_S, h
         assert online[h][at + int(ONLINE_RECOVERY_S * 10):].mean() >= 0.85
 
+
+
+# The vectorised path against the plain one, on real flights
+
+
+def fleet_text(flights: list[Path]) -> str:
+    """Flights as one stdin stream (a drone column named by each file), rows in time order."""
+    rows, header = [], ""
+    for path in flights:
+        header, *lines = path.read_text().splitlines()
+        rows += [(float(line.split(",", 1)[0]), path.stem, line) for line in lines]
+    return "\n".join([f"drone,{header}", *(f"{d},{line}" for _, d, line in sorted(rows))]) + "\n"
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not (RAW / "10.csv").exists(), reason="data/raw is absent: `dvc pull`")
+def test_two_real_flights_give_the_lines_and_inputs_of_every_feature_per_window(
+        ckpt: Path, monkeypatch: pytest.MonkeyPatch):
+    """The monitor computes the step-local features once per step into their columns of the
+    network's input and keeps only the channels the other features need; the plain path (every
+    feature per window, from every channel) gives the same network inputs bit for bit and the
+    same JSON lines byte for byte, here on two real flights as one fleet's stream."""
+    text = fleet_text([RAW / "10.csv", RAW / "100.csv"])
+    base = load_predictor(str(ckpt), threads=1)
+
+    def run() -> tuple[str, np.ndarray, Monitor]:
+        inputs: list[np.ndarray] = []
+
+        def net(x: np.ndarray) -> np.ndarray:
+            inputs.append(x.copy())
+            return base.run(x)
+
+        monitor = Monitor(Predictor(net, base.meta, "recorded", "t"), alert=True)
+        out, err = io.StringIO(), io.StringIO()
+        run_stream(io.BytesIO(text.encode()), out, err, monitor, "fleet")
+        assert err.getvalue() == ""
+        return out.getvalue(), np.concatenate(inputs), monitor
+
+    lines, inputs, monitor = run()
+    assert monitor.local.any() and len(monitor.buffers.steps[0, 0]) < len(monitor.channels)
+    with monkeypatch.context() as m:   # nothing is step-local: every feature per window
+        m.setattr(fleet, "step_local", lambda channels, features, ws: np.zeros(len(features),
+                                                                                bool))
+        plain_lines, plain_inputs, plain = run()
+    assert not plain.local.any() and len(plain.buffers.steps[0, 0]) == len(plain.channels)
+    assert inputs.shape == plain_inputs.shape and inputs.shape[0] > 2000
+    np.testing.assert_array_equal(inputs.view(np.uint32), plain_inputs.view(np.uint32))
+    assert lines == plain_lines
+    assert {json.loads(line)["drone"] for line in lines.splitlines()} == {"10", "100"}

@@ -55,7 +55,9 @@ class FleetBuffers:
         self.h = np.asarray(horizon_steps, dtype=np.int64)
         self.ring = int(self.h.max(initial=0)) + 1
         self.n = 0
-        self.steps: np.ndarray     # (drones, 2 WS, F) scaled steps, mirrored ring
+        # (drones, 2 WS, n_step) mirrored ring: the step channels that the features relative to
+        # a window's last step are made of, unscaled
+        self.steps: np.ndarray
         self.pos: np.ndarray       # (drones, 2 WS, 3) ENU, likewise
         # (drones, 2 WS, n_local) likewise: the scaled step-local features, each in its column
         # of the model's input (the monitor fills the other columns per window)

@@ -437,7 +437,10 @@ class Monitor:
         if self._window_names:
             mean, scale = self._window_scale
             rel = window_features(w.x, w.pos, self._window_channels, self._window_names)
-            out[..., self._window_cols] = (rel - mean) / scale
+            # (rel - mean) / scale, in place: the same float32 arithmetic
+            np.subtract(rel, mean, out=rel)
+            np.divide(rel, scale, out=rel)
+            out[..., self._window_cols] = rel
         return out
 
     def _outputs(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
