@@ -95,11 +95,13 @@ def test_fleet_keeps_what_the_records_say(ckpt: Path, tmp_path: Path):
     assert alerts and d["alerts"] == len(alerts)
     assert d["alert"]["message"] == alerts[-1]["alert"]["message"]
     # the radius `given` beside each error is the one that the alert compares it with
+    # (each side is rounded to the millimetre, the page's from its float32 ring: at a
+    # rounding boundary the two can be one millimetre apart)
     given = {(p["t"], p["in_s"]): p["radius_m"] for r in records for p in r["pred"]}
     for r, row in zip(records[-200:], rows, strict=True):
         assert row[0] == r["t"]
         assert row[9:12] == pytest.approx([given.get((r["t"], h)) for h in (1, 2, 3)],
-                                          abs=1e-3)
+                                          abs=1e-3 + 1e-9)
     assert fleet.changes()["drones"][0]["track"][-1][0] == last["t"]
     assert fleet.changes()["drones"] == []     # nothing new since
 
