@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mlfst.data.logs import log_kind, read_log
+from mlfst.data.logs.channels import GROUPS
 from mlfst.data.problems import MAX_ROWS_PER_CHECK, Problem, capped, one_column
 from mlfst.data.reader import GROUND_COLUMN, Header, Lines, map_header, open_path
 from mlfst.data.schema import FLIGHT_COLUMNS, DataError
@@ -80,12 +82,19 @@ class Parsed:
     ground: float | None = None     # the first finite ground_alt, when the file has one
     rows: int = 0                   # data lines (blank lines between rows included)
     hopeless: bool = False          # no rows could be read: the header is unusable
+    # a log's (mlfst.data.logs): the columns it lacks (zeros, not range-checked) and the rows
+    # its reader found glitches at, (column, message) by row
+    missing: tuple[str, ...] = ()
+    glitches: dict[int, tuple[str, str]] = field(default_factory=dict)
+    cells: int | None = None        # a log's battery pack (cells), when not the 6S of the limits
 
     def without(self, lines: set[int]) -> Parsed:
         """The same flight without the rows at these file lines."""
         keep = ~np.isin(self.lines, np.fromiter(lines, dtype=np.int64, count=len(lines)))
         return Parsed(self.file, self.header, {c: v[keep] for c, v in self.cols.items()},
-                      self.lines[keep], list(self.problems), self.ground, self.rows)
+                      self.lines[keep], list(self.problems), self.ground, self.rows,
+                      missing=self.missing, cells=self.cells,
+                      glitches={r: g for r, g in self.glitches.items() if r not in lines})
 
 
 def header_problems(file: str, header: Header, expected: tuple[str, ...]
@@ -201,8 +210,40 @@ class _Builder:
         return parsed
 
 
+def parse_log(path: str | Path) -> Parsed:
+    """An autopilot log's (or mapped CSV's) step table as the columns of a flight: rows are
+    numbered from 1 in the reader's table; what was read from where is a note, each missing
+    channel a warning, said once."""
+    f = str(path)
+    parsed = Parsed(f, None)
+    try:
+        log = read_log(path)
+    except DataError as exc:
+        parsed.problems.append(Problem(f, exc.problem, exc.row, exc.column))
+        parsed.hopeless = True
+        return parsed
+    table = log.table
+    parsed.cols = {c: table[c].to_numpy(np.float64) for c in FLIGHT_COLUMNS}
+    parsed.lines = np.arange(1, len(table) + 1, dtype=np.int64)
+    parsed.rows = len(table)
+    parsed.missing = tuple(log.missing_columns)
+    parsed.glitches = dict(log.glitches)
+    parsed.cells = log.cells
+    parsed.problems.append(Problem(f, f"read as a {log.what}; rows are the reader's steps, "
+                                      "time in seconds from the first", severity="note"))
+    parsed.problems += [Problem(f, f"{channel} from {source}", severity="note")
+                        for channel, source in log.sources.items()]
+    parsed.problems += [Problem(f, f"no {group}: {', '.join(GROUPS[group])} are 0 ({why})",
+                                severity="warning") for group, why in log.missing.items()]
+    parsed.problems += [Problem(f, note, severity="note") for note in log.notes]
+    return parsed
+
+
 def parse_flight(path: str | Path) -> Parsed:
-    """A flight CSV's columns and the problems of its text (see the module docstring)."""
+    """A flight CSV's columns and the problems of its text (see the module docstring); an
+    autopilot log or mapped CSV through its reader (`parse_log`)."""
+    if log_kind(path) is not None:
+        return parse_log(path)
     f = str(path)
     parsed = Parsed(f, None)
     try:

@@ -14,8 +14,9 @@ the monitor skips them.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -70,6 +71,19 @@ class Limits:
     def max_glitch_rows(self, rows: int) -> int:
         """The most glitch rows prepare drops from a flight of `rows` rows (at least one)."""
         return max(1, int(self.max_glitch_fraction * rows))
+
+
+LIMIT_CELLS = 6   # the pack data.plausibility.battery_voltage_v is for (the M100's 6S)
+
+
+def for_pack(limits: Limits, cells: int | None) -> Limits:
+    """The limits with the battery voltage range scaled from the 6S pack to `cells` cells (a
+    log's own pack: 3S, 4S, ...); unchanged for None."""
+    if not cells or cells == LIMIT_CELLS:
+        return limits
+    lo, hi = limits.battery_voltage_v
+    return dataclasses.replace(limits, battery_voltage_v=(lo * cells / LIMIT_CELLS,
+                                                          hi * cells / LIMIT_CELLS))
 
 
 def glitch_policy(data: Mapping[str, Any]) -> str:
@@ -139,9 +153,12 @@ def _range_check(column: str, values: np.ndarray, bounds: Sequence[float], field
 
 
 def row_checks(cols: Mapping[str, np.ndarray], limits: Limits,
-               alt_range: Sequence[float] | None = None) -> list[Check]:
+               alt_range: Sequence[float] | None = None,
+               unchecked: Collection[str] = ()) -> list[Check]:
     """The checks a row passes or fails on its own (`cols`: the FLIGHT_COLUMNS as arrays);
-    `alt_range` is data.site.alt, the altitudes (position_z, m) the site's flights lie in."""
+    `alt_range` is data.site.alt, the altitudes (position_z, m) the site's flights lie in;
+    `unchecked`: columns a log does not have (zeros: no battery monitor, no anemometer), whose
+    range is not checked."""
     out: list[Check] = []
     for names, field_name, unit, what in VECTORS:
         out += _vector_check(cols, names, float(getattr(limits, field_name)), field_name, unit,
@@ -152,6 +169,8 @@ def row_checks(cols: Mapping[str, np.ndarray], limits: Limits,
     out += _range_check("orientation_w", norm, limits.quaternion_norm, "quaternion_norm", "",
                         "the orientation quaternion's length")
     for column, field_name, unit, what in RANGES:
+        if column in unchecked:
+            continue
         out += _range_check(column, cols[column], getattr(limits, field_name), field_name, unit,
                             what)
     if alt_range is not None:

@@ -23,7 +23,8 @@ from mlfst.data.schema import DataError
 MAX_ROWS_PER_CHECK = 5
 OTHER_DELIMITERS = (";", "\t", "|")
 
-Severity = Literal["error", "warning"]
+# "note": what a reader of a log read from where (neither an error nor a warning)
+Severity = Literal["error", "warning", "note"]
 # "glitch": one physically impossible row (droppable); "site": a fix outside data.site
 Kind = Literal["glitch", "site"] | None
 

@@ -20,6 +20,7 @@ numbers are file lines: the header is line 1.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -45,6 +46,7 @@ from mlfst.data.plausibility import (
     bad_longitude,
     bounds_message,
     failing,
+    for_pack,
     height_bounds,
     height_outside,
     jump_column,
@@ -181,7 +183,8 @@ Found = list[tuple[int, str, str]]   # (file line, column, problem) of glitch ro
 
 
 def _check_plausibility(cols: Mapping[str, np.ndarray], lines: np.ndarray, rules: FlightRules,
-                        ground: float | None, check_time: bool) -> tuple[Found, Found]:
+                        ground: float | None, check_time: bool,
+                        unchecked: Sequence[str] = ()) -> tuple[Found, Found]:
     """The glitch rows, in the order found, and the rows whose time restarts (errors).
 
     Only rows whose numbers and coordinates are valid are judged (the others are errors of
@@ -200,7 +203,7 @@ def _check_plausibility(cols: Mapping[str, np.ndarray], lines: np.ndarray, rules
     fixless = no_fix(la, lo)
     checks = [Check("position_y", fixless, lambda i: NO_FIX_MESSAGE)] if (
         fixless.any() and not fixless.all()) else []
-    checks += row_checks(sub, limits, site.get("alt") if site else None)
+    checks += row_checks(sub, limits, site.get("alt") if site else None, unchecked)
     if site is not None:
         lat_out, lon_out = ~_in(la, site["lat"]) & ~fixless, ~_in(lo, site["lon"]) & ~fixless
         if (lat_out | lon_out).sum() * 2 <= len(la):  # most outside: a site error instead
@@ -275,6 +278,8 @@ def check_columns(parsed: Parsed, rules: FlightRules = FlightRules()) -> Checked
     problems = list(parsed.problems)
     if parsed.hopeless:
         return Checked(file, None, problems)
+    if parsed.cells:   # a log's pack: the voltage range per cell
+        rules = dataclasses.replace(rules, limits=for_pack(rules.limits, parsed.cells))
     cols, lines = parsed.cols, parsed.lines
     units = unit_problems(f, cols, rules.site, rules.hz)
     problems += units
@@ -285,7 +290,10 @@ def check_columns(parsed: Parsed, rules: FlightRules = FlightRules()) -> Checked
         problems += _check_position(f, lon[ok], lat[ok], lines[ok], rules.site)
     glitches: dict[int, str] = {}
     if len(cols) == len(FLIGHT_COLUMNS):
-        found, restarts = _check_plausibility(cols, lines, rules, parsed.ground, time_ok)
+        found, restarts = _check_plausibility(cols, lines, rules, parsed.ground, time_ok,
+                                              parsed.missing)
+        # a log reader's glitches (a GPS fix it left out): rows of its table
+        found += [(row, column, message) for row, (column, message) in parsed.glitches.items()]
         problems += _glitch_problems(f, found) + _glitch_problems(f, restarts, None)
         for row, column, message in sorted(found):
             glitches.setdefault(row, f"column '{column}': {message}")
@@ -360,6 +368,9 @@ def validate_paths(paths: Sequence[str | Path], rules: FlightRules = FlightRules
     return out
 
 
+PREFIX = {"warning": "warning: ", "note": "note: "}
+
+
 def format_report(results: Mapping[str, list[Problem]]) -> tuple[str, bool]:
     """The per-file lines `mlfst validate` prints, and whether every file is usable."""
     lines, usable = [], 0
@@ -367,8 +378,7 @@ def format_report(results: Mapping[str, list[Problem]]) -> tuple[str, bool]:
         errors = [p for p in problems if p.severity == "error"]
         usable += not errors
         lines.append(f"{'OK  ' if not errors else 'BAD '} {file}")
-        lines += [f"     {'warning: ' if p.severity == 'warning' else ''}{p.describe()}"
-                  for p in problems]
+        lines += [f"     {PREFIX.get(p.severity, '')}{p.describe()}" for p in problems]
     lines.append(f"{usable} of {len(results)} file(s) usable")
     return "\n".join(lines), usable == len(results)
 
