@@ -7,6 +7,7 @@ costs one flight); `plan_folder` lists a folder's flight CSVs and cross-checks t
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,8 +15,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mlfst.data.logs import LOG_SUFFIXES, log_kind
 from mlfst.data.problems import Checked, Problem, Rows, check_header, read_rows, row_shape
 from mlfst.data.schema import PARAMETER_COLUMNS, DataError, flight_id
+
+log = logging.getLogger(__name__)
 
 # --- parameters.csv ----------------------------------------------------------------------------
 
@@ -90,6 +94,28 @@ class FolderPlan:
     problems: list[Problem]
 
 
+def _number_logs(logs: list[Path], files: dict[int, Path]) -> list[Problem]:
+    """Give each log a flight id: its name's number when it is one (`00000012.BIN`: 12), else
+    the next free one after the largest in the folder, in name order; added to `files`."""
+    problems, named = [], []
+    for p in logs:
+        stem = p.name.split(".")[0]
+        if stem.isdigit():
+            fid = int(stem)
+            if fid in files:
+                problems.append(Problem(str(p), f"flight id {fid} is also {files[fid].name}: "
+                                                "expected one file per flight id"))
+                continue
+            files[fid] = p
+        else:
+            named.append(p)
+    for p in named:
+        fid = max(files, default=0) + 1
+        files[fid] = p
+        log.info("%s is flight %d", p, fid)
+    return problems
+
+
 def plan_folder(raw_dir: str | Path, routes: Sequence[str] | None = None) -> FolderPlan:
     """List the flight CSVs, check parameters.csv and both against each other, select routes.
 
@@ -101,15 +127,23 @@ def plan_folder(raw_dir: str | Path, routes: Sequence[str] | None = None) -> Fol
     params_file = raw_dir / "parameters.csv"
     problems: list[Problem] = []
     files: dict[int, Path] = {}
-    for p in sorted(flights_dir.glob("*.csv")):
-        if p.name == "parameters.csv":
+    logs: list[Path] = []
+    for p in sorted(flights_dir.iterdir()):
+        if p.name == "parameters.csv" or not p.is_file():
+            continue
+        if log_kind(p) is not None:
+            logs.append(p)
+            continue
+        if p.suffix != ".csv":
             continue
         try:
             files[flight_id(p)] = p
         except DataError as exc:
             problems.append(Problem(str(p), exc.problem))
+    problems += _number_logs(logs, files)
     if not files:
-        raise DataError(flights_dir, "no flight CSV found: expected flights/<flight id>.csv")
+        raise DataError(flights_dir, "no flight CSV or log found: expected flights/<flight "
+                                     f"id>.csv, or logs ({', '.join(sorted(LOG_SUFFIXES))})")
     params = None
     if params_file.exists():
         checked = check_parameters(params_file)

@@ -45,9 +45,12 @@ log = logging.getLogger(__name__)
 
 
 def mark_airborne(current: np.ndarray, height: np.ndarray, airborne_cfg: Mapping[str, Any],
-                  hz: float) -> np.ndarray:
-    """Airborne where the motors draw lifting current and the drone is above its take-off point."""
-    raw = (current >= airborne_cfg["min_current_a"]) & (height >= airborne_cfg["min_height_m"])
+                  hz: float, has_current: bool = True) -> np.ndarray:
+    """Airborne where the motors draw lifting current and the drone is above its take-off
+    point; without a current (a log without a battery monitor), above it alone."""
+    raw = height >= airborne_cfg["min_height_m"]
+    if has_current:
+        raw &= current >= airborne_cfg["min_current_a"]
     size = max(1, int(round(airborne_cfg["smooth_s"] * hz)) | 1)
     return median_filter(raw.astype(np.uint8), size=size, mode="nearest").astype(bool)
 
@@ -66,6 +69,8 @@ def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -
            "alt": df["position_z"].to_numpy(), **{c: df[c].to_numpy() for c in LINEAR_CHANNELS},
            **dict(zip(QUAT, quat.T, strict=True))}
     raw["wind_sin"], raw["wind_cos"] = wind_components(df["wind_angle"].to_numpy())
+    # a log without a battery monitor logs no current at all: airborne is then the height alone
+    has_current = bool(np.any(df["battery_current"].to_numpy() != 0))
     parts = []
     for seg, (a, b) in enumerate(segment_bounds(t, float(data_cfg["max_gap_s"]))):
         grid = uniform_grid(t[a], t[b - 1], hz)
@@ -76,7 +81,7 @@ def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -
         resampled = {c: np.interp(grid, t[a:b], raw[c][a:b]) for c in RESAMPLED}
         out.update(step_channels(resampled, (lat0, lon0, alt0)))
         out["airborne"] = mark_airborne(out["battery_current"], out["u"],
-                                        data_cfg["airborne"], hz)
+                                        data_cfg["airborne"], hz, has_current)
         parts.append(pd.DataFrame(out))
     if not parts:
         return pd.DataFrame()

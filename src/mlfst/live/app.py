@@ -230,6 +230,8 @@ def build(sources: Sequence[str], model: str | None = None, backend: str = "auto
     srcs = [Source.of(s, speed) for s in sources]
     monitor = open_monitor(model, backend, alert_m, threads, bf16, level, alert, gamma,
                            ground_alt, tool="live")
+    for src in srcs:
+        src.prepare(monitor, "live")
     fleet = LiveFleet(monitor.format.in_s, monitor.hz, level, stale_s,
                       options={"alert": alert, "alert_m": alert_m,
                                "regions": monitor.has_regions,

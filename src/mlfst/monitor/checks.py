@@ -27,7 +27,7 @@ A stream that starts in the air makes its first fix, the ENU origin, a point abo
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +44,7 @@ from mlfst.data.plausibility import (
     failing,
     first_failure,
     follow_run,
+    for_pack,
     height_bounds,
     height_outside,
     jump_column,
@@ -86,6 +87,7 @@ class RowChecks:
         self._ranged = np.array([col[c] for c, _, _, _ in RANGES])
         bounds = np.array([getattr(lim, f) for _, f, _, _ in RANGES], dtype=float)
         self._lo, self._hi = bounds[:, 0], bounds[:, 1]
+        self.unchecked: set[str] = set()    # columns a log lacks (`adapt`)
         self.first_only: set[int] = set()   # slots whose only good row is their first fix
         # drone -> its ground altitude (m), when known; `default_ground` for the others
         self.grounds: dict[str, float] = {}
@@ -101,6 +103,17 @@ class RowChecks:
         self._clock_runs: dict[int, tuple[float, int]] = {}
         # slot -> (time, fix, count) of its latest rejected fixes that agree with each other
         self._runs: dict[int, tuple[float, np.ndarray, int]] = {}
+
+    def adapt(self, unchecked: Collection[str], cells: int | None) -> None:
+        """A log's own battery, for every drone of this monitor: the voltage range scaled to
+        its pack's cells, and no range check of the columns it lacks (zeros: no battery
+        monitor, no anemometer)."""
+        self.limits = for_pack(self.limits, cells)
+        self.unchecked = self.unchecked | set(unchecked)
+        for k, (column, name, _, _) in enumerate(RANGES):
+            lo, hi = getattr(self.limits, name)
+            self._lo[k], self._hi[k] = ((-np.inf, np.inf) if column in self.unchecked
+                                        else (lo, hi))
 
     def start(self, slot: int, drone: str, row: np.ndarray) -> list[str]:
         """A drone's first row (the 21 FLIGHT_COLUMNS): the altitudes its rows may have; a
@@ -242,7 +255,7 @@ class RowChecks:
         if ok.all():
             return ok, []
         cols = {c: values[:, i] for i, c in enumerate(FLIGHT_COLUMNS)}
-        checks = row_checks(cols, self.limits)
+        checks = row_checks(cols, self.limits, unchecked=self.unchecked)
         bad = failing(checks, len(values))
         return ~bad, [(int(i), f"{first_failure(checks, int(i))}; the drone's state is kept")
                       for i in np.flatnonzero(bad)]

@@ -14,6 +14,7 @@ line is split as validate splits it (`columns.split_line`).
 from __future__ import annotations
 
 import gc
+import io
 import itertools
 import sys
 import time
@@ -25,6 +26,7 @@ from typing import IO
 import numpy as np
 
 from mlfst.data.columns import split_line
+from mlfst.data.logs import LogTable, log_kind, read_log
 from mlfst.data.reader import Lines, os_cause
 from mlfst.data.schema import DataError
 from mlfst.monitor.backends import load_predictor
@@ -207,6 +209,7 @@ class Source:
     default_id: str     # the drone of rows without an id column
     speed: float        # the replay speed (0: as the rows come)
     path: Path | None   # None for stdin
+    log: LogTable | None = None   # an autopilot log's (or mapped CSV's) step table
 
     @classmethod
     def of(cls, source: str, speed: float | None = None) -> Source:
@@ -215,13 +218,34 @@ class Source:
         path = Path(source)
         if not path.exists():
             raise DataError(path, "file not found")
-        return cls(str(path), path.stem, 1.0 if speed is None else speed, path)
+        log = read_log(path) if log_kind(path) is not None else None
+        return cls(str(path), path.stem.split(".")[0], 1.0 if speed is None else speed, path,
+                   log)
+
+    def prepare(self, monitor: Monitor, tool: str = "monitor") -> None:
+        """For a log: say once what was read from where and what it lacks, and fit the
+        monitor's checks to it (`RowChecks.adapt`: its pack, no range check of a missing
+        channel)."""
+        if self.log is None:
+            return
+        print(f"{tool}: {self.name}: read as a {self.log.what}", file=sys.stderr)
+        for channel, source in self.log.sources.items():
+            print(f"{tool}: {self.name}: {channel} from {source}", file=sys.stderr)
+        for group, why in self.log.missing.items():
+            print(f"{tool}: {self.name}: warning: no {group} ({why}): its columns are 0",
+                  file=sys.stderr)
+        for row, (column, message) in sorted(self.log.glitches.items()):
+            print(f"{tool}: {self.name}: row {row}, column '{column}': {message}",
+                  file=sys.stderr)
+        monitor.checks.adapt(self.log.missing_columns, self.log.cells)
 
     def open(self) -> IO[bytes]:
-        """The byte stream; the OS's refusal (permission, a folder, a link loop) as one
-        DataError naming the path and the cause."""
+        """The byte stream (a log's step table as CSV text); the OS's refusal (permission, a
+        folder, a link loop) as one DataError naming the path and the cause."""
         if self.path is None:
             return sys.stdin.buffer
+        if self.log is not None:
+            return io.BytesIO(self.log.table.to_csv(index=False).encode())
         try:
             return open(self.path, "rb")
         except OSError as exc:
@@ -242,6 +266,7 @@ def monitor_main(source: str, model: str | None = None, backend: str = "auto",
         return 2
     # a broken pipe on stdout (`| head`) and the OS's other refusals end in `cli.main`
     src = Source.of(source, speed)
+    src.prepare(monitor)
     stream = src.open()
     try:
         summary = run_stream(stream, sys.stdout, sys.stderr, monitor, src.name, src.default_id,

@@ -71,7 +71,8 @@ class Series:
                                 for j in range(self.v.shape[1])])
 
     def rate_hz(self) -> float:
-        return float((len(self.t) - 1) / (self.t[-1] - self.t[0])) if len(self.t) > 1 else 0.0
+        """Samples per second (the median step's)."""
+        return float(1.0 / np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
 
 
 @dataclass
@@ -183,8 +184,8 @@ def _altitude(ch: LogChannels, fix: Series, t: np.ndarray, sources: dict[str, st
     offset = float(np.median(fix.v[:, 2] - baro_at_fix))
     rms = float(np.sqrt(np.mean((fix.v[:, 2] - baro_at_fix - offset) ** 2)))
     sources["position_z"] = (f"{ch.height.source} (barometric height) anchored at the "
-                             f"{fix.source} altitude: median offset {offset:.2f} m, GPS against "
-                             f"barometer {rms:.2f} m RMS")
+                             f"{fix.source} altitude: median offset {offset:.2f} m, the fixes' "
+                             f"altitude against it {rms:.2f} m RMS")
     return ch.height.at(t) + offset
 
 
@@ -199,7 +200,7 @@ def to_table(ch: LogChannels, limits: Limits | None = None) -> LogTable:
         raise DataError(ch.file, f"no two rows with fixes ({fix.source}) within "
                                  f"{MAX_FIX_GAP_S:g} s of each other: expected a GPS lock")
     sources = {"position_x, position_y": f"{fix.source} longitude, latitude "
-                                         f"({fix.rate_hz():.1f} Hz)"}
+                                         f"({fix.rate_hz():.1f} Hz, {len(fix)} fixes)"}
     pos = fix.at(t)
     alt = _altitude(ch, fix, t, sources)
     i = np.searchsorted(ch.attitude_t, t)
@@ -209,6 +210,7 @@ def to_table(ch: LogChannels, limits: Limits | None = None) -> LogTable:
         att = Slerp(ch.attitude_t, ch.attitude)(np.clip(t, ch.attitude_t[0], ch.attitude_t[-1]))
     q = cmu_quaternion(att)
     att_hz = Series(ch.attitude_t, ch.attitude_t, "").rate_hz()
+    att_hz = min(att_hz, MAX_ROW_HZ)
     sources["orientation"] = f"{ch.attitude_source} ({att_hz:.1f} Hz, the row clock)"
     vel = cmu_body_velocity(att, ch.velocity.at(t))
     sources["velocity"] = f"{ch.velocity.source} ({ch.velocity.rate_hz():.1f} Hz)"

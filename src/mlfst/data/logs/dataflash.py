@@ -185,7 +185,7 @@ def read_dataflash(path: str | Path) -> LogChannels:
         raise DataError(file, f"message {gps}: no fix with Status >= 3 (a 3-D lock) in "
                               f"{len(v)} message(s): expected GPS positions")
     t_fix, v = t[good], v[good]
-    fix = Series.of(t_fix, v[:, 1:4], f"{gps}.Lat/Lng/Alt")
+    fix = Series.of(t_fix, v[:, 1:4], gps)
     att_name = str(plan["attitude"])
     ta, a = _series(msgs, att_name, range(3))
     order = np.argsort(ta, kind="stable")

@@ -1,0 +1,42 @@
+"""A trained model's errors on one split's windows, model only (no baselines): the figures the
+evaluate stage reports for the model, without fitting its baselines or building its protocols.
+
+    MLFST_ROOT=<scratch root> python scripts/score_split.py [--split test] [--model PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from mlfst.data.batches import Scaling
+from mlfst.data.windows import load_split
+from mlfst.evaluation.evaluate import evaluate_windows, labelled_parameters
+from mlfst.model.module import load_model
+from mlfst.paths import resolve
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.partition("\n\n")[0])
+    p.add_argument("--split", default="test")
+    p.add_argument("--model", default=None)
+    args = p.parse_args()
+    module = load_model(args.model or resolve("models/model.ckpt"))
+    cfg = module.hparams.config
+    split = load_split(resolve("data/windows") / args.split)
+    res = evaluate_windows(module, split, np.asarray(split["ends"]),
+                           Scaling.from_dict(module.hparams.scaling), cfg["evaluate"], None,
+                           labelled_parameters(), seed=int(cfg["seed"]), progress=False)
+    model = res.trajectory["model"]
+    out = {"windows": int(len(split["ends"]))}
+    for subset in ("all", "airborne"):
+        out[subset] = {h: round(float(model[subset]["3d"][h]["mean"]), 3)
+                       for h in res.horizon_steps}
+    out["f1_macro"] = round(float(res.states["macro"]["f1"]), 3)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
