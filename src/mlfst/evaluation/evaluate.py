@@ -26,8 +26,10 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from mlfst import STATES, atomic, tracking
+from mlfst.choice import choose_model
 from mlfst.config import as_dict, load_params
 from mlfst.data.labels import label_lookahead_s, label_steps
+from mlfst.data.logs import missing_channels
 from mlfst.data.prepare import prepare_checked
 from mlfst.data.validate import FlightRules
 from mlfst.data.windows import (
@@ -479,6 +481,8 @@ def evaluate_folder(folder: str | Path, model_path: str | Path | None = None,
     data.site is left out with a warning, unless `any_site`. The fitted baselines need the
     pipeline's training windows; without them only constant velocity is compared.
     """
+    model_path = choose_model(None if model_path is None else str(model_path),
+                              missing_channels([folder]), log)
     module = load_model(model_path or resolve("models/model.ckpt"))
     cfg = _project_config(module)
     scaling = Scaling.from_dict(module.hparams.scaling)

@@ -31,6 +31,7 @@ from starlette.responses import FileResponse, JSONResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
+from mlfst.choice import choose_model
 from mlfst.live.feed import LiveFeed
 from mlfst.live.fleet import LiveFleet
 from mlfst.monitor.stream import Source, open_monitor
@@ -228,6 +229,7 @@ def build(sources: Sequence[str], model: str | None = None, backend: str = "auto
     if list(sources).count("-") > 1:
         raise ValueError("stdin (-) can be a source once")
     srcs = [Source.of(s, speed) for s in sources]
+    model = choose_model(model, {k: v for src in srcs for k, v in src.missing().items()})
     monitor = open_monitor(model, backend, alert_m, threads, bf16, level, alert, gamma,
                            ground_alt, tool="live")
     for src in srcs:

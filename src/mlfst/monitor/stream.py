@@ -25,6 +25,7 @@ from typing import IO
 
 import numpy as np
 
+from mlfst.choice import choose_model
 from mlfst.data.columns import split_line
 from mlfst.data.logs import LogTable, log_kind, read_log
 from mlfst.data.reader import Lines, os_cause
@@ -222,6 +223,10 @@ class Source:
         return cls(str(path), path.stem.split(".")[0], 1.0 if speed is None else speed, path,
                    log)
 
+    def missing(self) -> dict[str, list[str]]:
+        """name -> the channel groups the log lacks (`mlfst.choice`); empty for a CSV."""
+        return {self.name: list(self.log.missing)} if self.log is not None else {}
+
     def prepare(self, monitor: Monitor, tool: str = "monitor") -> None:
         """For a log: say once what was read from where and what it lacks, and fit the
         monitor's checks to it (`RowChecks.adapt`: its pack, no range check of a missing
@@ -257,7 +262,10 @@ def monitor_main(source: str, model: str | None = None, backend: str = "auto",
                  id_column: str = "drone", threads: int | None = 1, bf16: bool = False,
                  level: float = 0.9, alert: bool = False, gamma: float | None = None,
                  ground_alt: float | None = None) -> int:
-    """`mlfst monitor FLIGHT.csv | -`: JSON lines on stdout, bad rows and a summary on stderr."""
+    """`mlfst monitor FLIGHT.csv | LOG | -`: JSON lines on stdout, bad rows and a summary on
+    stderr."""
+    src = Source.of(source, speed)
+    model = choose_model(model, src.missing())
     try:
         monitor = open_monitor(model, backend, alert_m, threads, bf16, level, alert, gamma,
                                ground_alt)
@@ -265,7 +273,6 @@ def monitor_main(source: str, model: str | None = None, backend: str = "auto",
         print(f"error: {exc}", file=sys.stderr)
         return 2
     # a broken pipe on stdout (`| head`) and the OS's other refusals end in `cli.main`
-    src = Source.of(source, speed)
     src.prepare(monitor)
     stream = src.open()
     try:

@@ -15,10 +15,13 @@ logs through the checks that CSVs get.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Iterable
 from pathlib import Path
 
 from mlfst.data.logs.channels import LogTable, to_table
 from mlfst.data.plausibility import Limits
+from mlfst.data.schema import DataError
 
 LOG_SUFFIXES = {".bin": "dataflash", ".ulg": "ulog", ".tlog": "tlog"}
 ULOG_MAGIC = b"ULog\x01\x12\x35"
@@ -56,8 +59,37 @@ def log_kind(path: str | Path) -> str | None:
 
 def read_log(path: str | Path, limits: Limits | None = None) -> LogTable:
     """The CMU step table of a log (a DataError naming the file, the message or field and what
-    was expected when it cannot be read)."""
+    was expected when it cannot be read). A file read again unchanged is not parsed again
+    (validate, the model's choice and prepare read the same logs)."""
     path = Path(path)
+    stat = path.stat()
+    return _read_log(str(path), stat.st_mtime_ns, stat.st_size, limits)
+
+
+def missing_channels(paths: Iterable[str | Path]) -> dict[str, list[str]]:
+    """file -> the channel groups (battery, wind) it lacks, of the logs among the files and
+    folders (one level, and flights/) given; a log that cannot be read lacks nothing here
+    (its error is the reader's, where it is read)."""
+    out: dict[str, list[str]] = {}
+    for path in map(Path, paths):
+        files = [path]
+        if path.is_dir():
+            files = sorted(p for d in (path, path / "flights") if d.is_dir()
+                           for p in d.iterdir() if p.is_file())
+        for f in files:
+            if log_kind(f) is None:
+                continue
+            try:
+                out[str(f)] = list(read_log(f).missing)
+            except DataError:
+                continue
+    return out
+
+
+@functools.lru_cache(maxsize=32)
+def _read_log(file: str, mtime_ns: int, size: int, limits: Limits | None) -> LogTable:
+    del mtime_ns, size   # the cache key: a changed file is read again
+    path = Path(file)
     kind = log_kind(path)
     if kind == "dataflash":
         from mlfst.data.logs.dataflash import read_dataflash
@@ -78,4 +110,4 @@ def read_log(path: str | Path, limits: Limits | None = None) -> LogTable:
     raise ValueError(f"{path}: not a log this package reads")
 
 
-__all__ = ["LOG_SUFFIXES", "LogTable", "log_kind", "read_log"]
+__all__ = ["LOG_SUFFIXES", "LogTable", "log_kind", "missing_channels", "read_log"]
