@@ -213,8 +213,8 @@ def read_dataflash(path: str | Path) -> LogChannels:
     missing, battery = {}, None
     monitor = params.get("BATT_MONITOR")
     if monitor == 0 or plan["battery"] is None:
-        missing["battery"] = ("no battery monitor (BATT_MONITOR = 0)" if monitor == 0 else
-                              "no BAT or CURR message")
+        missing["battery"] = ("BATT_MONITOR = 0: the battery is not monitored" if monitor == 0
+                              else "no BAT or CURR message")
     else:
         name = str(plan["battery"])
         tb, bv = _series(msgs, name, range(2))
