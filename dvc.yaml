@@ -17,6 +17,13 @@ stages:
       - src/mlfst/data/plausibility.py
       - src/mlfst/data/problems.py
       - src/mlfst/data/columns.py
+      - src/mlfst/data/frames.py
+      - src/mlfst/data/logs/__init__.py
+      - src/mlfst/data/logs/channels.py
+      - src/mlfst/data/logs/dataflash.py
+      - src/mlfst/data/logs/mapped.py
+      - src/mlfst/data/logs/tlog.py
+      - src/mlfst/data/logs/ulog.py
       - src/mlfst/data/folder.py
       - src/mlfst/data/reader.py
       - src/mlfst/data/units.py
@@ -186,6 +193,13 @@ stages:
       - src/mlfst/data/plausibility.py
       - src/mlfst/data/problems.py
       - src/mlfst/data/columns.py
+      - src/mlfst/data/frames.py
+      - src/mlfst/data/logs/__init__.py
+      - src/mlfst/data/logs/channels.py
+      - src/mlfst/data/logs/dataflash.py
+      - src/mlfst/data/logs/mapped.py
+      - src/mlfst/data/logs/tlog.py
+      - src/mlfst/data/logs/ulog.py
       - src/mlfst/data/folder.py
       - src/mlfst/data/reader.py
       - src/mlfst/data/units.py
@@ -197,6 +211,7 @@ stages:
       - src/mlfst/evaluation/baselines.py
       - src/mlfst/evaluation/coverage.py
       - src/mlfst/evaluation/evaluate.py
+      - src/mlfst/choice.py
       - src/mlfst/evaluation/forecasts.py
       - src/mlfst/evaluation/generalise.py
       - src/mlfst/evaluation/leave_out.py
@@ -247,6 +262,13 @@ stages:
       - src/mlfst/data/plausibility.py
       - src/mlfst/data/problems.py
       - src/mlfst/data/columns.py
+      - src/mlfst/data/frames.py
+      - src/mlfst/data/logs/__init__.py
+      - src/mlfst/data/logs/channels.py
+      - src/mlfst/data/logs/dataflash.py
+      - src/mlfst/data/logs/mapped.py
+      - src/mlfst/data/logs/tlog.py
+      - src/mlfst/data/logs/ulog.py
       - src/mlfst/data/folder.py
       - src/mlfst/data/reader.py
       - src/mlfst/data/units.py
@@ -258,6 +280,7 @@ stages:
       - src/mlfst/evaluation/baselines.py
       - src/mlfst/evaluation/coverage.py
       - src/mlfst/evaluation/evaluate.py
+      - src/mlfst/choice.py
       - src/mlfst/evaluation/forecasts.py
       - src/mlfst/evaluation/generalise.py
       - src/mlfst/evaluation/metrics.py

@@ -262,3 +262,77 @@ def test_a_ulog_without_gps_says_which_topics_it_tried() -> None:
     with pytest.raises(DataError, match=r"pyulog_sample.ulg: no position in the log: expected "
                                         r"one of vehicle_global_position"):
         read_log(SAMPLES / "px4" / "pyulog_sample.ulg")
+
+
+def test_a_tlog_reads_back_as_its_steps_for_its_first_autopilot(tmp_path: Path) -> None:
+    from tlog import write_tlog
+
+    flight, _ = make_flight(seed=8)
+    flight = flight.iloc[np.r_[True, np.diff(flight["time"]) > 0.002]].reset_index(drop=True)
+    log = read_log(write_tlog(flight, tmp_path / "two.tlog", system=1, other=2))
+    t = log.table
+    assert len(t) == len(flight) and "system 1" in log.what
+    np.testing.assert_allclose(t["position_y"], flight["position_y"], atol=1.1e-7)
+    np.testing.assert_allclose(t["position_z"], flight["position_z"], atol=2e-3)   # mm
+    for c in ("velocity_x", "velocity_y", "velocity_z"):
+        np.testing.assert_allclose(t[c], flight[c], atol=0.02)                        # cm/s
+    for c in ("angular_x", "linear_acceleration_z"):
+        np.testing.assert_allclose(t[c], flight[c], atol=6e-3)                 # mrad/s, milli-g
+    np.testing.assert_allclose(t["battery_voltage"], flight["battery_voltage"], atol=1e-3)
+    assert set(log.missing) == {"wind"}
+
+
+MAP = """\
+time: {column: t_ms, unit: ms}
+latitude: {column: lat, unit: degE7}
+longitude: {column: lon, unit: degE7}
+altitude: {column: alt_mm, unit: mm}
+attitude: {columns: [roll, pitch, yaw], unit: deg, frame: euler}
+velocity: {columns: [ve, vn, vu], unit: cm/s, frame: enu}
+angular: {columns: [p, q, r], unit: deg/s, frame: flu}
+acceleration: {columns: [ax, ay, az], unit: g, frame: frd}
+battery_voltage: {column: volts, unit: V}
+"""
+
+
+def _user_csv(flight: pd.DataFrame) -> pd.DataFrame:
+    q = flight[QUAT].to_numpy()
+    yaw, pitch, roll = np.rad2deg(frames.ned_from_cmu_quaternion(q).as_euler("ZYX")).T
+    v_enu = frames.swap_axes(frames.ned_velocity_from_cmu(
+        q, flight[["velocity_x", "velocity_y", "velocity_z"]].to_numpy()))
+    g = 9.80665
+    return pd.DataFrame({
+        "t_ms": flight["time"] * 1000, "lat": np.round(flight["position_y"] * 1e7),
+        "lon": np.round(flight["position_x"] * 1e7), "alt_mm": flight["position_z"] * 1000,
+        "roll": roll, "pitch": pitch, "yaw": yaw,
+        "ve": v_enu[:, 0] * 100, "vn": v_enu[:, 1] * 100, "vu": v_enu[:, 2] * 100,
+        "p": np.rad2deg(flight["angular_x"]), "q": -np.rad2deg(flight["angular_y"]),
+        "r": -np.rad2deg(flight["angular_z"]),
+        "ax": flight["linear_acceleration_x"] / g, "ay": flight["linear_acceleration_y"] / g,
+        "az": flight["linear_acceleration_z"] / g, "volts": flight["battery_voltage"]})
+
+
+def test_a_users_csv_reads_through_its_column_map(tmp_path: Path) -> None:
+    flight, _ = make_flight(seed=9)
+    flight = flight.iloc[np.r_[True, np.diff(flight["time"]) > 0.002]].reset_index(drop=True)
+    _user_csv(flight).to_csv(tmp_path / "mine.csv", index=False)
+    (tmp_path / "mine.map.yaml").write_text(MAP)
+    assert log_kind(tmp_path / "mine.csv") == "mapped"
+    t = read_log(tmp_path / "mine.csv").table
+    for c in ("position_x", "position_y", "position_z", "velocity_x", "velocity_y",
+              "velocity_z", "angular_y", "angular_z", "linear_acceleration_z",
+              "battery_voltage"):
+        np.testing.assert_allclose(t[c], flight[c], atol=1e-6, err_msg=c)
+    assert (t["battery_current"] == 0).all()
+    assert check_flight(tmp_path / "mine.csv").ok
+
+
+def test_a_column_map_that_names_a_missing_column_says_so(tmp_path: Path) -> None:
+    flight, _ = make_flight(seed=9)
+    _user_csv(flight).drop(columns="vn").to_csv(tmp_path / "mine.csv", index=False)
+    (tmp_path / "columns.yaml").write_text(MAP.replace("unit: g,", "unit: furlongs,"))
+    with pytest.raises(DataError, match=r"columns.yaml: velocity: column\(s\) \['vn'\] not in"):
+        read_log(tmp_path / "mine.csv")
+    _user_csv(flight).to_csv(tmp_path / "mine.csv", index=False)
+    with pytest.raises(DataError, match=r"acceleration: unit 'furlongs': expected one of"):
+        read_log(tmp_path / "mine.csv")

@@ -142,8 +142,9 @@ def plan_folder(raw_dir: str | Path, routes: Sequence[str] | None = None) -> Fol
             problems.append(Problem(str(p), exc.problem))
     problems += _number_logs(logs, files)
     if not files:
-        raise DataError(flights_dir, "no flight CSV or log found: expected flights/<flight "
-                                     f"id>.csv, or logs ({', '.join(sorted(LOG_SUFFIXES))})")
+        kinds = ", ".join(sorted(LOG_SUFFIXES))
+        raise DataError(flights_dir, "no flight CSV found (nor an autopilot log): expected "
+                                     f"flights/<flight id>.csv, or logs ({kinds})")
     params = None
     if params_file.exists():
         checked = check_parameters(params_file)

@@ -106,7 +106,7 @@ def _read_log(file: str, mtime_ns: int, size: int, limits: Limits | None) -> Log
     if kind == "mapped":
         from mlfst.data.logs.mapped import read_mapped
 
-        return read_mapped(path, map_file(path))   # type: ignore[arg-type]
+        return read_mapped(path, map_file(path), limits)   # type: ignore[arg-type]
     raise ValueError(f"{path}: not a log this package reads")
 
 

@@ -1,0 +1,165 @@
+"""MAVLink telemetry logs (`.tlog`, what a ground station records) through pymavlink, and the
+MAVLink message -> channel mapping a live link can reuse.
+
+`MavlinkChannels` takes MAVLink messages one at a time (`add`) and gives `LogChannels`
+(`channels`) for `channels.to_table`: a tlog is read by feeding it every message of one vehicle;
+a live `mlfst monitor --mavlink` source (not built yet) would feed the messages of each system id
+as they arrive and build rows from its recent window. Messages and units:
+
+- fixes: `GLOBAL_POSITION_INT` (the autopilot's estimate: `lat`, `lon` 1e-7 degrees, `alt` mm
+  above mean sea level), else `GPS_RAW_INT` (`fix_type` >= 3);
+- velocity: `GLOBAL_POSITION_INT` `vx, vy, vz` (cm/s NED), else `GPS_RAW_INT` `vel` (cm/s) and
+  `cog` (centidegrees), no vertical speed;
+- attitude: `ATTITUDE_QUATERNION` `q1..q4` (w, x, y, z), else `ATTITUDE` `roll, pitch, yaw` (rad);
+- body rates and specific force: `SCALED_IMU` (mrad/s, milli-g), else `HIGHRES_IMU` (rad/s,
+  m/s^2); body rates from `ATTITUDE` when no IMU message comes;
+- battery: `SYS_STATUS` `voltage_battery` (mV), `current_battery` (cA, -1: not measured);
+- wind: ArduPilot's `WIND` (`direction` the wind comes from, degrees; `speed` m/s), when not 0.
+
+Time: the messages' `time_boot_ms` (or `time_usec` since boot) where they have it; a message
+without it (SYS_STATUS, WIND) is put on that clock by the median offset between the log's own
+receive stamps and the boot clock.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mlfst.data.frames import ned_attitude_from_euler, ned_attitude_from_wxyz, ned_from_course
+from mlfst.data.logs.channels import LogChannels, Series
+from mlfst.data.schema import DataError
+
+G = 9.80665
+FIELDS = {
+    "GLOBAL_POSITION_INT": ("lat", "lon", "alt", "vx", "vy", "vz"),
+    "GPS_RAW_INT": ("fix_type", "lat", "lon", "alt", "vel", "cog"),
+    "ATTITUDE": ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+    "ATTITUDE_QUATERNION": ("q1", "q2", "q3", "q4"),
+    "SCALED_IMU": ("xgyro", "ygyro", "zgyro", "xacc", "yacc", "zacc"),
+    "HIGHRES_IMU": ("xgyro", "ygyro", "zgyro", "xacc", "yacc", "zacc"),
+    "SYS_STATUS": ("voltage_battery", "current_battery"),
+    "WIND": ("direction", "speed"),
+}
+AUTOPILOT_TYPES = {"HEARTBEAT"}
+
+
+class MavlinkChannels:
+    """A vehicle's MAVLink messages gathered per type (`add`), as `LogChannels` (`channels`)."""
+
+    def __init__(self, source: str, system: int | None = None) -> None:
+        self.source, self.system = source, system
+        self.rows: dict[str, list[tuple[float, ...]]] = defaultdict(list)
+        self.boot_minus_wall: list[float] = []
+        self.texts: list[str] = []
+
+    def add(self, msg: Any) -> None:
+        """One message (pymavlink's), of this vehicle's system id (the first autopilot's when
+        none was given)."""
+        name = msg.get_type()
+        if self.system is None and name == "HEARTBEAT" and msg.get_srcSystem() != 255:
+            self.system = msg.get_srcSystem()
+        if self.system is not None and msg.get_srcSystem() != self.system:
+            return
+        if name not in FIELDS:
+            return
+        boot = getattr(msg, "time_boot_ms", None)
+        t = boot * 1e-3 if boot is not None else None
+        if t is None and name == "HIGHRES_IMU":
+            t = msg.time_usec * 1e-6
+        wall = float(getattr(msg, "_timestamp", 0.0) or 0.0)
+        if t is not None and wall:
+            self.boot_minus_wall.append(t - wall)
+        self.rows[name].append((np.nan if t is None else t, wall,
+                                *(float(getattr(msg, f)) for f in FIELDS[name])))
+
+    def _array(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        a = np.array(self.rows.get(name, []), dtype=np.float64).reshape(-1, 2 + len(FIELDS[name]))
+        t = a[:, 0]
+        if np.isnan(t).any():
+            offset = float(np.median(self.boot_minus_wall)) if self.boot_minus_wall else 0.0
+            t = np.where(np.isnan(t), a[:, 1] + offset, t)
+        return t, a[:, 2:]
+
+    def _has(self, name: str) -> bool:
+        return bool(self.rows.get(name))
+
+    def channels(self) -> LogChannels:
+        """The channels of what was added (a DataError naming the source and the messages
+        expected when one the model needs never came)."""
+        f = self.source
+
+        def need(*names: str) -> str:
+            found = next((n for n in names if self._has(n)), None)
+            if found is None:
+                raise DataError(f, f"no {' or '.join(names)} message"
+                                   f"{f' from system {self.system}' if self.system else ''}: "
+                                   f"expected {', '.join(FIELDS[names[0]])}")
+            return found
+
+        pos = need("GLOBAL_POSITION_INT", "GPS_RAW_INT")
+        t, v = self._array(pos)
+        if pos == "GPS_RAW_INT":
+            ok = v[:, 0] >= 3
+            t, v = t[ok], v[:, 1:][ok]
+            vel = ned_from_course(v[:, 3] / 100, v[:, 4] / 100, np.zeros(len(v)))
+        else:
+            vel = v[:, 3:6] / 100
+        fix = Series.of(t, np.column_stack([v[:, 0] * 1e-7, v[:, 1] * 1e-7, v[:, 2] * 1e-3]), pos)
+        velocity = Series.of(t, vel, f"{pos} velocity")
+        att = need("ATTITUDE_QUATERNION", "ATTITUDE")
+        ta, a = self._array(att)
+        order = np.argsort(ta, kind="stable")
+        ta, a = ta[order], a[order]
+        keep = np.r_[True, np.diff(ta) > 0]
+        ta, a = ta[keep], a[keep]
+        rot = (ned_attitude_from_wxyz(a) if att == "ATTITUDE_QUATERNION"
+               else ned_attitude_from_euler(a[:, 0], a[:, 1], a[:, 2]))
+        imu = need("SCALED_IMU", "HIGHRES_IMU")
+        ti, iv = self._array(imu)
+        if imu == "SCALED_IMU":
+            iv = iv * np.array([1e-3] * 3 + [G * 1e-3] * 3)
+        gyro = Series.of(ti, iv[:, :3], f"{imu} gyro")
+        accel = Series.of(ti, iv[:, 3:], f"{imu} acc")
+        missing: dict[str, str] = {}
+        battery = None
+        if self._has("SYS_STATUS"):
+            tb, b = self._array("SYS_STATUS")
+            if (b[:, 0] > 0).any():
+                battery = Series.of(tb, np.column_stack([b[:, 0] * 1e-3,
+                                                         np.maximum(b[:, 1], 0) * 1e-2]),
+                                    "SYS_STATUS voltage_battery/current_battery")
+        if battery is None:
+            missing["battery"] = "no SYS_STATUS with a battery voltage"
+        wind = None
+        if self._has("WIND"):
+            tw, w = self._array("WIND")
+            if (w[:, 1] != 0).any():   # blowing towards direction + 180
+                to = np.deg2rad(w[:, 0] + 180.0)
+                wind = Series.of(tw, np.column_stack([w[:, 1] * np.cos(to), w[:, 1] * np.sin(to)]),
+                                 "WIND (the autopilot's estimate, not an anemometer)")
+        if wind is None:
+            missing["wind"] = "no WIND message with a speed"
+        return LogChannels(f, f"MAVLink telemetry log (system {self.system})", fix, ta, rot,
+                           att, velocity, gyro, accel, None, battery, wind, missing)
+
+
+def read_tlog(path: str | Path) -> LogChannels:
+    """A tlog's channels, of its first autopilot's system id."""
+    from pymavlink import mavutil
+
+    file = str(path)
+    try:
+        conn = mavutil.mavlink_connection(file, dialect="ardupilotmega", robust_parsing=True)
+    except Exception as exc:   # pymavlink raises anything on a damaged log
+        raise DataError(file, f"not a readable tlog ({type(exc).__name__}: {exc}): expected a "
+                              "MAVLink telemetry log") from exc
+    out = MavlinkChannels(file)
+    types = [*FIELDS, *AUTOPILOT_TYPES]
+    while (msg := conn.recv_match(type=types)) is not None:
+        out.add(msg)
+    conn.close()
+    return out.channels()
