@@ -12,7 +12,7 @@ PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
 .PHONY: help install data params repro repro-check studies test test-fast lint ui server \
 	dashboard bench bench-monitor bench-validate data-download clean live vendor screenshots \
-	bench-live
+	bench-live portable bench-readers
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -116,6 +116,12 @@ bench-live: $(STAMP)  ## mlfst live: 200 drones at 10 Hz for a minute in Chromiu
 
 data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (needs internet)
 	$(BIN)/mlfst data-download --dest data/raw
+
+portable: $(STAMP)  ## the portable model (no battery, no wind) for autopilot logs: models/portable.ckpt
+	scripts/train_portable.sh train.num_threads=$${THREADS:-1}
+
+bench-readers: $(STAMP)  ## reader throughput on a long DataFlash log and tlog written from CMU flights
+	$(BIN)/python scripts/bench_readers.py
 
 clean:  ## remove derived data, models and reports (keeps data/raw, mlflow.db)
 	rm -rf data/prepared data/labelled data/splits data/windows models models_leave_out studies/single_task studies/leave_out \

@@ -6,7 +6,7 @@ stages:
   prepare:
     cmd: mlfst prepare
     deps:
-      - data/raw
+      - ${data.raw_dir}   # the flights (data/raw; conf/data/fleet.yaml: data/fleet)
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
       - src/mlfst/cli.py

@@ -336,3 +336,38 @@ def test_a_column_map_that_names_a_missing_column_says_so(tmp_path: Path) -> Non
     _user_csv(flight).to_csv(tmp_path / "mine.csv", index=False)
     with pytest.raises(DataError, match=r"acceleration: unit 'furlongs': expected one of"):
         read_log(tmp_path / "mine.csv")
+
+
+@pytest.mark.parametrize("which", ["copter33", "sample"])
+def test_dataflash_fields_read_from_the_bytes_equal_dfreaders(tmp_path: Path, which: str) -> None:
+    from pymavlink import DFReader
+
+    from mlfst.data.logs import dataflash
+
+    if which == "sample":
+        if not SAMPLES.is_dir():
+            pytest.skip("../shared autopilot samples absent")
+        path = SAMPLES / "ardupilot" / "pymavlink_test.BIN"
+    else:
+        flight, _ = make_flight(seed=10)
+        path = copter33_log(flight, tmp_path / "c.bin")
+    tables = []
+    for fast in (True, False):
+        msgs = dataflash._Messages(DFReader.DFReader_binary(str(path)), str(path))
+        dataflash._ask(msgs)
+        if fast:
+            msgs.read()
+        else:
+            msgs.fields.setdefault("PARM", ["Name", "Value"])
+            msgs._slow(list(msgs.fields))
+        tables.append(msgs)
+    fast, slow = tables
+    assert set(fast.fields) == set(slow.tables)
+    for name in fast.fields:
+        assert fast.count(name) == slow.count(name), name
+        for field in fast.fields[name]:
+            a, b = fast.tables[name][field], slow.tables[name][field]
+            if a.dtype == object:
+                assert list(a) == list(b), (name, field)
+            else:
+                np.testing.assert_array_equal(a, b.astype(np.float64), err_msg=f"{name}.{field}")

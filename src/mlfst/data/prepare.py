@@ -244,8 +244,10 @@ def prepare_folder(raw_dir: Path, data_cfg: Mapping[str, Any], routes: list[str]
 
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
     data_cfg = cfg["data"]
+    routes = data_cfg.get("routes")   # null: every flight (conf/data/fleet.yaml)
     result = prepare_checked(resolve(data_cfg["raw_dir"]), data_cfg,
-                             routes=list(data_cfg["routes"]), rules=FlightRules.from_config(cfg),
+                             routes=list(routes) if routes is not None else None,
+                             rules=FlightRules.from_config(cfg),
                              report=resolve("reports/data_quality.json"))
     steps = result.steps
     out = resolve("data/prepared/steps.parquet")

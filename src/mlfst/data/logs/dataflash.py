@@ -24,6 +24,7 @@ source maps its own messages (`mlfst.data.logs.tlog`).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -42,18 +43,26 @@ CHANNEL_MESSAGES: dict[str, tuple[str, ...]] = {
 PARAMS = ("AHRS_EKF_USE", "AHRS_EKF_TYPE", "BATT_MONITOR")
 
 
+NUMPY = {"b": "i1", "B": "u1", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4", "f": "<f4",
+         "d": "<f8", "q": "<i8", "Q": "<u8"}
+
+
 class _Messages:
-    """The fields wanted of each message type, gathered in one pass over the log."""
+    """The fields wanted of each message type, gathered from the log."""
 
     def __init__(self, log: Any, file: str) -> None:
         self.log, self.file = log, file
         self.formats = {fmt.name: fmt for fmt in log.formats.values()}
-        self.rows: dict[str, list[tuple[Any, ...]]] = {}
+        self.tables: dict[str, dict[str, np.ndarray]] = {}
         self.fields: dict[str, list[str]] = {}
         self.params: dict[str, float] = {}
 
     def has(self, name: str) -> bool:
         return name in self.formats
+
+    def count(self, name: str) -> int:
+        table = self.tables.get(name)
+        return len(next(iter(table.values()))) if table else 0
 
     def columns(self, name: str) -> list[str]:
         return list(self.formats[name].columns) if name in self.formats else []
@@ -66,26 +75,83 @@ class _Messages:
                                        f"(its fields: {', '.join(cols)}): expected "
                                        f"{', '.join(fields)}")
         self.fields[name] = list(fields)
-        self.rows[name] = []
 
     def read(self) -> None:
-        types = [*self.fields, "PARM"]
-        fields = {n: self.fields[n] for n in self.fields}
-        rows = self.rows
-        log = self.log
-        while True:
-            m = log.recv_match(type=types)
-            if m is None:
-                break
+        """Every wanted message's fields as arrays: straight from the log's bytes at the record
+        offsets DFReader indexed (numpy) where the format allows, else message by message
+        through DFReader (the same values, its multipliers applied)."""
+        if "PARM" in self.formats:
+            self.fields.setdefault("PARM", ["Name", "Value"])
+        slow = []
+        for name in self.fields:
+            table = self._fast(name)
+            if table is None:
+                slow.append(name)
+            else:
+                self.tables[name] = table
+        if slow:
+            self._slow(slow)
+        parm = self.tables.get("PARM", {})
+        self.params = {str(k): float(v) for k, v in zip(parm.get("Name", []),
+                                                        parm.get("Value", []), strict=True)}
+
+    def _fast(self, name: str) -> dict[str, np.ndarray] | None:
+        fmt = self.formats[name]
+        offsets, data = getattr(self.log, "offsets", None), getattr(self.log, "data_map", None)
+        if offsets is None or data is None:
+            return None
+        kinds = []
+        for n, c in re.findall(r"(\d*)([a-zA-Z])", fmt.msg_struct.lstrip("<")):
+            if c == "s":
+                kinds.append(f"S{n}")
+            elif c in NUMPY and not n:
+                kinds.append(NUMPY[c])
+            else:
+                return None
+        try:
+            dtype = np.dtype({"names": list(fmt.columns), "formats": kinds})
+        except ValueError:
+            return None
+        if dtype.itemsize != fmt.len - 3:
+            return None
+        offs = np.asarray(offsets[fmt.type], dtype=np.int64)
+        offs = offs[offs + fmt.len <= len(data)]
+        raw = np.frombuffer(data, dtype=np.uint8)
+        rec = raw[offs[:, None] + 3 + np.arange(dtype.itemsize)].view(dtype).reshape(-1)
+        out = {}
+        for i, col in enumerate(fmt.columns):
+            if col not in self.fields[name]:
+                continue
+            v = rec[col]
+            if v.dtype.kind == "S":
+                out[col] = np.array([x.split(b"\0")[0].decode("utf-8", "replace") for x in v],
+                                    dtype=object)
+                continue
+            v = v.astype(np.float64)
+            mult = fmt.msg_mults[i]
+            if mult is not None:   # as DFReader applies it: dividing by 1e2, 1e7 is exact
+                v = v / (1 / mult) if 0 < mult < 1 else v * mult
+            out[col] = v
+        return out
+
+    def _slow(self, names: list[str]) -> None:
+        rows: dict[str, list[tuple[Any, ...]]] = {n: [] for n in names}
+        while (m := self.log.recv_match(type=names)) is not None:
             name = m.get_type()
-            if name == "PARM":
-                self.params[str(m.Name)] = float(m.Value)
-            elif name in fields:
-                rows[name].append(tuple(getattr(m, f) for f in fields[name]))
+            if name in rows:
+                rows[name].append(tuple(getattr(m, f) for f in self.fields[name]))
+        for name, got in rows.items():
+            cols = list(zip(*got, strict=True)) if got else [[] for _ in self.fields[name]]
+            self.tables[name] = {f: np.asarray(c, dtype=object if f in ("Name", "Message")
+                                               else np.float64)
+                                 for f, c in zip(self.fields[name], cols, strict=True)}
 
     def array(self, name: str) -> np.ndarray:
-        return np.array(self.rows.get(name, []), dtype=np.float64).reshape(
-            -1, len(self.fields.get(name, [])))
+        table = self.tables.get(name, {})
+        fields = self.fields.get(name, [])
+        if not table or not len(table[fields[0]]):
+            return np.zeros((0, len(fields)))
+        return np.column_stack([table[f].astype(np.float64) for f in fields])
 
 
 def _time_field(msgs: _Messages, name: str) -> tuple[str, float]:
@@ -128,7 +194,7 @@ def _ask(msgs: _Messages) -> None:
 
 def _plan(msgs: _Messages) -> dict[str, str | None]:
     """Which message each channel is read from: the first candidate with messages."""
-    plan = {channel: next((n for n in names if msgs.rows.get(n)), None)
+    plan = {channel: next((n for n in names if msgs.count(n)), None)
             for channel, names in CHANNEL_MESSAGES.items()}
     for channel in ("fix", "attitude", "imu"):
         if plan[channel] is None:
@@ -223,7 +289,7 @@ def read_dataflash(path: str | Path) -> LogChannels:
                  for f in ("Volt", "Curr")]
         battery = Series.of(tb, bv * np.array(scale), f"{name}.Volt/Curr")
     missing["wind"] = "ArduPilot logs no anemometer"
-    texts = [str(r[0]) for r in msgs.rows.get("MSG", [])]
+    texts = [str(x) for x in msgs.tables.get("MSG", {}).get("Message", [])]
     vehicle = next((s for s in texts if s.startswith(("Ardu", "APM:"))), "ArduPilot")
     return LogChannels(file, f"DataFlash log ({vehicle.split(' (')[0].strip()})", fix, ta,
                        attitude, f"{att_name}.Roll/Pitch/Yaw", velocity, gyro, accel, height,
