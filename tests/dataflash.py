@@ -71,8 +71,10 @@ class DataFlashWriter:
 
 
 def copter33_log(flight: pd.DataFrame, path: Path, gps_every: int = 2,
-                 glitch_row: int | None = None, glitch_m: float = 509.0) -> Path:
-    """A CMU flight table written as an ArduCopter 3.3 DataFlash log (module docstring)."""
+                 glitch_rows: range | list[int] = (), glitch_m: float = 509.0,
+                 glitch_north_deg: float = 0.0) -> Path:
+    """A CMU flight table written as an ArduCopter 3.3 DataFlash log (module docstring); the
+    fixes of `glitch_rows` are `glitch_m` higher and `glitch_north_deg` further north."""
     w = DataFlashWriter(COPTER33)
     w.add("MSG", ["ArduCopter V3.3 (d6053245)"])
     for name, value in (("AHRS_EKF_USE", 0), ("BATT_MONITOR", 0), ("SYSID_THISMAV", 1)):
@@ -96,7 +98,9 @@ def copter33_log(flight: pd.DataFrame, path: Path, gps_every: int = 2,
             vn, ve, vd = v_ned[i]
             speed = float(np.hypot(vn, ve))
             course = float(np.rad2deg(np.arctan2(ve, vn)) % 360)
-            alt = r.position_z + (glitch_m if i == glitch_row else 0.0)
-            w.add("GPS", [3, gps_week_ms + ms, 1900, 12, 0.8, r.position_y, r.position_x,
+            glitch = i in glitch_rows
+            alt = r.position_z + (glitch_m if glitch else 0.0)
+            lat = r.position_y + (glitch_north_deg if glitch else 0.0)
+            w.add("GPS", [3, gps_week_ms + ms, 1900, 12, 0.8, lat, r.position_x,
                           alt - alt0, alt, speed, course, vd, ms])
     return w.write(path)

@@ -138,21 +138,46 @@ def test_gps_at_5_hz_is_interpolated_onto_the_attitude_clock(tmp_path: Path) -> 
                                atol=2e-6)
 
 
-def test_validate_names_the_missing_channels_once_and_the_glitch(tmp_path: Path) -> None:
+def _glitch_log(tmp_path: Path, **glitch: object) -> Path:
     flight, _ = make_flight(seed=5)
     flight = flight.iloc[np.r_[True, np.diff(flight["time"]) > 0.002]].reset_index(drop=True)
-    path = copter33_log(flight, tmp_path / "glitch.bin", gps_every=2, glitch_row=400)
+    return copter33_log(flight, tmp_path / "glitch.bin", gps_every=2, **glitch)
+
+
+def test_validate_names_the_missing_channels_once_and_a_gps_altitude_jump(tmp_path: Path
+                                                                           ) -> None:
+    path = _glitch_log(tmp_path, glitch_rows=[400])
     text, ok = format_report(validate_paths([path]))
-    assert not ok
     assert text.count("no battery") == 1 and text.count("no wind") == 1, text
     assert "BATT_MONITOR = 0" in text
     glitch = [line for line in text.splitlines() if "GPS glitch" in line]
     assert len(glitch) == 1 and "column 'position_z'" in glitch[0] and "509" in glitch[0]
-    # prepare (data.on_glitch = drop_row) drops that row only, and the rest is usable
+    # the table's altitude is the barometer's: the file is usable, the jump a warning
+    assert ok and "warning:" in glitch[0] and "barometer" in glitch[0]
     checked = check_flight(path, drop_glitches=True)
-    assert checked.ok and len(checked.dropped) == 1
+    assert checked.ok and not checked.dropped
     # the battery's range is not checked where the log has none: no row is a glitch for it
     assert not any("battery" in p.problem and p.severity == "error" for p in checked.problems)
+    np.testing.assert_allclose(checked.table["position_z"].max(),
+                               read_log(_glitch_log(tmp_path)).table["position_z"].max())
+
+
+def test_an_altitude_jump_that_lasts_costs_no_row_and_is_said_in_six_lines(tmp_path: Path
+                                                                           ) -> None:
+    path = _glitch_log(tmp_path, glitch_rows=range(400, 700))
+    text, ok = format_report(validate_paths([path]))
+    assert ok and text.count("GPS glitch") == 5 and "more row(s) like these" in text
+
+
+def test_a_horizontal_gps_jump_is_a_glitch_row_that_prepare_drops(tmp_path: Path) -> None:
+    path = _glitch_log(tmp_path, glitch_rows=[400], glitch_m=0.0, glitch_north_deg=0.01)
+    text, ok = format_report(validate_paths([path]))
+    assert not ok
+    glitch = [line for line in text.splitlines() if "GPS glitch" in line]
+    assert len(glitch) == 1 and "column 'position_y'" in glitch[0], text
+    assert "the fix is left out" in glitch[0]
+    checked = check_flight(path, drop_glitches=True)
+    assert checked.ok and len(checked.dropped) == 1
 
 
 def test_a_folder_mixes_logs_and_csvs_with_flight_ids(tmp_path: Path) -> None:

@@ -236,6 +236,10 @@ def parse_log(path: str | Path) -> Parsed:
     parsed.problems += [Problem(f, f"no {group}: {', '.join(GROUPS[group])} are 0 ({why})",
                                 severity="warning") for group, why in log.missing.items()]
     parsed.problems += [Problem(f, note, severity="note") for note in log.notes]
+    for column in dict.fromkeys(c for _, c, _ in log.warnings):   # capped per column
+        mine = [(r, m) for r, c, m in log.warnings if c == column]
+        parsed.problems += capped(f, [r for r, _ in mine], column,
+                                  lambda i, r, mine=mine: mine[i][1], severity="warning")
     return parsed
 
 

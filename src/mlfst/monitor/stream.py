@@ -239,7 +239,8 @@ class Source:
         for group, why in self.log.missing.items():
             print(f"{tool}: {self.name}: warning: no {group} ({why}): its columns are 0",
                   file=sys.stderr)
-        for row, (column, message) in sorted(self.log.glitches.items()):
+        for row, column, message in sorted([(r, c, m) for r, (c, m) in self.log.glitches.items()]
+                                           + self.log.warnings):
             print(f"{tool}: {self.name}: row {row}, column '{column}': {message}",
                   file=sys.stderr)
         monitor.checks.adapt(self.log.missing_columns, self.log.cells)

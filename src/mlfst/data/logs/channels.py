@@ -18,19 +18,23 @@ outage.
 GPS glitches: a fix that the last good one could not reach at data.plausibility's jump speed
 (`plausibility.jump_glitches`, the rule the rows get) is left out of the interpolation and
 returned as a glitch of the row at its time, so `mlfst validate` names it and prepare drops that
-row (data.on_glitch), whichever source the table's altitude comes from.
+row (data.on_glitch). A fix that jumps in altitude only, where the barometer gives the table's
+altitude, keeps its latitude and longitude and is left out of the barometer's anchor: the table
+does not use its altitude, so it is named as a warning (the file stays usable, and a jump that
+lasts minutes does not cost the flight).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation, Slerp
 
 from mlfst.data.frames import bearing_deg, cmu_body_velocity, cmu_quaternion
-from mlfst.data.plausibility import Limits, jump_column, jump_glitches
+from mlfst.data.plausibility import Limits, ground_distance, jump_column, jump_glitches
 from mlfst.data.schema import FLIGHT_COLUMNS, DataError
 
 MAX_ROW_HZ = 50.0      # rows at most this often (the pipeline's grid is 10 Hz)
@@ -107,6 +111,8 @@ class LogTable:
     what: str
     notes: list[str]
     cells: int | None = None
+    # (row, column, message): what the table does not use (a GPS altitude under the barometer)
+    warnings: list[tuple[int, str, str]] = field(default_factory=list)
 
     @property
     def missing_columns(self) -> list[str]:
@@ -147,24 +153,45 @@ def _row_clock(ch: LogChannels) -> np.ndarray:
     return t
 
 
-def _fix_glitches(fix: Series, limits: Limits) -> tuple[Series, list[tuple[float, str, str]]]:
+class Glitch(NamedTuple):
+    time: float          # log time (s) of the fix
+    column: str          # the CMU column it is mostly in
+    message: str
+    severity: str        # "error": the fix is left out; "warning": its altitude alone is
+
+
+def _fix_glitches(fix: Series, limits: Limits, baro: bool
+                  ) -> tuple[Series, np.ndarray, list[Glitch]]:
+    """The fixes without those that jump horizontally, a mask of those whose altitude is
+    good, and what was found. With a barometer for the altitude, a fix that jumps only in
+    altitude keeps its latitude and longitude (a warning: the table does not use its altitude);
+    otherwise a jumping fix is left out (an error: validate calls the file BAD)."""
     lat, lon, alt = fix.v[:, 0], fix.v[:, 1], fix.v[:, 2]
     jumps = jump_glitches(fix.t, lat, lon, alt, limits.max_jump_speed_mps)
-    found = []
+    found, drop, alt_bad = [], np.zeros(len(fix), dtype=bool), np.zeros(len(fix), dtype=bool)
     for j in jumps:
         r, i = j.ref, j.row
+        dt = fix.t[i] - fix.t[r]
+        flat = float(ground_distance(lat[r], lon[r], lat[i], lon[i])) / dt
         column = jump_column(lat[r], lon[r], alt[r], lat[i], lon[i], alt[i])
         what = {"position_z": "altitude", "position_y": "latitude",
                 "position_x": "longitude"}[column]
-        dt = fix.t[i] - fix.t[r]
-        found.append((float(fix.t[i]), column, (
-            f"{fix.source} fix at log time {fix.t[i]:.2f} s jumps {j.speed * dt:.4g} m "
-            f"({what} mostly: {alt[r]:.1f} -> {alt[i]:.1f} m altitude) in {dt:.3g} s from the "
-            f"last good fix ({j.speed:.4g} m/s, over data.plausibility.max_jump_speed_mps = "
-            f"{limits.max_jump_speed_mps:g} m/s): a GPS glitch; the fix is left out")))
-    bad = np.zeros(len(fix), dtype=bool)
-    bad[[j.row for j in jumps]] = True
-    return Series(fix.t[~bad], fix.v[~bad], fix.source), found
+        text = (f"{fix.source} fix at log time {fix.t[i]:.2f} s jumps {j.speed * dt:.4g} m "
+                f"({what} mostly: altitude {alt[r]:.1f} -> {alt[i]:.1f} m) in {dt:.3g} s from "
+                f"the last good fix ({j.speed:.4g} m/s, over "
+                f"data.plausibility.max_jump_speed_mps = {limits.max_jump_speed_mps:g} m/s): a "
+                "GPS glitch")
+        if baro and flat <= limits.max_jump_speed_mps:
+            alt_bad[i] = True
+            found.append(Glitch(float(fix.t[i]), "position_z", text + "; its altitude is left "
+                                "out of the barometer's anchor (position_z is the barometer's)",
+                                "warning"))
+        else:
+            drop[i] = True
+            found.append(Glitch(float(fix.t[i]), column, text + "; the fix is left out",
+                                "error"))
+    keep = ~drop
+    return Series(fix.t[keep], fix.v[keep], fix.source), ~alt_bad[keep], found
 
 
 def _fix_gaps(fix_t: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -173,16 +200,16 @@ def _fix_gaps(fix_t: np.ndarray, t: np.ndarray) -> np.ndarray:
     return (fix_t[k] - fix_t[k - 1]) <= MAX_FIX_GAP_S
 
 
-def _altitude(ch: LogChannels, fix: Series, t: np.ndarray, sources: dict[str, str]
-              ) -> np.ndarray:
+def _altitude(ch: LogChannels, fix: Series, alt_ok: np.ndarray, t: np.ndarray,
+              sources: dict[str, str]) -> np.ndarray:
     """position_z: the barometric height anchored at the GPS altitude (GPS altitude drifts by
     metres against it), else the GPS altitude."""
     if ch.height is None or len(ch.height) < 2:
         sources["position_z"] = f"{fix.source} altitude (no barometer in the log)"
         return fix.at(t)[:, 2]
-    baro_at_fix = ch.height.at(fix.t)
-    offset = float(np.median(fix.v[:, 2] - baro_at_fix))
-    rms = float(np.sqrt(np.mean((fix.v[:, 2] - baro_at_fix - offset) ** 2)))
+    baro_at_fix = ch.height.at(fix.t[alt_ok])
+    offset = float(np.median(fix.v[alt_ok, 2] - baro_at_fix))
+    rms = float(np.sqrt(np.mean((fix.v[alt_ok, 2] - baro_at_fix - offset) ** 2)))
     sources["position_z"] = (f"{ch.height.source} (barometric height) anchored at the "
                              f"{fix.source} altitude: median offset {offset:.2f} m, the fixes' "
                              f"altitude against it {rms:.2f} m RMS")
@@ -193,7 +220,8 @@ def to_table(ch: LogChannels, limits: Limits | None = None) -> LogTable:
     """The CMU per-flight table of a log's channels (see the module docstring)."""
     limits = limits or Limits()
     fix = require(ch.file, ch.fix, "GPS fixes", "at least two fixes with a 3-D lock")
-    fix, found = _fix_glitches(fix, limits)
+    baro = ch.height is not None and len(ch.height) >= 2
+    fix, alt_ok, found = _fix_glitches(fix, limits, baro)
     t = _row_clock(ch)
     t = t[_fix_gaps(fix.t, t)]
     if len(t) < 2:
@@ -202,7 +230,7 @@ def to_table(ch: LogChannels, limits: Limits | None = None) -> LogTable:
     sources = {"position_x, position_y": f"{fix.source} longitude, latitude "
                                          f"({fix.rate_hz():.1f} Hz, {len(fix)} fixes)"}
     pos = fix.at(t)
-    alt = _altitude(ch, fix, t, sources)
+    alt = _altitude(ch, fix, alt_ok, t, sources)
     i = np.searchsorted(ch.attitude_t, t)
     att = ch.attitude[np.clip(i, 0, len(ch.attitude_t) - 1)]
     exact = ch.attitude_t[np.clip(i, 0, len(ch.attitude_t) - 1)] == t
@@ -247,8 +275,13 @@ def to_table(ch: LogChannels, limits: Limits | None = None) -> LogTable:
         out[f"linear_acceleration_{c}"] = a[:, j]
     table = pd.DataFrame({c: out[c] for c in FLIGHT_COLUMNS})
     glitches: dict[int, tuple[str, str]] = {}
-    for when, column, message in found:
-        row = int(min(np.searchsorted(t, when), len(t) - 1)) + 1
-        glitches.setdefault(row, (column, message))
+    warnings: list[tuple[int, str, str]] = []
+    for g in found:
+        row = int(min(np.searchsorted(t, g.time), len(t) - 1)) + 1
+        if g.severity == "error":
+            glitches.setdefault(row, (g.column, g.message))
+        else:
+            warnings.append((row, g.column, g.message))
     missing = {k: v for k, v in ch.missing.items() if k in GROUPS}
-    return LogTable(table, sources, missing, glitches, ch.what, list(ch.notes), ch.cells)
+    return LogTable(table, sources, missing, glitches, ch.what, list(ch.notes), ch.cells,
+                    warnings)
