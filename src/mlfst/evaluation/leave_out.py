@@ -50,5 +50,9 @@ def evaluate_held_out(cfg: Mapping[str, Any], model_dir: Path, out: Path) -> dic
 
 
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    return evaluate_held_out(cfg, resolve("models_leave_out"),
-                             resolve("reports/leave_out/results.json"))
+    model_dir, out = resolve("models_leave_out"), resolve("reports/leave_out/results.json")
+    held = json.loads((model_dir / "held.json").read_text())
+    if "skipped" in held:   # no flight plans to hold a value out of (leave-out-train said why)
+        atomic.write_json(out, held)
+        return held
+    return evaluate_held_out(cfg, model_dir, out)

@@ -26,6 +26,7 @@ from typing import Any
 import mlflow
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 
 from mlfst import atomic, tracking
 from mlfst.data.split import SPLITS, calibration_share, with_calibration
@@ -116,6 +117,23 @@ def train_held_out(cfg: Mapping[str, Any], held: str, out_dir: Path) -> dict[str
     return summary
 
 
+def plans_absent(held: str) -> str | None:
+    """Why no value can be held out, for flights without plans (a fleet's logs without a
+    parameters.csv, conf/data/fleet.yaml); None when they have them."""
+    column, _ = parse_held(held)
+    labelled = resolve("data/labelled/steps.parquet")
+    if column in pq.read_schema(labelled).names or resolve("data/raw/parameters.csv").exists():
+        return None
+    return (f"the flights have no plans ({column}: no parameters.csv beside them), so no value "
+            f"can be held out")
+
+
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    return train_held_out(cfg, str(cfg["evaluate"]["leave_out"]["pipeline"]),
-                          resolve("models_leave_out"))
+    held, out = str(cfg["evaluate"]["leave_out"]["pipeline"]), resolve("models_leave_out")
+    why = plans_absent(held)
+    if why is not None:   # the stage's output says so; the leave-out stage passes it on
+        log.warning("leave %s out skipped: %s", held, why)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic.write_json(out / "held.json", {"held": held, "skipped": why})
+        return {"skipped": why}
+    return train_held_out(cfg, held, out)

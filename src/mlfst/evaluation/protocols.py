@@ -73,7 +73,11 @@ def protocols(default: Evaluation, built: Mapping[str, Any]) -> dict[str, Any]:
     out = {"default": generalise.summary(default), **built}
     held = resolve("reports/leave_out/results.json")
     if held.exists():
-        out["leave_out"] = json.loads(held.read_text())
+        result = json.loads(held.read_text())
+        if "skipped" in result:
+            log.warning("leave %s out was skipped: %s", result["held"], result["skipped"])
+        else:
+            out["leave_out"] = result
     else:
         log.warning("no reports/leave_out/results.json: run the leave-out stage")
     return out
