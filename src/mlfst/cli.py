@@ -267,8 +267,11 @@ def build_parser() -> argparse.ArgumentParser:
             func=run_stage, stage=name)
     p = sub.add_parser("evaluate", help="the evaluate stage, or a trained model on any flights")
     p.add_argument("--flights", help="a folder of flights in the CMU per-flight format "
-                                     "(flights/*.csv or *.csv, parameters.csv optional)")
-    p.add_argument("--model", help="checkpoint (default models/model.ckpt)")
+                                     "(flights/*.csv or *.csv, parameters.csv optional) and/or "
+                                     "autopilot logs (.ulg, .bin, .tlog, CSVs with a column map)")
+    p.add_argument("--model", help="checkpoint (default models/model.ckpt, or "
+                                   "models/portable.ckpt when a log lacks the battery or wind "
+                                   "the default reads)")
     p.add_argument("--no-mlflow", action="store_true", help="do not record an MLflow run")
     p.add_argument("--any-site", action="store_true",
                    help="with --flights: also evaluate flights outside the model's data.site "
@@ -286,15 +289,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     p.add_argument("overrides", nargs="*", help="Hydra overrides: tune.* or the base config")
     p.set_defaults(func=_tune)
-    p = sub.add_parser("validate", help="check flight CSVs, parameters.csv or folders; exit 0 "
-                                        "only when every file is usable")
-    p.add_argument("paths", nargs="+", help="flight CSVs, parameters.csv, or folders of them")
+    p = sub.add_parser("validate", help="check flight CSVs, autopilot logs, parameters.csv or "
+                                        "folders; exit 0 only when every file is usable")
+    p.add_argument("paths", nargs="+", help="flight CSVs, PX4 / ArduPilot logs (.ulg, .bin, "
+                                            ".tlog), parameters.csv, or folders of them")
     p.add_argument("--routes", nargs="+", help="in a folder, only the flights on these routes")
     p.add_argument("--any-site", action="store_true", help="skip the data.site check")
     p.set_defaults(func=_validate)
     p = sub.add_parser("monitor", help="live state and 3-s trajectory from streaming telemetry "
                                        "(one JSON line per step)")
-    p.add_argument("source", help="a flight CSV in the CMU per-flight format, or - for CSV rows "
+    p.add_argument("source", help="a flight CSV in the CMU per-flight format, an autopilot log "
+                                  "(.ulg, .bin, .tlog; replayed at --speed), or - for CSV rows "
                                   "on stdin with a drone id column (several drones at once)")
     _monitor_options(p)
     p.set_defaults(func=_monitor)
