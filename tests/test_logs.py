@@ -396,3 +396,15 @@ def test_dataflash_fields_read_from_the_bytes_equal_dfreaders(tmp_path: Path, wh
                 assert list(a) == list(b), (name, field)
             else:
                 np.testing.assert_array_equal(a, b.astype(np.float64), err_msg=f"{name}.{field}")
+
+
+def test_a_fast_imu_is_averaged_over_each_row_not_point_sampled() -> None:
+    from mlfst.data.logs.channels import Series
+
+    t = np.arange(0, 2, 0.0025)                       # 400 Hz
+    vib = np.where(np.arange(len(t)) % 2 == 0, 30.0, -30.0)   # +-30 m/s^2 at 200 Hz
+    s = Series.of(t, np.column_stack([vib, vib, -9.8 + vib]), "IMU")
+    rows = np.arange(0.1, 2, 0.1)                     # 10 Hz rows
+    mean = s.mean_since(rows)
+    np.testing.assert_allclose(mean[:, 2], -9.8, atol=1e-9)
+    np.testing.assert_allclose(mean[:, :2], 0.0, atol=1e-9)

@@ -10,10 +10,11 @@ can fill the same `LogChannels` from messages as they come and call `to_table` o
 
 Rows: the pipeline resamples every flight to data.resample_hz itself (prepare, the monitor), so
 nothing is resampled to a grid here. The rows lie on the attitude's own clock (the highest-rate
-channel the model needs; thinned to at most MAX_ROW_HZ), and every other channel is
-interpolated linearly onto it; a row whose neighbouring fixes are more than MAX_FIX_GAP_S apart
-is left out, so prepare starts a new segment there rather than inventing positions across an
-outage.
+channel the model needs; thinned to at most MAX_ROW_HZ), every other channel is
+interpolated linearly onto it but the IMU's, whose samples are averaged over each row's
+interval (a vibrating 400 Hz accelerometer point-sampled would alias into the rows); a row
+whose neighbouring fixes are more than MAX_FIX_GAP_S apart is left out, so prepare starts a new
+segment there rather than inventing positions across an outage.
 
 GPS glitches: a fix that the last good one could not reach at data.plausibility's jump speed
 (`plausibility.jump_glitches`, the rule the rows get) is left out of the interpolation and
@@ -37,7 +38,7 @@ from mlfst.data.frames import bearing_deg, cmu_body_velocity, cmu_quaternion
 from mlfst.data.plausibility import Limits, ground_distance, jump_column, jump_glitches
 from mlfst.data.schema import FLIGHT_COLUMNS, DataError
 
-MAX_ROW_HZ = 50.0      # rows at most this often (the pipeline's grid is 10 Hz)
+MAX_ROW_HZ = 25.0      # rows at most this often (the pipeline's grid is 10 Hz)
 MAX_FIX_GAP_S = 1.0    # no row between two fixes further apart than this (data.max_gap_s)
 FULL_CELL_V = 4.2      # a charged LiPo cell: a pack's cells from its highest voltage
 
@@ -73,6 +74,22 @@ class Series:
             return np.interp(t, self.t, self.v)
         return np.column_stack([np.interp(t, self.t, self.v[:, j])
                                 for j in range(self.v.shape[1])])
+
+    def mean_since(self, t: np.ndarray) -> np.ndarray:
+        """At each time of `t` (increasing), the mean of the samples since the previous time
+        (after it, up to and including this one): a high-rate sensor (a 50 to 1000 Hz IMU) on a
+        slower row clock without aliasing its vibration into the rows; where no sample falls
+        in a row's interval, the value interpolated at its time."""
+        prev = np.r_[t[0] - (t[1] - t[0] if len(t) > 1 else 0.0), t[:-1]]
+        hi = np.searchsorted(self.t, t, side="right")
+        lo = np.searchsorted(self.t, prev, side="right")
+        flat = self.v.reshape(len(self.v), -1)
+        cs = np.vstack([np.zeros((1, flat.shape[1])), np.cumsum(flat, axis=0)])
+        n = (hi - lo)[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = (cs[hi] - cs[lo]) / n
+        out = np.where(n > 0, mean, self.at(t).reshape(len(t), -1))
+        return out.reshape((len(t), *self.v.shape[1:]))
 
     def rate_hz(self) -> float:
         """Samples per second (the median step's)."""
@@ -267,9 +284,10 @@ def to_table(ch: LogChannels, limits: Limits | None = None) -> LogTable:
         out[f"orientation_{c}"] = q[:, j]
     for j, c in enumerate("xyz"):
         out[f"velocity_{c}"] = vel[:, j]
-    g, a = ch.gyro.at(t), ch.accel.at(t)
-    sources["angular"] = f"{ch.gyro.source} ({ch.gyro.rate_hz():.0f} Hz)"
-    sources["linear_acceleration"] = f"{ch.accel.source} ({ch.accel.rate_hz():.0f} Hz)"
+    g, a = ch.gyro.mean_since(t), ch.accel.mean_since(t)
+    sources["angular"] = f"{ch.gyro.source} ({ch.gyro.rate_hz():.0f} Hz, the mean over each row)"
+    sources["linear_acceleration"] = (f"{ch.accel.source} ({ch.accel.rate_hz():.0f} Hz, the mean "
+                                      "over each row)")
     for j, c in enumerate("xyz"):
         out[f"angular_{c}"] = g[:, j]
         out[f"linear_acceleration_{c}"] = a[:, j]
