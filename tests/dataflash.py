@@ -72,9 +72,10 @@ class DataFlashWriter:
 
 def copter33_log(flight: pd.DataFrame, path: Path, gps_every: int = 2,
                  glitch_rows: range | list[int] = (), glitch_m: float = 509.0,
-                 glitch_north_deg: float = 0.0) -> Path:
+                 glitch_north_deg: float = 0.0, imu: bool = True) -> Path:
     """A CMU flight table written as an ArduCopter 3.3 DataFlash log (module docstring); the
-    fixes of `glitch_rows` are `glitch_m` higher and `glitch_north_deg` further north."""
+    fixes of `glitch_rows` are `glitch_m` higher and `glitch_north_deg` further north; without
+    `imu`, no IMU message (ArduCopter's default LOG_BITMASK)."""
     w = DataFlashWriter(COPTER33)
     w.add("MSG", ["ArduCopter V3.3 (d6053245)"])
     for name, value in (("AHRS_EKF_USE", 0), ("BATT_MONITOR", 0), ("SYSID_THISMAV", 1)):
@@ -89,8 +90,9 @@ def copter33_log(flight: pd.DataFrame, path: Path, gps_every: int = 2,
     for i, r in enumerate(flight.itertuples(index=False)):
         ms = 60_000 + r.time * 1000.0
         w.add("ATT", [ms, roll[i], roll[i], pitch[i], pitch[i], yaw[i] % 360, yaw[i] % 360, 0, 0])
-        w.add("IMU", [ms, r.angular_x, r.angular_y, r.angular_z, r.linear_acceleration_x,
-                      r.linear_acceleration_y, r.linear_acceleration_z])
+        if imu:
+            w.add("IMU", [ms, r.angular_x, r.angular_y, r.angular_z, r.linear_acceleration_x,
+                          r.linear_acceleration_y, r.linear_acceleration_z])
         w.add("BARO", [ms, r.position_z - alt0, 98000.0, 20.0, 0.0])
         w.add("CURR", [ms, 0, 0, 0, 0, 5000, 0.0])
         w.add("EKF1", [ms, roll[i], pitch[i], yaw[i] % 360, 5.0, -5.0, 1.0, 0, 0, 0, 0, 0, 0])

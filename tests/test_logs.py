@@ -408,3 +408,21 @@ def test_a_fast_imu_is_averaged_over_each_row_not_point_sampled() -> None:
     mean = s.mean_since(rows)
     np.testing.assert_allclose(mean[:, 2], -9.8, atol=1e-9)
     np.testing.assert_allclose(mean[:, :2], 0.0, atol=1e-9)
+
+
+@pytest.mark.skipif(not (RAW / "10.csv").exists(), reason="data/raw absent: dvc pull")
+def test_without_imu_messages_rates_and_accelerations_are_derived_in_the_cmu_frames(
+        tmp_path: Path) -> None:
+    # the M100's own gyro and accelerometer against what its attitude and velocity imply,
+    # through the frames of `mlfst.data.frames`: every axis agrees in sign and shape
+    flight = pd.read_csv(RAW / "10.csv")
+    log = read_log(copter33_log(flight, tmp_path / "noimu.bin", gps_every=2, imu=False))
+    assert "no gyro samples" in log.sources["angular"]
+    assert "no accelerometer samples" in log.sources["linear_acceleration"]
+    t = log.table
+    for c, least in (("angular_x", 0.4), ("angular_y", 0.5), ("angular_z", 0.8),
+                     ("linear_acceleration_x", 0.8), ("linear_acceleration_y", 0.7),
+                     ("linear_acceleration_z", 0.6)):
+        r = np.corrcoef(t[c], flight[c][:len(t)])[0, 1]
+        assert r > least, (c, r)
+    assert t["linear_acceleration_z"].mean() == pytest.approx(-9.8, abs=0.05)

@@ -82,3 +82,23 @@ def bearing_deg(north: np.ndarray, east: np.ndarray) -> np.ndarray:
     along: the CMU `wind_angle` convention (`kinematics.window_features` reads it as the vector
     east sin b, north cos b)."""
     return np.rad2deg(np.arctan2(east, north)) % 360.0
+
+
+G = 9.80665
+
+
+def body_rates(t: np.ndarray, ned: Rotation) -> tuple[np.ndarray, np.ndarray]:
+    """(times, (n - 1, 3) FRD body rates, rad/s) from successive attitudes: the rotation
+    vector of R_i^T R_(i+1) over the time between them, at the midpoint. For a log without
+    gyro samples (an ArduCopter LOG_BITMASK without IMU)."""
+    t = np.asarray(t, dtype=np.float64)
+    step = (ned[:-1].inv() * ned[1:]).as_rotvec()
+    return (t[:-1] + t[1:]) / 2, step / np.diff(t)[:, None]
+
+
+def specific_force(t: np.ndarray, v_ned: np.ndarray, ned: Rotation) -> np.ndarray:
+    """(n, 3) FRD specific force (m/s^2, what an accelerometer reads: about -9.8 on z at rest)
+    from NED velocities and the attitudes at their times: R^T (dv/dt - g). For a log without
+    accelerometer samples."""
+    a = np.gradient(np.asarray(v_ned, dtype=np.float64), np.asarray(t, np.float64), axis=0)
+    return ned.inv().apply(a - np.array([0.0, 0.0, G]))

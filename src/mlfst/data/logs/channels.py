@@ -34,7 +34,13 @@ import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation, Slerp
 
-from mlfst.data.frames import bearing_deg, cmu_body_velocity, cmu_quaternion
+from mlfst.data.frames import (
+    bearing_deg,
+    body_rates,
+    cmu_body_velocity,
+    cmu_quaternion,
+    specific_force,
+)
 from mlfst.data.plausibility import Limits, ground_distance, jump_column, jump_glitches
 from mlfst.data.schema import FLIGHT_COLUMNS, DataError
 
@@ -140,6 +146,19 @@ GROUPS = {
     "battery": ("battery_voltage", "battery_current"),
     "wind": ("wind_speed", "wind_angle"),
 }
+
+
+def derived_imu(t_att: np.ndarray, attitude: Rotation, velocity: Series
+                ) -> tuple[Series, Series]:
+    """Body rates from successive attitudes and specific force from the velocity's change,
+    for a log without IMU samples (`frames.body_rates`, `frames.specific_force`)."""
+    tg, g = body_rates(t_att, attitude)
+    tv = velocity.t[(velocity.t >= t_att[0]) & (velocity.t <= t_att[-1])]
+    att_v = Slerp(t_att, attitude)(tv)
+    f = specific_force(tv, velocity.at(tv), att_v)
+    return (Series.of(tg, g, "the attitude's change (no gyro samples in the log)"),
+            Series.of(tv, f, f"the change of {velocity.source.split(' (')[0]} (no "
+                             "accelerometer samples in the log)"))
 
 
 def require(file: str, series: Series | None, what: str, expected: str) -> Series:

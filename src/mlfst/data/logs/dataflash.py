@@ -12,7 +12,10 @@ Field names are resolved by what the log holds, not by a version number:
   4.x), else the GPS's Doppler velocity (`Spd`, `GCrs`, `VZ`): with the EKF not in use its
   velocity is poor;
 - height: `BARO` `Alt` (anchored at the GPS altitude by `channels.to_table`);
-- body rates and specific force: `IMU` (`GyrX..Z` rad/s, `AccX..Z` m/s^2, FRD);
+- body rates and specific force: `IMU` (`GyrX..Z` rad/s, `AccX..Z` m/s^2, FRD); a log without
+  IMU messages (ArduCopter's default LOG_BITMASK 830 leaves them out) gets the body rates from
+  the attitude's change and the specific force from the velocity's (`channels.derived_imu`),
+  and says so;
 - battery: `BAT` (4.x) or `CURR` (3.x; `Volt` and `Curr` in hundredths when logged as integers),
   missing when `BATT_MONITOR` is 0;
 - wind: not read. ArduPilot logs no anemometer; its EKF's wind is an estimate (zero on a copter
@@ -32,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from mlfst.data.frames import ned_attitude_from_euler, ned_from_course
-from mlfst.data.logs.channels import LogChannels, Series, require
+from mlfst.data.logs.channels import LogChannels, Series, derived_imu, require
 from mlfst.data.schema import DataError
 
 MAGIC = b"\xa3\x95"
@@ -196,7 +199,7 @@ def _plan(msgs: _Messages) -> dict[str, str | None]:
     """Which message each channel is read from: the first candidate with messages."""
     plan = {channel: next((n for n in names if msgs.count(n)), None)
             for channel, names in CHANNEL_MESSAGES.items()}
-    for channel in ("fix", "attitude", "imu"):
+    for channel in ("fix", "attitude"):
         if plan[channel] is None:
             raise DataError(msgs.file, f"no {' or '.join(CHANNEL_MESSAGES[channel])} message in "
                                        f"the log: expected {channel} "
@@ -268,10 +271,13 @@ def read_dataflash(path: str | Path) -> LogChannels:
     else:
         velocity = Series.of(t_fix, ned_from_course(v[:, 4], v[:, 5], v[:, 6]),
                              f"{gps}.Spd/GCrs/VZ (GPS velocity: the EKF is not in use, {why})")
-    imu = str(plan["imu"])
-    ti, iv = _series(msgs, imu, range(6))
-    gyro = Series.of(ti, iv[:, :3], f"{imu}.GyrX/Y/Z")
-    accel = Series.of(ti, iv[:, 3:], f"{imu}.AccX/Y/Z")
+    if plan["imu"] is not None:
+        imu = str(plan["imu"])
+        ti, iv = _series(msgs, imu, range(6))
+        gyro = Series.of(ti, iv[:, :3], f"{imu}.GyrX/Y/Z")
+        accel = Series.of(ti, iv[:, 3:], f"{imu}.AccX/Y/Z")
+    else:   # LOG_BITMASK without IMU (ArduCopter's default 830): derived, and said
+        gyro, accel = derived_imu(ta, attitude, velocity)
     height = None
     if plan["height"] is not None:
         th, hv = _series(msgs, str(plan["height"]), [0])

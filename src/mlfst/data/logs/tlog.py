@@ -12,7 +12,8 @@ as they arrive and build rows from its recent window. Messages and units:
   `cog` (centidegrees), no vertical speed;
 - attitude: `ATTITUDE_QUATERNION` `q1..q4` (w, x, y, z), else `ATTITUDE` `roll, pitch, yaw` (rad);
 - body rates and specific force: `SCALED_IMU` (mrad/s, milli-g), else `HIGHRES_IMU` (rad/s,
-  m/s^2); body rates from `ATTITUDE` when no IMU message comes;
+  m/s^2); without either, body rates from `ATTITUDE` (or the attitude's change) and the
+  specific force from the velocity's change (`channels.derived_imu`);
 - battery: `SYS_STATUS` `voltage_battery` (mV), `current_battery` (cA, -1: not measured);
 - wind: ArduPilot's `WIND` (`direction` the wind comes from, degrees; `speed` m/s), when not 0.
 
@@ -30,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from mlfst.data.frames import ned_attitude_from_euler, ned_attitude_from_wxyz, ned_from_course
-from mlfst.data.logs.channels import LogChannels, Series
+from mlfst.data.logs.channels import LogChannels, Series, derived_imu
 from mlfst.data.schema import DataError
 
 G = 9.80665
@@ -118,12 +119,18 @@ class MavlinkChannels:
         ta, a = ta[keep], a[keep]
         rot = (ned_attitude_from_wxyz(a) if att == "ATTITUDE_QUATERNION"
                else ned_attitude_from_euler(a[:, 0], a[:, 1], a[:, 2]))
-        imu = need("SCALED_IMU", "HIGHRES_IMU")
-        ti, iv = self._array(imu)
-        if imu == "SCALED_IMU":
-            iv = iv * np.array([1e-3] * 3 + [G * 1e-3] * 3)
-        gyro = Series.of(ti, iv[:, :3], f"{imu} gyro")
-        accel = Series.of(ti, iv[:, 3:], f"{imu} acc")
+        imu = next((n for n in ("SCALED_IMU", "HIGHRES_IMU") if self._has(n)), None)
+        if imu is not None:
+            ti, iv = self._array(imu)
+            if imu == "SCALED_IMU":
+                iv = iv * np.array([1e-3] * 3 + [G * 1e-3] * 3)
+            gyro = Series.of(ti, iv[:, :3], f"{imu} gyro")
+            accel = Series.of(ti, iv[:, 3:], f"{imu} acc")
+        else:   # no IMU stream requested: the attitude's rates, the velocity's change
+            gyro, accel = derived_imu(ta, rot, velocity)
+            if self._has("ATTITUDE"):
+                tr, r = self._array("ATTITUDE")
+                gyro = Series.of(tr, r[:, 3:6], "ATTITUDE rollspeed/pitchspeed/yawspeed")
         missing: dict[str, str] = {}
         battery = None
         if self._has("SYS_STATUS"):
