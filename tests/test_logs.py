@@ -112,6 +112,7 @@ def test_a_synthetic_flight_reads_back_as_its_steps(tmp_path: Path) -> None:
     assert "AHRS_EKF_USE = 0" in log.sources["velocity"] and "GPS" in log.sources["velocity"]
     assert "BARO" in log.sources["position_z"]
     assert set(log.missing) == {"battery", "wind"} and "BATT_MONITOR = 0" in log.missing["battery"]
+    assert log.table.attrs["sources"] == log.sources and log.table.attrs["missing"] == log.missing
 
 
 @pytest.mark.skipif(not (RAW / "10.csv").exists(), reason="data/raw absent: dvc pull")

@@ -320,5 +320,8 @@ def to_table(ch: LogChannels, limits: Limits | None = None) -> LogTable:
         else:
             warnings.append((row, g.column, g.message))
     missing = {k: v for k, v in ch.missing.items() if k in GROUPS}
+    # the choices travel with the table too (pandas attrs), for whoever holds only the frame
+    table.attrs.update({"log": ch.what, "sources": dict(sources), "missing": dict(missing),
+                        "cells": ch.cells})
     return LogTable(table, sources, missing, glitches, ch.what, list(ch.notes), ch.cells,
                     warnings)
