@@ -427,3 +427,21 @@ def test_without_imu_messages_rates_and_accelerations_are_derived_in_the_cmu_fra
         r = np.corrcoef(t[c], flight[c][:len(t)])[0, 1]
         assert r > least, (c, r)
     assert t["linear_acceleration_z"].mean() == pytest.approx(-9.8, abs=0.05)
+
+
+def test_the_monitor_replays_a_log_and_says_what_it_read(
+        ckpt: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
+        caplog: pytest.LogCaptureFixture) -> None:
+    from mlfst.cli import main
+
+    flight, _ = make_flight(seed=11)
+    flight = flight.iloc[np.r_[True, np.diff(flight["time"]) > 0.002]].reset_index(drop=True)
+    path = copter33_log(flight, tmp_path / "00000007.BIN")
+    assert main(["monitor", str(path), "--model", str(ckpt), "--speed", "0"]) == 0
+    out, err = capsys.readouterr()
+    lines = out.splitlines()
+    assert len(lines) > 100 and all('"drone":"00000007"' in line for line in lines)
+    assert "read as a DataFlash log (ArduCopter V3.3)" in err
+    assert err.count("warning: no battery") == 1 and "0 bad row(s) skipped" in err
+    # an explicit model that reads the battery and wind is kept, with a warning
+    assert "reads them as 0" in caplog.text
