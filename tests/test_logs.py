@@ -445,3 +445,21 @@ def test_the_monitor_replays_a_log_and_says_what_it_read(
     assert err.count("warning: no battery") == 1 and "0 bad row(s) skipped" in err
     # an explicit model that reads the battery and wind is kept, with a warning
     assert "reads them as 0" in caplog.text
+
+
+@needs_samples
+def test_validate_reads_a_folder_mixing_every_kind(tmp_path: Path) -> None:
+    from tlog import write_tlog
+
+    flight, _ = make_flight(seed=12)
+    flight = flight.iloc[np.r_[True, np.diff(flight["time"]) > 0.002]].reset_index(drop=True)
+    flight.to_csv(tmp_path / "1.csv", index=False)
+    copter33_log(flight, tmp_path / "2.bin")
+    write_tlog(flight, tmp_path / "3.tlog")
+    (tmp_path / "4.ulg").symlink_to(SAMPLES / "px4" / "px4ulogtests_14_19_29.ulg")
+    results = validate_paths([tmp_path], routes=None)
+    assert sorted(Path(f).name for f in results) == ["1.csv", "2.bin", "3.tlog", "4.ulg"]
+    kinds = {Path(f).name: next((p.problem for p in ps if p.severity == "note"), "")
+             for f, ps in results.items()}
+    assert "DataFlash" in kinds["2.bin"] and "MAVLink" in kinds["3.tlog"]
+    assert "PX4 ULog" in kinds["4.ulg"] and kinds["1.csv"] == ""
