@@ -463,3 +463,17 @@ def test_validate_reads_a_folder_mixing_every_kind(tmp_path: Path) -> None:
              for f, ps in results.items()}
     assert "DataFlash" in kinds["2.bin"] and "MAVLink" in kinds["3.tlog"]
     assert "PX4 ULog" in kinds["4.ulg"] and kinds["1.csv"] == ""
+
+
+def test_evaluate_flights_reads_a_folder_of_logs_without_parameters(
+        ckpt: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from mlfst.cli import main
+
+    for seed in (13, 14):
+        flight, _ = make_flight(seed=seed)
+        flight = flight.iloc[np.r_[True, np.diff(flight["time"]) > 0.002]]
+        copter33_log(flight.reset_index(drop=True), tmp_path / f"flight {seed}.bin")
+    assert main(["evaluate", "--flights", str(tmp_path), "--model", str(ckpt), "--no-mlflow",
+                 "--any-site"]) == 0
+    out = capsys.readouterr().out
+    assert "2 flights" in out and "constant velocity" in out
