@@ -117,14 +117,14 @@ bench-live: $(STAMP)  ## mlfst live: 200 drones at 10 Hz for a minute in Chromiu
 data-download: $(STAMP)  ## fetch the official flights.zip and parameters.csv (needs internet)
 	$(BIN)/mlfst data-download --dest data/raw
 
-portable: $(STAMP)  ## the portable model (no battery, no wind) for autopilot logs: models/portable.ckpt
-	scripts/train_portable.sh train.num_threads=$${THREADS:-1}
+portable: $(STAMP) params  ## the portable model (no battery, no wind inputs) alone: models_portable/
+	$(BIN)/dvc repro portable-train
 
 bench-readers: $(STAMP)  ## reader throughput on a long DataFlash log and tlog written from CMU flights
 	$(BIN)/python scripts/bench_readers.py
 
 clean:  ## remove derived data, models and reports (keeps data/raw, mlflow.db)
-	rm -rf data/prepared data/labelled data/splits data/windows models models_leave_out studies/single_task studies/leave_out \
+	rm -rf data/prepared data/labelled data/splits data/windows models models_leave_out models_portable studies/single_task studies/leave_out \
 		studies/seeds reports/*
 
 # make tune N_TRIALS=40 STUDY=wide WORKERS=2 TUNE_OVERRIDES="tune.space.lr.high=1e-2 model.lstm1=128"

@@ -132,6 +132,45 @@ stages:
       # not checkpoints/ (best.ckpt, last.ckpt for train.resume): an uncached output is missing
       # from a DVC experiment's fresh copy, and train would always look changed there
       - models
+  portable-train:
+    # the portable model: the default model without the battery and wind inputs, for autopilot
+    # logs without a battery monitor or an anemometer (mlfst.choice picks it for them)
+    cmd: mlfst portable-train
+    deps:
+      - data/labelled
+      - data/splits
+      - src/mlfst/__init__.py
+      - src/mlfst/atomic.py
+      - src/mlfst/choice.py
+      - src/mlfst/cli.py
+      - src/mlfst/config.py
+      - src/mlfst/data/__init__.py
+      - src/mlfst/data/batches.py
+      - src/mlfst/data/labels.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/split.py
+      - src/mlfst/data/windows.py
+      - src/mlfst/kinematics.py
+      - src/mlfst/model/__init__.py
+      - src/mlfst/model/distributed.py
+      - src/mlfst/model/module.py
+      - src/mlfst/model/networks.py
+      - src/mlfst/model/portable.py
+      - src/mlfst/model/predict.py
+      - src/mlfst/model/train.py
+      - src/mlfst/paths.py
+      - src/mlfst/regions.py
+      - src/mlfst/tracking.py
+    params:
+      - seed
+      - data.resample_hz
+      - windows
+      - model
+      - train
+      - trainer
+      - evaluate.threshold
+    outs:
+      - models_portable
   leave-out-train:
     # leave one value out's model: the default model trained with every flight of one planned
     # value (evaluate.leave_out.pipeline: the top altitude) held out of training and

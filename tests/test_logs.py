@@ -224,15 +224,16 @@ def test_log_kind_by_content_then_suffix(tmp_path: Path) -> None:
 def test_the_portable_model_is_chosen_when_a_log_lacks_what_the_default_reads(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
     monkeypatch.setattr(choice, "resolve", lambda p: tmp_path / p)
-    (tmp_path / "models").mkdir()
-    for name in ("model.ckpt", "portable.ckpt"):
-        (tmp_path / "models" / name).write_bytes(b"")
+    for folder in ("models", "models_portable"):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "model.ckpt").write_bytes(b"")
     default = ["rel_x", "vel_x", "wind_x", "battery_current_rel"]
-    monkeypatch.setattr(choice, "model_features",
-                        lambda p: default if str(p).endswith("model.ckpt") else ["rel_x", "vel_x"])
+    assert choice.portable_features(default) == ["rel_x", "vel_x"]
+    monkeypatch.setattr(choice, "model_features", lambda p: choice.portable_features(default)
+                        if "models_portable" in str(p) else default)
     assert choice.choose_model(None, {"a.bin": []}) is None
     picked = choice.choose_model(None, {"a.bin": ["battery", "wind"]})
-    assert picked == str(tmp_path / "models" / "portable.ckpt")
+    assert picked == str(tmp_path / "models_portable" / "model.ckpt")
     assert "using the portable model" in caplog.text and "a.bin (battery, wind)" in caplog.text
     # an explicit model is kept, with a warning
     assert choice.choose_model("mine.ckpt", {"a.bin": ["battery"]}) == "mine.ckpt"

@@ -5,10 +5,10 @@ The default model reads the battery's change and the anemometer's wind; an autop
 has neither (no battery monitor, no anemometer: its reader fills zeros and says so). Zeros there
 are not what the default learnt, so when no `--model` is given and a flight lacks a channel the
 default model's inputs need, `evaluate --flights`, `monitor` and `live` take the portable model
-(`experiment=portable`: position, velocity, attitude, body rates and accelerations only) from
-PORTABLE_MODEL, and say so once. An explicit `--model` is always used, with a warning naming what
-it reads that the flights lack. Without a portable model the default is used, with that warning
-and how to train one.
+(position, velocity, attitude, body rates and accelerations only: the portable-train stage's,
+or `experiment=portable`) from PORTABLE_MODEL, and say so once. An explicit `--model` is always
+used, with a warning naming what it reads that the flights lack. Without a portable model the
+default is used, with that warning and how to train one.
 """
 
 from __future__ import annotations
@@ -22,13 +22,20 @@ from mlfst.paths import resolve
 log = logging.getLogger(__name__)
 
 DEFAULT_MODEL = "models/model.ckpt"
-PORTABLE_MODEL = "models/portable.ckpt"
+PORTABLE_MODEL = "models_portable/model.ckpt"   # the portable-train stage's
 # channel group (as the log readers name it) -> the model features that read it
 FEATURE_GROUPS: dict[str, frozenset[str]] = {
     "battery": frozenset({"battery_current_rel", "battery_voltage_rel", "battery_current",
                           "battery_voltage"}),
     "wind": frozenset({"wind_x", "wind_y", "wind_speed"}),
 }
+
+
+def portable_features(features: Sequence[str]) -> list[str]:
+    """The features without those that read the battery or the wind: what the portable model
+    reads (the portable-train stage, `experiment=portable`)."""
+    drop = frozenset().union(*FEATURE_GROUPS.values())
+    return [f for f in features if f not in drop]
 
 
 def needs(features: Sequence[str]) -> set[str]:
@@ -73,11 +80,11 @@ def choose_model(model: str | None, missing: Mapping[str, Iterable[str]],
     portable = resolve(PORTABLE_MODEL)
     if model is None and portable.is_file() and not lacking(lacks, model_features(portable)):
         say.warning("flight(s) without a channel the default model reads: %s%s; using the "
-                    "portable model %s (experiment=portable: no battery, no wind; --model "
-                    "picks another)", files, more, PORTABLE_MODEL)
+                    "portable model %s (no battery, no wind inputs; --model picks another)",
+                    files, more, PORTABLE_MODEL)
         return str(portable)
-    hint = "" if model is not None else (f"; no portable model at {PORTABLE_MODEL} (make "
-                                         "portable trains one)")
+    hint = "" if model is not None else (f"; no portable model at {PORTABLE_MODEL} (`dvc "
+                                         "repro portable-train` trains one)")
     say.warning("flight(s) without a channel %s reads: %s%s; it reads them as 0, which it never "
                 "saw in training, so its figures may be off%s", Path(path).name, files, more,
                 hint)

@@ -25,6 +25,7 @@ STAGE_MODULES: dict[str, str] = {
     "split": "mlfst.data.split",
     "windows": "mlfst.data.windows",
     "train": "mlfst.model.train",
+    "portable-train": "mlfst.model.portable",
     "leave-out-train": "mlfst.evaluation.leave_out_train",
     "leave-out": "mlfst.evaluation.leave_out",
     "evaluate": "mlfst.evaluation.stage",
@@ -270,8 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      "(flights/*.csv or *.csv, parameters.csv optional) and/or "
                                      "autopilot logs (.ulg, .bin, .tlog, CSVs with a column map)")
     p.add_argument("--model", help="checkpoint (default models/model.ckpt, or "
-                                   "models/portable.ckpt when a log lacks the battery or wind "
-                                   "the default reads)")
+                                   "models_portable/model.ckpt when a log lacks the battery or "
+                                   "wind the default reads)")
     p.add_argument("--no-mlflow", action="store_true", help="do not record an MLflow run")
     p.add_argument("--any-site", action="store_true",
                    help="with --flights: also evaluate flights outside the model's data.site "
