@@ -478,3 +478,20 @@ def test_evaluate_flights_reads_a_folder_of_logs_without_parameters(
                  "--any-site"]) == 0
     out = capsys.readouterr().out
     assert "2 flights" in out and "constant velocity" in out
+
+
+def test_leave_one_value_out_is_skipped_and_said_for_flights_without_plans(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cfg: dict) -> None:
+    import json
+
+    from mlfst.evaluation import leave_out, leave_out_train
+
+    for module in (leave_out, leave_out_train):
+        monkeypatch.setattr(module, "resolve", lambda p: tmp_path / p)
+    (tmp_path / "data" / "labelled").mkdir(parents=True)
+    pd.DataFrame({"flight": [1, 2], "t": [0.0, 0.0]}).to_parquet(
+        tmp_path / "data" / "labelled" / "steps.parquet")
+    assert "no parameters.csv" in leave_out_train.run(cfg)["skipped"]
+    out = leave_out.run(cfg)
+    assert out["held"] == cfg["evaluate"]["leave_out"]["pipeline"] and "skipped" in out
+    assert json.loads((tmp_path / "reports" / "leave_out" / "results.json").read_text()) == out
