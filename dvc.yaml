@@ -151,6 +151,7 @@ stages:
       - src/mlfst/data/labels.py
       - src/mlfst/data/schema.py
       - src/mlfst/data/split.py
+      - src/mlfst/data/streams.py
       - src/mlfst/data/windows.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py

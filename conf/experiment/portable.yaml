@@ -5,6 +5,6 @@
 # pick it when a log lacks those channels (docs/DESIGN.md, "Your own drones"); reported beside the
 # default in BENCHMARKS.md: `make repro EXPERIMENT=portable`.
 windows:
-  features: [rel_x, rel_y, rel_z, vel_x, vel_y, vel_z, yaw_rel_sin, yaw_rel_cos, roll, pitch,
+  features: [rel_x, rel_y, rel_z, vel_x, vel_y, vel_z, yaw_rel_sin, yaw_rel_cos, pitch, roll,
              angular_x, angular_y, angular_z, linear_acceleration_x, linear_acceleration_y,
              linear_acceleration_z]

@@ -18,20 +18,17 @@ training it again. Writes models_leave_out/ (model.ckpt, train.json, splits.json
 from __future__ import annotations
 
 import logging
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import mlflow
 import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from mlfst import atomic, tracking
+from mlfst import atomic
 from mlfst.data.split import SPLITS, calibration_share, with_calibration
-from mlfst.data.windows import build_windows, save_windows
-from mlfst.model.train import train_best
+from mlfst.model.train import train_in_scratch
 from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
@@ -102,16 +99,9 @@ def train_held_out(cfg: Mapping[str, Any], held: str, out_dir: Path) -> dict[str
                                               cfg["split"], seed),
                               calibration_share(cfg["split"]), seed)
     log.info("leave %s out: %s flights", held, {s: len(v) for s, v in splits.items()})
-    with tempfile.TemporaryDirectory(prefix="leave-out-") as tmp:
-        windows_dir, ckpt = Path(tmp) / "windows", Path(tmp) / "checkpoints"
-        per_split, scaling = build_windows(labelled, splits, cfg["windows"],
-                                           float(cfg["data"]["resample_hz"]))
-        save_windows(windows_dir, per_split, scaling, splits, cfg)
-        del per_split, labelled
-        with tracking.mlflow_run("leave-out", config=cfg, run_name=f"leave {held} out",
-                                 experiment=EXPERIMENT) as run_:
-            mlflow.set_tag("protocol", f"leave {held} out")
-            summary = train_best(cfg, windows_dir, ckpt, out_dir, run_.info.run_id)
+    summary = train_in_scratch(cfg, labelled, splits, out_dir, "leave-out",
+                               f"leave {held} out", EXPERIMENT,
+                               tags={"protocol": f"leave {held} out"})
     atomic.write_json(out_dir / "splits.json", splits)
     atomic.write_json(out_dir / "held.json", {"held": held, "column": column, "value": value})
     return summary

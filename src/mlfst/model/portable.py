@@ -16,17 +16,14 @@ from __future__ import annotations
 import copy
 import json
 import logging
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from mlfst import tracking
 from mlfst.choice import portable_features
-from mlfst.data.windows import build_windows, save_windows
-from mlfst.model.train import train_best
+from mlfst.model.train import train_in_scratch
 from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
@@ -48,15 +45,8 @@ def train_portable(cfg: Mapping[str, Any], out_dir: Path) -> dict[str, Any]:
     labelled = pd.read_parquet(resolve("data/labelled/steps.parquet"))
     splits = json.loads(resolve("data/splits/splits.json").read_text())
     log.info("portable model: features %s", pcfg["windows"]["features"])
-    with tempfile.TemporaryDirectory(prefix="portable-") as tmp:
-        windows_dir, ckpt = Path(tmp) / "windows", Path(tmp) / "checkpoints"
-        per_split, scaling = build_windows(labelled, splits, pcfg["windows"],
-                                           float(pcfg["data"]["resample_hz"]))
-        save_windows(windows_dir, per_split, scaling, splits, pcfg)
-        del per_split, labelled
-        with tracking.mlflow_run("portable-train", config=pcfg, run_name="portable model",
-                                 experiment=EXPERIMENT) as run_:
-            return train_best(pcfg, windows_dir, ckpt, out_dir, run_.info.run_id)
+    return train_in_scratch(pcfg, labelled, splits, out_dir, "portable-train", "portable model",
+                            EXPERIMENT)
 
 
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:

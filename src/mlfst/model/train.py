@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 import logging
 import os
+import tempfile
 import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import mlflow
+import pandas as pd
 import pytorch_lightning as pl
 import torch
 from pytorch_lightning.callbacks import Callback, EarlyStopping, ModelCheckpoint, TQDMProgressBar
@@ -19,7 +21,13 @@ from pytorch_lightning.loggers import MLFlowLogger
 from mlfst import atomic, tracking
 from mlfst.config import as_dict, load_params
 from mlfst.data.batches import WindowDataModule
-from mlfst.data.windows import calibration_dir, load_split, mirror_probability
+from mlfst.data.windows import (
+    build_windows,
+    calibration_dir,
+    load_split,
+    mirror_probability,
+    save_windows,
+)
 from mlfst.kinematics import anticipation_steps, horizon_steps
 from mlfst.model import distributed
 from mlfst.model.module import MLFSTModule, load_model
@@ -211,3 +219,22 @@ def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
         # experiment's fresh copy, which lacks it, does not see train as changed.
         return train_best(cfg, resolve("data/windows"), resolve("checkpoints"),
                           resolve("models"), active.info.run_id)
+
+
+def train_in_scratch(cfg: Mapping[str, Any], labelled: pd.DataFrame,
+                     splits: Mapping[str, Any], out_dir: Path, stage: str, run_name: str,
+                     experiment: str, tags: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """A model of another split or feature set than the pipeline's (leave one value out, the
+    portable model): its windows built in a temporary folder, trained by `train_best` in an
+    MLflow run of `experiment`, written to out_dir/model.ckpt and train.json."""
+    with tempfile.TemporaryDirectory(prefix=f"{stage}-") as tmp:
+        windows_dir, ckpt = Path(tmp) / "windows", Path(tmp) / "checkpoints"
+        per_split, scaling = build_windows(labelled, splits, cfg["windows"],
+                                           float(cfg["data"]["resample_hz"]))
+        save_windows(windows_dir, per_split, scaling, splits, cfg)
+        del per_split
+        with tracking.mlflow_run(stage, config=cfg, run_name=run_name,
+                                 experiment=experiment) as run_:
+            for key, value in (tags or {}).items():
+                mlflow.set_tag(key, value)
+            return train_best(cfg, windows_dir, ckpt, out_dir, run_.info.run_id)
