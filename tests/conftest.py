@@ -18,6 +18,22 @@ REPO_ROOT = TESTS_DIR.parent
 if str(TESTS_DIR) not in sys.path:
     sys.path.insert(0, str(TESTS_DIR))
 
+# Bytecode is written during the tests, whatever the shell says: the suite starts over a hundred
+# Python processes (every `mlfst` stage of a tiny `dvc repro`, dvc itself, tuning workers, DDP
+# ranks, `mlflow server`), and with PYTHONDONTWRITEBYTECODE set and `make install --no-compile`
+# each of them compiled torch, Lightning and MLflow from source again (about 15 s of CPU each,
+# measured: BENCHMARKS.md, "Test suite"). __pycache__/ is git-ignored.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
+# One thread per OpenMP / BLAS pool in the test processes and what they start, unless the shell
+# chose: the fits here are tiny, where a second thread costs more than it gains, and two
+# runtimes (torch's and scikit-learn's OpenMP) spinning beside each other on the 2 shared cores
+# made a small boosting test (nine models of 100 iterations on 400 rows) take 70 s in the
+# one-process fast tier; alone it took 11 s with two threads and 3.5 s with one. Set before
+# numpy loads its BLAS.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 from synthetic import write_dataset  # noqa: E402
 
 # The longest test files (measured: BENCHMARKS.md, "Test suite"), longest first. Under pytest-xdist

@@ -26,7 +26,11 @@ TINY = """# @package _global_
 model: {hidden: 16, layers: 1, head_hidden: 8, state_hidden: 8}
 train: {max_epochs: 2, batch_size: 64, patience: 1, num_threads: 1}
 windows: {stride_train: 4, stride_val: 4}
-evaluate: {bootstrap: 50, baselines: {max_windows: 300}, leave_out: {pipeline: speed=10}}
+evaluate:
+  bootstrap: 50
+  baselines: {max_windows: 300, forest_trees: 10, boosting: {max_iter: 10}}
+  protocols: {hover_hold: {hold_s: 30}}
+  leave_out: {pipeline: speed=10}
 """
 EXPS = {"evalonly": "evaluate.bootstrap=60", "shorter": "train.max_epochs=1"}
 

@@ -22,7 +22,9 @@ TINY = [
     "model.hidden=16", "model.layers=1", "model.head_hidden=8", "model.state_hidden=8",
     "train.max_epochs=2", "train.batch_size=64", "train.patience=1",
     "windows.stride_train=4", "windows.stride_val=4", "evaluate.baselines.max_windows=500",
-    "evaluate.bootstrap=200", "studies.seeds=[1]",
+    "evaluate.bootstrap=50", "evaluate.baselines.forest_trees=10",
+    "evaluate.baselines.boosting.max_iter=10", "evaluate.protocols.hover_hold.hold_s=30",
+    "studies.seeds=[1]",
     # the synthetic flights are all planned at 25 m: leave out a speed instead
     "evaluate.leave_out.pipeline='speed=10'", "evaluate.leave_out.studies=['speed=8']",
 ]
