@@ -21,10 +21,11 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@# a pip new enough for editable pyproject installs (Python 3.11's own is: nothing to fetch)
 	$(BIN)/python -m pip install -q 'pip>=23'
-	@# torch first, pinned to the CPU wheel; the package's range admits it. --no-compile: Python
-	@# compiles a module when it is first imported, not every file of every package at install
-	$(BIN)/python -m pip install -q --no-compile torch==2.13.0
-	$(BIN)/python -m pip install -q --no-compile -e '.[dev]'
+	@# torch pinned to the CPU wheel (the package's range admits it), in the same resolution as
+	@# the package: one pip run. --no-compile: Python compiles a module when it is first imported,
+	@# not every file of every package at install (the tests write that bytecode even under
+	@# PYTHONDONTWRITEBYTECODE: tests/conftest.py)
+	$(BIN)/python -m pip install -q --no-compile torch==2.13.0 -e '.[dev]'
 	@touch $(STAMP)
 
 install: $(STAMP)  ## create .venv and install the project

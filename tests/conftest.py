@@ -41,10 +41,9 @@ from synthetic import write_dataset  # noqa: E402
 # collection order, so these start first and the short files fill in around them; a file not
 # named here keeps its place after them. Only the order changes, never what runs.
 LONGEST_FIRST = (
-    "test_dvc_queue.py",
     "test_pipeline_e2e.py",
-    "test_team.py",
     "test_tune.py",
+    "test_team.py",
     "test_ddp.py",
     "test_serving.py",
 )

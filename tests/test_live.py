@@ -203,6 +203,7 @@ def rows(page: Any) -> dict[str, dict[str, str]]:
 
 
 @pytest.mark.browser
+@pytest.mark.slow   # a real Chromium over a live server: about 19 s in the fast tier
 def test_the_page_shows_the_fleet_predictions_alerts_and_stale_drones(browser_ready, ckpt: Path,
                                                                       tmp_path: Path):
     from mlfst.live.browser import browser

@@ -1,10 +1,21 @@
-"""One tiny end-to-end run of the real stages: real DVC, real MLflow store, in a temp project."""
+"""One tiny end-to-end run of the real stages: real DVC, real MLflow store, in a temp project;
+then, on the same project, `mlfst evaluate --flights`, the studies (`dvc repro studies/dvc.yaml`)
+and two queued DVC experiments run at once (real DVC queue with its celery workers), each in its
+own copy of the project.
+
+One tiny project serves every test here, so that `dvc repro` of it runs once per test session.
+Its tiny settings are the project's own conf/ (an experiment overlay made the default), because
+`dvc exp run -S` composes params.yaml from conf/ itself.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -18,33 +29,50 @@ from mlfst.evaluation.evaluate import headline_metrics
 from synthetic import write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    "model.hidden=16", "model.layers=1", "model.head_hidden=8", "model.state_hidden=8",
-    "train.max_epochs=2", "train.batch_size=64", "train.patience=1",
-    "windows.stride_train=4", "windows.stride_val=4", "evaluate.baselines.max_windows=500",
-    "evaluate.bootstrap=50", "evaluate.baselines.forest_trees=10",
-    "evaluate.baselines.boosting.max_iter=10", "evaluate.protocols.hover_hold.hold_s=30",
-    "studies.seeds=[1]",
-    # the synthetic flights are all planned at 25 m: leave out a speed instead
-    "evaluate.leave_out.pipeline='speed=10'", "evaluate.leave_out.studies=['speed=8']",
-]
+TINY = """# @package _global_
+model: {hidden: 16, layers: 1, head_hidden: 8, state_hidden: 8}
+train: {max_epochs: 2, batch_size: 64, patience: 1, num_threads: 1}
+windows: {stride_train: 4, stride_val: 4}
+evaluate:
+  bootstrap: 50
+  baselines: {max_windows: 500, forest_trees: 10, boosting: {max_iter: 10}}
+  protocols: {hover_hold: {hold_s: 30}}
+  # the synthetic flights are all planned at 25 m: leave out a speed instead
+  leave_out: {pipeline: speed=10, studies: [speed=8]}
+studies: {seeds: [1]}
+"""
+# the queued experiments: one changes only evaluate parameters, one retrains
+EXPS = {"evalonly": "evaluate.bootstrap=60", "shorter": "train.max_epochs=1"}
+
+
+def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    return run_in(cmd, cwd, timeout=1500)
 
 
 @pytest.fixture(scope="module")
 def tiny_project(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A fresh project (conf/, dvc.yaml, synthetic data/raw) after `dvc repro`."""
+    """A fresh project (conf/ with the tiny overlay as default, dvc.yaml, studies/dvc.yaml,
+    synthetic data/raw added to DVC) after `dvc repro`, committed: the experiments' baseline."""
     root = tmp_path_factory.mktemp("project")
     shutil.copytree(ROOT / "conf", root / "conf")
-    shutil.copy(ROOT / "dvc.yaml", root / "dvc.yaml")
+    (root / "conf/experiment/tiny.yaml").write_text(TINY)
+    config = root / "conf/config.yaml"
+    config.write_text(config.read_text().replace("- experiment: null", "- experiment: tiny"))
+    for f in ("dvc.yaml", ".gitignore"):
+        shutil.copy(ROOT / f, root / f)
     (root / "studies").mkdir()
     shutil.copy(ROOT / "studies" / "dvc.yaml", root / "studies" / "dvc.yaml")
     # stage deps; the code that runs is the installed package
     shutil.copytree(ROOT / "src", root / "src", ignore=shutil.ignore_patterns("__pycache__"))
     write_dataset(root / "data" / "raw", n_flights=7, gap_flight=2, ground_tests=1)
-    run_in(["git", "init", "-q"], root)
-    run_in(["dvc", "init", "-q"], root)
-    run_in(["mlfst", "params", *TINY], root)
-    run_in(["dvc", "repro"], root)
+    for cmd in (["git", "init", "-q"], ["dvc", "init", "-q"],
+                ["dvc", "config", "hydra.enabled", "true"],
+                # params.yaml first: studies/dvc.yaml reads it (vars), for `dvc add` too
+                ["mlfst", "params"], ["dvc", "add", "-q", "data/raw"], ["dvc", "repro"],
+                ["git", "add", "-A"],
+                ["git", "-c", "user.name=t", "-c", "user.email=t@example.org", "commit", "-qm",
+                 "baseline"]):
+        _run(cmd, root)
     return root
 
 
@@ -256,3 +284,68 @@ def test_studies_train_single_task_and_seed_models_and_write_their_report(
     assert studies == ["report", "seeds", "single-task", "single-task"]
     # the studies are not part of the default pipeline
     assert "single_task" not in run_in(["dvc", "repro", "--dry"], tiny_project).stdout
+
+
+# Two queued DVC experiments on the same project, last: their runs join its MLflow store
+# (the single-run check above counts the runs).
+def _outputs(root: Path) -> dict[str, str]:
+    """md5 of every file of the workspace's data, models, checkpoints and reports."""
+    out = {}
+    for top in ("data", "models", "models_leave_out", "checkpoints", "reports", "params.yaml"):
+        for f in sorted([root / top] if (root / top).is_file() else (root / top).rglob("*")):
+            if f.is_file():
+                out[str(f.relative_to(root))] = hashlib.md5(f.read_bytes()).hexdigest()
+    return out
+
+
+@pytest.mark.slow
+def test_two_queued_experiments_run_at_once_in_their_own_workspaces(tiny_project: Path) -> None:
+    project = tiny_project
+    before = _outputs(project)
+    baseline = json.loads((project / "models/train.json").read_text())
+    for name, param in EXPS.items():
+        _run(["dvc", "exp", "run", "--queue", "-n", name, "-S", param], project)
+    _run(["dvc", "queue", "start", "-j", "2"], project)
+    deadline = time.monotonic() + 1500
+    while True:
+        status = _run(["dvc", "queue", "status"], project).stdout
+        if "Queued" not in status and "Running" not in status:
+            break
+        assert time.monotonic() < deadline, status
+        time.sleep(5)
+    assert status.count("Success") == 2, status + "\n".join(
+        _run(["dvc", "queue", "logs", n], project).stdout[-2000:] for n in EXPS)
+
+    # the main workspace's outputs are untouched
+    assert _outputs(project) == before
+
+    shown = json.loads(_run(["dvc", "exp", "show", "--json"], project).stdout)
+    (base,) = [row for row in shown if row.get("experiments")]
+    exps = {e["name"]: e for e in base["experiments"]}
+    assert set(exps) == set(EXPS)
+    metrics = {name: exps[name]["revs"][0]["data"]["metrics"]["reports/metrics.json"]["data"]
+               for name in EXPS}
+    main = json.loads((project / "reports/metrics.json").read_text())
+    # only evaluate parameters changed: the same model on the same windows, same point figures
+    assert metrics["evalonly"]["test/fde_3s_m"] == main["test/fde_3s_m"]
+    # one epoch fewer: another model
+    assert metrics["shorter"]["test/fde_3s_m"] != main["test/fde_3s_m"]
+
+    client = MlflowClient(f"sqlite:///{project / 'mlflow.db'}")
+    exp_id = client.get_experiment_by_name("mlfst").experiment_id
+    for name in EXPS:
+        (run,) = client.search_runs([exp_id], f"tags.`dvc.exp_name` = '{name}'")
+        assert run.info.status == "FINISHED"
+        # the experiment's own results, as `dvc exp show` has them
+        for key in ("test/fde_3s_m", "test/f1_macro"):
+            assert run.data.metrics[key] == pytest.approx(metrics[name][key]), (name, key)
+    trained_in = client.search_runs([exp_id], "tags.`dvc.exp_name` = 'evalonly'")[0]
+    # evaluate-only: not retrained; its run points at the run that trained the model
+    assert trained_in.data.tags["mlfst.trained_in_run"] == baseline["mlflow_run_id"]
+    assert "val/loss" not in trained_in.data.metrics
+    # the baseline's run keeps its own test figures
+    history = client.get_metric_history(baseline["mlflow_run_id"], "test/fde_3s_m")
+    assert [m.value for m in history] == [main["test/fde_3s_m"]]
+    # the headline is a pure function of the full results, in the experiments too
+    results = json.loads((project / "reports/results.json").read_text())
+    assert headline_metrics(results) == main

@@ -208,6 +208,7 @@ def test_monitor_frame_names_a_row_whose_time_goes_back(ckpt: Path,
 # the registry's aliases
 
 
+@pytest.mark.slow   # its fixture logs and registers the served model (about 30 s in the fast tier)
 def test_a_better_model_becomes_champion_a_worse_one_challenger(store: tuple[Path, str],
                                                                 tmp_path: Path):
     _, uri = store  # a registry of its own, in the same store (a fresh one takes seconds)
