@@ -90,3 +90,17 @@ def test_bad_arguments_are_refused() -> None:
         FlightBootstrap(np.arange(3), n_boot=0)
     with pytest.raises(ValueError, match="no flight"):
         FlightBootstrap(np.array([]))
+
+
+def test_quantile_replicates_far_from_the_pooled_quantile_are_exact() -> None:
+    # one flight of huge values and many small ones: a replicate that draws that flight often
+    # (or never) has its 90 % quantile far from the pooled one, outside the summed band
+    rng = np.random.default_rng(3)
+    flights = np.repeat(np.arange(6), [400, 30, 30, 30, 30, 30])
+    values = np.where(flights == 0, 100.0 + rng.random(len(flights)), rng.random(len(flights)))
+    boot = FlightBootstrap(flights, n_boot=200, seed=4)
+    for q in (0.1, 0.5, 0.9):
+        quants = boot.quantile_replicates(values, q, band=0.01)
+        for b in range(200):
+            (v,) = _resampled(boot, b, values)
+            assert quants[b] == np.quantile(v, q, method="inverted_cdf")

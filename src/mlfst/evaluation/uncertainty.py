@@ -78,17 +78,33 @@ class FlightBootstrap:
         estimate = float(chosen.mean()) if len(chosen) else float("nan")
         return self.interval(estimate, self.mean_replicates(values, where))
 
-    def quantile_replicates(self, values: np.ndarray, q: float, chunk: int = 100) -> np.ndarray:
-        """The q-quantile (0..1, inverted CDF) of `values` (n,) in every replicate: (B,)."""
+    def quantile_replicates(self, values: np.ndarray, q: float, chunk: int = 100,
+                            band: float = 0.1) -> np.ndarray:
+        """The q-quantile (0..1, inverted CDF) of `values` (n,) in every replicate: (B,).
+
+        A replicate's quantile is the first sorted window whose cumulative weight reaches q
+        times its total weight. It lies near the pooled quantile, so the cumulative weights are
+        summed over the sorted windows within `band` * n of it only (from the weight below
+        them); a replicate whose quantile falls outside that band is summed over every window.
+        The weights are whole draw counts, so every sum is exact and the band changes nothing.
+        """
         values = np.asarray(values, dtype=np.float64)
         order = np.argsort(values, kind="stable")
         sorted_values, sorted_codes = values[order], self.codes[order]
-        reps = []
-        for a in range(0, len(self.weights), chunk):   # (chunk, n) window weights at a time
-            cum = np.cumsum(self.weights[a:a + chunk][:, sorted_codes], axis=1)
-            first = (cum < q * cum[:, -1:] - 1e-9).sum(axis=1)   # first index reaching q
-            reps.append(sorted_values[np.minimum(first, len(values) - 1)])
-        return np.concatenate(reps)
+        n, weights = len(values), self.weights
+        target = q * (weights @ np.bincount(sorted_codes, minlength=self.n_flights)) - 1e-9
+        half = max(int(band * n), 1)
+        lo, hi = max(int(q * n) - half, 0), min(int(q * n) + half, n)
+        below = weights @ np.bincount(sorted_codes[:lo], minlength=self.n_flights)
+        first = np.empty(len(weights), np.int64)
+        for a in range(0, len(weights), chunk):   # (chunk, band) window weights at a time
+            rows = slice(a, a + chunk)
+            cum = below[rows, None] + np.cumsum(weights[rows][:, sorted_codes[lo:hi]], axis=1)
+            first[rows] = lo + (cum < target[rows, None]).sum(axis=1)
+            outside = ((lo > 0) & (below[rows] >= target[rows])) | (cum[:, -1] < target[rows])
+            for i in a + np.flatnonzero(outside):
+                first[i] = (np.cumsum(weights[i][sorted_codes]) < target[i]).sum()
+        return sorted_values[np.minimum(first, n - 1)]
 
     def quantile(self, values: np.ndarray, q: float) -> Interval:
         values = np.asarray(values, dtype=np.float64)
