@@ -249,7 +249,7 @@ def test_grid_range_is_uniform_grid():
 
 
 def test_fleet_buffers_hold_the_last_window_and_grow():
-    buf = FleetBuffers(ws=4, n_step=2, horizon_steps=[1, 3])
+    buf = FleetBuffers(ws=4, n_step=2, horizon_steps=[1, 3], n_cells=3)
     slots = np.array([buf.add((40.0, -79.0, 250.0)) for _ in range(40)])  # past the first 16
     for p in range(7):
         steps = np.stack([np.full(2, 100 * d + p, np.float32) for d in slots])
@@ -258,15 +258,17 @@ def test_fleet_buffers_hold_the_last_window_and_grow():
     np.testing.assert_array_equal(got[:, :, 0], [[3, 4, 5, 6], [3903, 3904, 3905, 3906]])
     np.testing.assert_array_equal(pos[0, :, 0], [3, 4, 5, 6])
     k, at = np.array([10, 10]), np.array([[[1.0, 0, 0], [3.0, 0, 0]]] * 2)
-    buf.expect(slots[:2], k, at, np.array([[0.5, 1.5], [0.6, 1.6]]))
+    buf.expect(slots[:2], k, at, np.array([[0.5, 1.5], [0.6, 1.6]]), np.array([2, 1]))
     here = np.zeros((2, 3))
-    err, given = buf.score(slots[:2], k + 1, here)
+    err, given, cell = buf.score(slots[:2], k + 1, here)
     np.testing.assert_array_equal(err[:, 0], [1.0, 1.0])
     np.testing.assert_array_equal(given[:, 0], [0.5, 0.6])   # the radius given with it
+    np.testing.assert_array_equal(cell[:, 0], [2, 1])        # and its window's cell
     assert np.isnan(err[:, 1]).all() and np.isnan(given[:, 1]).all()  # the 3-step one is later
-    err, given = buf.score(slots[:2], k + 3, here)
+    err, given, cell = buf.score(slots[:2], k + 3, here)
     np.testing.assert_array_equal(err[:, 1], [3.0, 3.0])
     np.testing.assert_array_equal(given[:, 1], [1.5, 1.6])
+    assert buf.log_scale.shape[1:] == (3, 2)   # a scale per cell and horizon
 
 
 def test_unwrap_step_matches_numpy():

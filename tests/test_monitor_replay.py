@@ -315,7 +315,7 @@ def offline_online(module: MLFSTModule, arrays: dict[str, np.ndarray], ends: np.
         err[ok] = np.linalg.norm(arrays["pos"][ends[ok]] + f.disp[ok, s]
                                  - arrays["pos"][ends[later[ok]]], axis=-1)
         out[:, j] = replay_online(base[:, s], err, np.zeros(len(ends)), grid, s + 1, 1 - level,
-                                  gamma)
+                                  gamma, f.cells(module.regions))
     return out
 
 

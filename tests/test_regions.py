@@ -212,3 +212,16 @@ def test_online_pairs_each_error_with_its_own_stream_and_skips_unscored_ones():
     assert online_step(np.zeros(2), np.array([True, False]), 0.1, 0.5) == pytest.approx(
         [0.45, -0.05])
     np.testing.assert_allclose(replay_online(base, errors, streams, ends, 1, 0.1, 0.0), base)
+
+
+def test_online_scale_is_kept_per_cell_and_moved_by_the_cell_the_radius_came_from():
+    # one stream: windows alternate cells 0, 1, 0, 1, ...; every error misses, delay 1, so each
+    # error moves the scale of the cell of the window it scores, never the other
+    base, ends = np.ones(6), np.arange(6)
+    cells = np.array([0, 1, 0, 1, 0, 1])
+    r = replay_online(base, np.full(6, 9.0), np.zeros(6), ends, 1, 0.1, 0.5, cells)
+    # end 1 (cell 1) sees end 0's miss (cell 0): cell 1 still at 0; end 2 (cell 0): cell 0 at
+    # 0.45, and cell 1 moved by end 1; ...
+    np.testing.assert_allclose(np.log(r), [0, 0, 0.45, 0.45, 0.9, 0.9])
+    one = replay_online(base, np.full(6, 9.0), np.zeros(6), ends, 1, 0.1, 0.5)
+    np.testing.assert_allclose(np.log(one), [0, 0.45, 0.9, 1.35, 1.8, 2.25])

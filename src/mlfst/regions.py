@@ -16,14 +16,17 @@ for windows exchangeable with that cell's calibration windows (Vovk's Mondrian c
 prediction). A cell with fewer than `MIN_GROUP_WINDOWS` calibration windows uses the marginal
 quantile.
 
-Online (`OnlineScale`, `replay_online`): per drone and horizon, the radius is multiplied by
-exp(s), and s moves by gamma * (miss - alpha) each time an error is paired with the radius given
-h seconds earlier (miss 1 when the error exceeded it). This is adaptive conformal inference
+Online (`online_step`, `replay_online`; the monitor's `Monitor`): per drone, cell and horizon,
+the radius is multiplied by exp(s), and s moves by gamma * (miss - alpha) each time an error is
+paired with the radius given h seconds earlier in that cell (miss 1 when the error exceeded
+it). A scale per cell, not one per drone: steady flight's covered errors would otherwise shrink
+the radius that a change of state then needs. This is adaptive conformal inference
 (Gibbs & Candes 2021) run on the log radius rather than on the level (online quantile tracking,
 Angelopoulos, Candes & Tibshirani 2023), so a radius never becomes infinite. Its guarantee,
 whatever the errors: while log(error / calibrated radius) stays within [-B, B], s stays within
 [-B - gamma (d + 1), B + gamma (d + 1)] for a feedback delay of d steps, and so the miss rate of
-any stream of T paired errors is within (2 B + 2 gamma (d + 1)) / (gamma T) of alpha.
+any drone's stream of T paired errors in one cell is within (2 B + 2 gamma (d + 1)) / (gamma T)
+of alpha.
 
 `Regions` holds the quantile for a grid of levels (0.50, 0.51, ..., 0.99), every cell and every
 future step, so a checkpoint or an exported model serves any of these levels without the
@@ -215,27 +218,29 @@ def online_step(log_scale: np.ndarray, missed: np.ndarray, alpha: float,
 
 
 def replay_online(base: np.ndarray, errors: np.ndarray, streams: np.ndarray, ends: np.ndarray,
-                  delay: int, alpha: float, gamma: float) -> np.ndarray:
+                  delay: int, alpha: float, gamma: float, cells: np.ndarray | None = None,
+                  ) -> np.ndarray:
     """(n,) the online radii of windows in stream order, as the monitor gives them.
 
     `base` (n,) the calibrated radii, `errors` (n,) what they are scored against (NaN: never
-    scored, as a target step in a gap), `streams` (n,) a drone (flight) per window and `ends`
-    (n,) its grid step; window i's error is known `delay` steps after its end, so the radius of
-    the window ending at e has seen the errors of its stream's windows ending at e - delay and
-    before. Windows must be in step order per stream.
+    scored, as a target step in a gap), `streams` (n,) a drone (flight) per window, `ends`
+    (n,) its grid step and `cells` (n,) its calibration cell (None: one); window i's error is
+    known `delay` steps after its end, so the radius of the window ending at e has seen the
+    errors of its stream's windows ending at e - delay and before, each moving the scale of its
+    own window's cell. Windows must be in step order per stream.
     """
     base, errors = np.asarray(base, np.float64), np.asarray(errors, np.float64)
     streams, ends = np.asarray(streams), np.asarray(ends, np.int64)
+    cells = np.zeros(len(base), np.int64) if cells is None else np.asarray(cells, np.int64)
     out = np.empty(len(base))
-    scale: dict[Any, float] = {}
+    scale: dict[tuple[Any, int], float] = {}
     where: dict[tuple[Any, int], int] = {}
     for i in range(len(base)):
         s, e = streams[i].item(), int(ends[i])
-        ls = scale.get(s, 0.0)
         j = where.get((s, e - delay))
         if j is not None and np.isfinite(errors[j]):
-            ls += gamma * (float(errors[j] > out[j]) - alpha)
-        scale[s] = ls
-        out[i] = base[i] * np.exp(ls)
+            key = (s, int(cells[j]))
+            scale[key] = scale.get(key, 0.0) + gamma * (float(errors[j] > out[j]) - alpha)
+        out[i] = base[i] * np.exp(scale.get((s, int(cells[i])), 0.0))
         where[(s, e)] = i
     return out

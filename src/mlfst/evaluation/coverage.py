@@ -7,9 +7,9 @@ windows per horizontal speed band at t (the bands of the model's calibration cel
 horizon differs from the state at t) and the steady rest. Each is a conditional coverage: the
 share of its windows whose true position lies inside the region.
 
-Online (`model_online`): the model's calibrated radii scaled per flight and horizon by the rule
-`mlfst monitor` applies live (`regions.replay_online`): each flight is a drone streamed from its
-first window, and a window's error is paired with its radius h steps after its end.
+Online (`model_online`): the model's calibrated radii scaled per flight, cell and horizon by the
+rule `mlfst monitor` applies live (`regions.replay_online`): each flight is a drone streamed from
+its first window, and a window's error is paired with its radius h steps after its end.
 """
 
 from __future__ import annotations
@@ -48,14 +48,15 @@ def conditional_subsets(labels: np.ndarray, ends: np.ndarray, airborne: np.ndarr
 
 
 def online_radii(radius: np.ndarray, errors: np.ndarray, flights: np.ndarray, grid: np.ndarray,
-                 steps: Mapping[str, int], level: float, gamma: float) -> np.ndarray:
+                 cells: np.ndarray, steps: Mapping[str, int], level: float, gamma: float,
+                 ) -> np.ndarray:
     """(n, HS) the radii with the online scale replayed at each reported horizon's step (the
     other steps as calibrated); `grid` (n,) each window's last input step on its flight's time
-    grid (t * hz), so that pairs never span a gap."""
+    grid (t * hz), so that pairs never span a gap; `cells` (n,) its calibration cell."""
     out = np.array(radius, dtype=np.float64, copy=True)
     for k in steps.values():
         out[:, k] = replay_online(radius[:, k], errors[:, k], flights, grid, k + 1, 1.0 - level,
-                                  gamma)
+                                  gamma, cells)
     return out
 
 

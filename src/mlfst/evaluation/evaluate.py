@@ -215,7 +215,7 @@ def regions_of(module: MLFSTModule, f: WindowForecast, errors_3d: Mapping[str, n
     model = f.radius(module.regions, level)
     grid = np.round(np.asarray(arrays["t"][ends]) * float(module.hparams.hz)).astype(np.int64)
     radii = {"model": model, "model_online": coverage.online_radii(
-        model, errors_3d["model"], flights, grid, steps, level, gamma)}
+        model, errors_3d["model"], flights, grid, f.cells(module.regions), steps, level, gamma)}
     errors = {"model": errors_3d["model"], "model_online": errors_3d["model"]}
     for name, reg in (reference.regions if reference else {}).items():
         source = "model" if name == "model_constant" else name

@@ -50,8 +50,9 @@ class FleetBuffers:
     """
 
     def __init__(self, ws: int, n_step: int, horizon_steps: Sequence[int],
-                 n_chan: int = len(RESAMPLED), n_local: int = 0) -> None:
+                 n_chan: int = len(RESAMPLED), n_local: int = 0, n_cells: int = 1) -> None:
         self.ws, self.n_step, self.n_chan, self.n_local = ws, n_step, n_chan, n_local
+        self.n_cells = n_cells
         self.h = np.asarray(horizon_steps, dtype=np.int64)
         self.ring = int(self.h.max(initial=0)) + 1
         self.n = 0
@@ -66,7 +67,9 @@ class FleetBuffers:
         self.pend_k: np.ndarray    # (drones, H, ring) target step of a pending prediction
         self.pend_pos: np.ndarray  # (drones, H, ring, 3) its ENU position
         self.pend_rad: np.ndarray  # (drones, H, ring) its region's radius (NaN: none)
-        self.log_scale: np.ndarray  # (drones, H) the online regions' log scale on the radius
+        self.pend_cell: np.ndarray  # (drones, H, ring) its window's calibration cell
+        # (drones, cells, H) the online regions' log scale on the radius
+        self.log_scale: np.ndarray
         # the resampler, per drone: its last accepted row (time, channels with the quaternion
         # sign-continuous, the quaternion as logged and the sign the chain gave it), the last
         # grid step emitted, its segment; where its window run and yaw unwrapping stand
@@ -93,7 +96,8 @@ class FleetBuffers:
                   "pend_k": ((len(self.h), self.ring), i64, -1),
                   "pend_pos": ((len(self.h), self.ring, 3), f64, 0.0),
                   "pend_rad": ((len(self.h), self.ring), f64, np.nan),
-                  "log_scale": ((len(self.h),), f64, 0.0),
+                  "pend_cell": ((len(self.h), self.ring), i64, 0),
+                  "log_scale": ((self.n_cells, len(self.h)), f64, 0.0),
                   "t": ((), f64, -np.inf), "v": ((self.n_chan,), f64, 0.0),
                   "q_raw": ((4,), f64, 0.0), "sign": ((), f64, 1.0),
                   "last_k": ((), i64, -(1 << 62)), "segment": ((), i64, -1),
@@ -149,19 +153,22 @@ class FleetBuffers:
         return self._take(self.steps, idx), self._take(self.pos, idx)
 
     def score(self, slots: np.ndarray, k: np.ndarray, pos: np.ndarray,
-              ) -> tuple[np.ndarray, np.ndarray]:
-        """(B, H) each: the distance from `pos` to what was predicted for step k, and the radius
-        of the region predicted with it (NaN where nothing was predicted)."""
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(B, H) each: the distance from `pos` to what was predicted for step k, the radius of
+        the region predicted with it (NaN where nothing was predicted) and its window's cell."""
         h, r = np.arange(len(self.h))[None, :], (k % self.ring)[:, None]
         where = (slots[:, None], h, r)
         dist = np.linalg.norm(self.pend_pos[where] - pos[:, None, :], axis=-1)
         due = self.pend_k[where] == k[:, None]
-        return np.where(due, dist, np.nan), np.where(due, self.pend_rad[where], np.nan)
+        return (np.where(due, dist, np.nan), np.where(due, self.pend_rad[where], np.nan),
+                self.pend_cell[where])
 
-    def expect(self, slots: np.ndarray, k: np.ndarray, at: np.ndarray,
-               radius: np.ndarray) -> None:
-        """Predicted ENU positions (B, H, 3) and their regions' radii (B, H) for the steps
-        k + horizon steps."""
+    def expect(self, slots: np.ndarray, k: np.ndarray, at: np.ndarray, radius: np.ndarray,
+               cells: np.ndarray | None = None) -> None:
+        """Predicted ENU positions (B, H, 3), their regions' radii (B, H) for the steps
+        k + horizon steps, and their windows' cells (B,)."""
         targets = k[:, None] + self.h[None, :]
         where = (slots[:, None], np.arange(len(self.h))[None, :], targets % self.ring)
         self.pend_k[where], self.pend_pos[where], self.pend_rad[where] = targets, at, radius
+        if cells is not None:
+            self.pend_cell[where] = np.asarray(cells)[:, None]

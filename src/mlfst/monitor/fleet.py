@@ -22,7 +22,8 @@ handled in rounds of array operations: every drone's first row of the batch, the
   as `WindowForecast.radius` offline, times the drone's online scale) and the anticipated
   states at its horizon; each is scored against where the drone is when its time comes (1, 2,
   3 s later), beside the radius given with it (`--alert`: outside it), and that pair moves the
-  drone's online scale for the horizon (`regions.online_step`, step `gamma`).
+  drone's online scale for the horizon in the cell of the window it was predicted from
+  (`regions.online_step`, step `gamma`).
 """
 
 from __future__ import annotations
@@ -212,7 +213,8 @@ class Monitor:
         self._local_scale = (mean[self.local], scale[self.local])
         self._window_scale = (mean[~self.local], scale[~self.local])
         self.buffers = FleetBuffers(self.ws, len(self._window_channels),
-                                    [s for _, s in self.horizons], n_local=len(features))
+                                    [s for _, s in self.horizons], n_local=len(features),
+                                    n_cells=1 if self.factor is None else len(self.factor))
 
     def _factor(self, regions: Regions | None, level: float, alert: bool) -> np.ndarray | None:
         """(G, H) the conformal factor at `level` of each cell for each horizon's step (radius =
@@ -485,7 +487,7 @@ class Monitor:
             cells = self.regions.cells(horizontal_speed(w.vel), change_score(probs, ahead_all))
             base = spread[:, self.h_idx] * self.factor[cells]
         else:
-            base = np.full((b, n_h), np.nan)
+            cells, base = np.zeros(b, np.int64), np.full((b, n_h), np.nan)
         radius = base.copy()
         ahead = np.full((b, n_h, len(STATES)), np.nan, np.float32)
         for j, a in enumerate(self.ahead_idx):
@@ -496,16 +498,19 @@ class Monitor:
         errors, given = np.empty((b, n_h)), np.empty((b, n_h))
         alpha, online = 1.0 - self.level, self.gamma > 0 and self.factor is not None
         bufs = self.buffers
+        h = np.arange(n_h)[None, :]
         for m in rounds(w.occurrence):
             slots = w.slots[m]
-            errors[m], given[m] = bufs.score(slots, w.k[m], pos_t[m])
+            errors[m], given[m], given_cell = bufs.score(slots, w.k[m], pos_t[m])
             if online:
-                # each error paired with the radius given h earlier moves the drone's scale
+                # each error paired with the radius given h earlier moves the drone's scale in
+                # the cell of the window that radius came from
                 paired = np.isfinite(errors[m]) & np.isfinite(given[m])
-                scale = bufs.log_scale[slots]
-                bufs.log_scale[slots] = np.where(
+                at_given = (slots[:, None], given_cell, h)
+                scale = bufs.log_scale[at_given]
+                bufs.log_scale[at_given] = np.where(
                     paired, online_step(scale, errors[m] > given[m], alpha, self.gamma), scale)
-                radius[m] = base[m] * np.exp(bufs.log_scale[slots])
-            bufs.expect(slots, w.k[m], at[m], radius[m])
+                radius[m] = base[m] * np.exp(bufs.log_scale[slots[:, None], cells[m][:, None], h])
+            bufs.expect(slots, w.k[m], at[m], radius[m], cells[m])
         return Steps(w.slots, w.t, w.geo, probs, np.stack([lat, lon, alt], axis=-1), errors,
                      radius, ahead, given)
