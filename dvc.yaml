@@ -194,7 +194,10 @@ stages:
       - src/mlfst/data/streams.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
-      - src/mlfst/evaluation/leave_out_train.py
+      - src/mlfst/evaluation/protocols/__init__.py
+      - src/mlfst/evaluation/protocols/leave_out.py
+      - src/mlfst/evaluation/stages/__init__.py
+      - src/mlfst/evaluation/stages/leave_out_train.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
       - src/mlfst/model/distributed.py
@@ -228,52 +231,35 @@ stages:
       - src/mlfst/cli.py
       - src/mlfst/config.py
       - src/mlfst/data/__init__.py
-      - src/mlfst/data/batches.py
       - src/mlfst/data/labels.py
-      - src/mlfst/data/prepare.py
       - src/mlfst/data/schema.py
       - src/mlfst/data/split.py
-      - src/mlfst/data/plausibility.py
-      - src/mlfst/data/problems.py
-      - src/mlfst/data/columns.py
-      - src/mlfst/data/frames.py
-      - src/mlfst/data/logs/__init__.py
-      - src/mlfst/data/logs/channels.py
-      - src/mlfst/data/logs/dataflash.py
-      - src/mlfst/data/logs/mapped.py
-      - src/mlfst/data/logs/tlog.py
-      - src/mlfst/data/logs/ulog.py
-      - src/mlfst/data/folder.py
-      - src/mlfst/data/reader.py
-      - src/mlfst/data/units.py
-      - src/mlfst/data/validate.py
       - src/mlfst/data/streams.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
-      - src/mlfst/evaluation/anticipation.py
-      - src/mlfst/evaluation/baseline_suite.py
-      - src/mlfst/evaluation/baselines.py
-      - src/mlfst/evaluation/coverage.py
-      - src/mlfst/evaluation/evaluate.py
-      - src/mlfst/choice.py
-      - src/mlfst/evaluation/forecasts.py
-      - src/mlfst/evaluation/generalise.py
-      - src/mlfst/evaluation/leave_out.py
-      - src/mlfst/evaluation/leave_out_train.py
-      - src/mlfst/evaluation/metrics.py
-      - src/mlfst/evaluation/plotting.py
-      - src/mlfst/evaluation/report.py
-      - src/mlfst/evaluation/report_forecasts.py
-      - src/mlfst/evaluation/report_generalise.py
+      - src/mlfst/evaluation/baselines/__init__.py
+      - src/mlfst/evaluation/baselines/predictors.py
+      - src/mlfst/evaluation/baselines/reference.py
+      - src/mlfst/evaluation/baselines/suite.py
+      - src/mlfst/evaluation/protocols/__init__.py
+      - src/mlfst/evaluation/protocols/base.py
+      - src/mlfst/evaluation/protocols/leave_out.py
+      - src/mlfst/evaluation/protocols/score.py
       - src/mlfst/evaluation/result.py
-      - src/mlfst/evaluation/uncertainty.py
+      - src/mlfst/evaluation/scoring/__init__.py
+      - src/mlfst/evaluation/scoring/anticipation.py
+      - src/mlfst/evaluation/scoring/coverage.py
+      - src/mlfst/evaluation/scoring/forecasts.py
+      - src/mlfst/evaluation/scoring/metrics.py
+      - src/mlfst/evaluation/scoring/uncertainty.py
+      - src/mlfst/evaluation/stages/__init__.py
+      - src/mlfst/evaluation/stages/inputs.py
+      - src/mlfst/evaluation/stages/leave_out.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
-      - src/mlfst/model/distributed.py
       - src/mlfst/model/module.py
       - src/mlfst/model/networks.py
       - src/mlfst/model/predict.py
-      - src/mlfst/model/train.py
       - src/mlfst/paths.py
       - src/mlfst/regions.py
       - src/mlfst/tracking.py
@@ -299,45 +285,51 @@ stages:
       - src/mlfst/cli.py
       - src/mlfst/config.py
       - src/mlfst/data/__init__.py
-      - src/mlfst/data/labels.py
-      - src/mlfst/data/prepare.py
-      - src/mlfst/data/schema.py
-      - src/mlfst/data/split.py
-      - src/mlfst/data/plausibility.py
-      - src/mlfst/data/problems.py
       - src/mlfst/data/columns.py
+      - src/mlfst/data/folder.py
       - src/mlfst/data/frames.py
+      - src/mlfst/data/labels.py
       - src/mlfst/data/logs/__init__.py
       - src/mlfst/data/logs/channels.py
       - src/mlfst/data/logs/dataflash.py
       - src/mlfst/data/logs/mapped.py
       - src/mlfst/data/logs/tlog.py
       - src/mlfst/data/logs/ulog.py
-      - src/mlfst/data/folder.py
+      - src/mlfst/data/plausibility.py
+      - src/mlfst/data/problems.py
       - src/mlfst/data/reader.py
+      - src/mlfst/data/schema.py
+      - src/mlfst/data/split.py
+      - src/mlfst/data/streams.py
       - src/mlfst/data/units.py
       - src/mlfst/data/validate.py
       - src/mlfst/data/windows.py
       - src/mlfst/evaluation/__init__.py
-      - src/mlfst/evaluation/anticipation.py
-      - src/mlfst/evaluation/baseline_suite.py
-      - src/mlfst/evaluation/baselines.py
-      - src/mlfst/evaluation/coverage.py
-      - src/mlfst/evaluation/evaluate.py
-      - src/mlfst/choice.py
-      - src/mlfst/evaluation/forecasts.py
-      - src/mlfst/evaluation/generalise.py
-      - src/mlfst/evaluation/metrics.py
-      - src/mlfst/evaluation/plotting.py
-      - src/mlfst/evaluation/protocols.py
-      - src/mlfst/evaluation/registry.py
-      - src/mlfst/evaluation/report.py
-      - src/mlfst/evaluation/report_forecasts.py
-      - src/mlfst/evaluation/report_generalise.py
+      - src/mlfst/evaluation/baselines/__init__.py
+      - src/mlfst/evaluation/baselines/predictors.py
+      - src/mlfst/evaluation/baselines/reference.py
+      - src/mlfst/evaluation/baselines/suite.py
+      - src/mlfst/evaluation/protocols/__init__.py
+      - src/mlfst/evaluation/protocols/base.py
+      - src/mlfst/evaluation/protocols/score.py
+      - src/mlfst/evaluation/protocols/streams.py
+      - src/mlfst/evaluation/report/__init__.py
+      - src/mlfst/evaluation/report/files.py
+      - src/mlfst/evaluation/report/forecasts.py
+      - src/mlfst/evaluation/report/generalise.py
+      - src/mlfst/evaluation/report/markdown.py
+      - src/mlfst/evaluation/report/plotting.py
       - src/mlfst/evaluation/result.py
-      - src/mlfst/evaluation/stage.py
-      - src/mlfst/data/streams.py
-      - src/mlfst/evaluation/uncertainty.py
+      - src/mlfst/evaluation/scoring/__init__.py
+      - src/mlfst/evaluation/scoring/anticipation.py
+      - src/mlfst/evaluation/scoring/coverage.py
+      - src/mlfst/evaluation/scoring/forecasts.py
+      - src/mlfst/evaluation/scoring/metrics.py
+      - src/mlfst/evaluation/scoring/uncertainty.py
+      - src/mlfst/evaluation/stages/__init__.py
+      - src/mlfst/evaluation/stages/evaluate.py
+      - src/mlfst/evaluation/stages/inputs.py
+      - src/mlfst/evaluation/stages/registry.py
       - src/mlfst/kinematics.py
       - src/mlfst/model/__init__.py
       - src/mlfst/model/export.py

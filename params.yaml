@@ -202,3 +202,11 @@ studies:
   - 2
   - 3
 seed: 42
+mlflow:
+  experiments:
+    pipeline: mlfst
+    leave_out: mlfst-leave-out
+    portable: mlfst-portable
+    studies: mlfst-studies
+    evaluate_folder: mlfst-evaluate
+    tune: mlfst-tune

@@ -19,7 +19,8 @@ import pandas as pd
 
 from mlfst.data.batches import Scaling
 from mlfst.data.windows import flight_windows
-from mlfst.evaluation.evaluate import evaluate_windows, labelled_parameters
+from mlfst.evaluation.protocols.score import evaluate_windows
+from mlfst.evaluation.stages.inputs import labelled_parameters
 from mlfst.model.module import load_model
 from mlfst.paths import resolve
 

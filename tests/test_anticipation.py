@@ -10,15 +10,17 @@ from mlfst import STATES
 from mlfst.data.labels import LABEL_COLUMNS, label_steps
 from mlfst.data.prepare import prepare_folder
 from mlfst.data.windows import split_arrays, window_ends
-from mlfst.evaluation.anticipation import (
-    choose_threshold,
+from mlfst.evaluation.baselines.predictors import (
     fit_anticipation_forest,
-    future_labels,
     held,
-    onset_curve,
-    onset_detection,
     persistence,
     predict_anticipation_forest,
+)
+from mlfst.evaluation.scoring.anticipation import (
+    choose_threshold,
+    future_labels,
+    onset_curve,
+    onset_detection,
     transition_windows,
 )
 

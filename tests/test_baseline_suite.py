@@ -12,7 +12,12 @@ from mlfst import STATES
 from mlfst.data.labels import label_steps
 from mlfst.data.prepare import prepare_folder
 from mlfst.data.windows import build_windows
-from mlfst.evaluation.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES, BaselineSuite
+from mlfst.evaluation.baselines.suite import (
+    STATE_BASELINES,
+    TRAJECTORY_BASELINES,
+    BaselineSuite,
+    Geometry,
+)
 
 
 @pytest.fixture
@@ -30,8 +35,10 @@ def windows(synthetic_raw: Path, cfg: dict[str, Any]) -> tuple[dict, Any, dict[s
 
 def _suite(per_split: dict, scaling: Any, cfg: dict[str, Any]) -> BaselineSuite:
     w = cfg["windows"]
-    return BaselineSuite.fit(per_split["train"], per_split["val"], scaling, int(w["ws"]),
-                             int(w["hs"]), float(cfg["data"]["resample_hz"]), cfg, seed=0)
+    geometry = Geometry(ws=int(w["ws"]), hs=int(w["hs"]), hz=float(cfg["data"]["resample_hz"]),
+                        scaling=scaling, target=str(w["target"]),
+                        anticipate_s=tuple(float(a) for a in w["anticipate_s"]))
+    return BaselineSuite.fit(per_split["train"], per_split["val"], geometry, cfg, seed=0)
 
 
 def test_every_baseline_predicts_every_window(windows) -> None:

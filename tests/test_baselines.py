@@ -8,7 +8,7 @@ from scipy.linalg import solve_discrete_are
 from sklearn.neighbors import KNeighborsRegressor
 
 from mlfst import STATES
-from mlfst.evaluation.baselines import (
+from mlfst.evaluation.baselines.predictors import (
     KALMAN_RATIOS,
     causal_rule_states,
     constant_acceleration,
@@ -403,7 +403,7 @@ def test_forest_handles_states_constant_in_training():
 # --- the fitted-as-the-model baselines: ridge's alpha, heading-frame kNN, boosting ------------
 
 def test_ridge_alpha_is_chosen_on_the_validation_windows():
-    from mlfst.evaluation.baselines import choose_ridge_alpha
+    from mlfst.evaluation.baselines.predictors import choose_ridge_alpha
 
     rng = np.random.default_rng(0)
     w = rng.normal(size=(8, 6))
@@ -419,7 +419,7 @@ def test_ridge_alpha_is_chosen_on_the_validation_windows():
 
 
 def test_heading_frame_knn_features_ignore_where_and_which_way_and_mirror_exactly():
-    from mlfst.evaluation.baselines import knn_heading_features, mirror_knn_heading
+    from mlfst.evaluation.baselines.predictors import knn_heading_features, mirror_knn_heading
     from mlfst.kinematics import rotate_xy
 
     rng = np.random.default_rng(1)
@@ -447,7 +447,11 @@ def test_heading_frame_knn_features_ignore_where_and_which_way_and_mirror_exactl
 
 
 def test_boosting_predicts_a_known_residual_and_interpolates_between_horizons():
-    from mlfst.evaluation.baselines import boosting_targets, fit_boosting, predict_boosting
+    from mlfst.evaluation.baselines.predictors import (
+        boosting_targets,
+        fit_boosting,
+        predict_boosting,
+    )
     from mlfst.kinematics import constant_velocity
 
     rng = np.random.default_rng(2)

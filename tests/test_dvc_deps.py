@@ -229,5 +229,5 @@ def test_a_stage_command_maps_to_its_module_through_the_cli_table() -> None:
     assert {"mlfst.cli", "mlfst.data.windows", "mlfst.kinematics", "mlfst.config",
             "mlfst", "mlfst.data"} <= modules
     assert "mlfst.tune" not in modules and "mlfst.monitor" not in modules
-    assert "mlfst.evaluation.study_report" in command_modules("mlfst study report")
+    assert "mlfst.evaluation.stages.study_report" in command_modules("mlfst study report")
     assert isinstance(cli.build_parser().parse_args(["windows"]), argparse.Namespace)

@@ -141,7 +141,8 @@ def test_tracking_uri_waits_for_a_locked_store(project):
 
 
 def test_an_exception_in_a_run_marks_it_failed_with_the_message(project):
-    with pytest.raises(ValueError), tracking.mlflow_run("test", run_name="boom") as active:
+    with pytest.raises(ValueError), tracking.mlflow_run("test", experiment="mlfst",
+                                                        run_name="boom") as active:
         run_id = active.info.run_id
         raise ValueError("flight 12: the model exploded")
     run = MlflowClient(tracking.tracking_uri()).get_run(run_id)
@@ -156,7 +157,7 @@ def test_sigterm_in_a_run_marks_it_failed(project):
         import time
         from mlfst import tracking
 
-        with tracking.mlflow_run("test", run_name="terminated") as active:
+        with tracking.mlflow_run("test", experiment="mlfst", run_name="terminated") as active:
             print("ready", flush=True)
             print(active.info.run_id, flush=True)
             time.sleep(60)
@@ -174,7 +175,7 @@ def test_the_skipped_flights_are_on_the_run(project):
     report.parent.mkdir(exist_ok=True)
     skipped = [{"flight": 3, "file": "data/raw/flights/3.csv", "reason": "no GPS fix"}]
     report.write_text(json.dumps({"skipped": skipped}))
-    with tracking.mlflow_run("test") as active:
+    with tracking.mlflow_run("test", experiment="mlfst") as active:
         tracking.log_data_quality()
     client = MlflowClient(tracking.tracking_uri())
     run = client.get_run(active.info.run_id)

@@ -11,7 +11,7 @@ from mlfst.data.labels import LABEL_COLUMNS, label_steps
 from mlfst.data.prepare import prepare_folder
 from mlfst.data.split import CONFIGURATION, SPLITS, split_configurations
 from mlfst.data.windows import flight_windows, future_targets
-from mlfst.evaluation.generalise import transformed_flights
+from mlfst.evaluation.protocols.streams import transformed_flights
 
 FRACTIONS = {"train": 0.7, "val": 0.15, "test": 0.15}
 

@@ -484,7 +484,7 @@ def test_leave_one_value_out_is_skipped_and_said_for_flights_without_plans(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cfg: dict) -> None:
     import json
 
-    from mlfst.evaluation import leave_out, leave_out_train
+    from mlfst.evaluation.stages import leave_out, leave_out_train
 
     for module in (leave_out, leave_out_train):
         monkeypatch.setattr(module, "resolve", lambda p: tmp_path / p)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mlfst import STATES
-from mlfst.evaluation.metrics import (
+from mlfst.evaluation.scoring.metrics import (
     breakdown,
     label_set_names,
     state_metrics,

@@ -13,7 +13,7 @@ from mlfst.data import streams
 from mlfst.data.labels import LABEL_COLUMNS, label_steps
 from mlfst.data.prepare import prepare_folder
 from mlfst.data.windows import build_windows, flight_windows, future_displacement
-from mlfst.evaluation.leave_out_train import leave_value_out, parse_held
+from mlfst.evaluation.protocols.leave_out import leave_value_out, parse_held
 from mlfst.model.module import MLFSTModule
 from mlfst.model.predict import forecast_windows
 

@@ -6,9 +6,9 @@ import numpy as np
 import pandas as pd
 
 from mlfst import STATES
-from mlfst.evaluation.evaluate import flight_parameters, window_groups
-from mlfst.evaluation.metrics import best_baselines
-from mlfst.evaluation.report import verdict
+from mlfst.evaluation.protocols.score import flight_parameters, window_groups
+from mlfst.evaluation.report.markdown import verdict
+from mlfst.evaluation.scoring.metrics import best_baselines
 
 
 def test_verdict_reads_the_interval_of_the_difference() -> None:
@@ -50,7 +50,7 @@ def test_window_groups_follow_labels_airborne_and_flight_parameters() -> None:
 def test_the_opening_table_names_the_best_baseline_and_reads_the_paired_interval() -> None:
     from types import SimpleNamespace
 
-    from mlfst.evaluation.report import opening_table
+    from mlfst.evaluation.report.markdown import opening_table
 
     def tm(all_m: float, air_m: float) -> dict:
         return {s: {"3d": {"3s": {"mean": m}}} for s, m in (("all", all_m), ("airborne", air_m))}

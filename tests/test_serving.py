@@ -25,8 +25,8 @@ import requests
 from mlflow.tracking import MlflowClient
 
 from mlfst.cli import main
-from mlfst.evaluation import registry
-from mlfst.evaluation.registry import Score, assign_alias, windows_fingerprint
+from mlfst.evaluation.stages import registry
+from mlfst.evaluation.stages.registry import Score, assign_alias, windows_fingerprint
 from mlfst.model.module import load_model
 from mlfst.monitor import serving
 from mlfst.monitor.records import flat_record

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import f1_score
 
-from mlfst.evaluation.uncertainty import FlightBootstrap, f1_difference, f1_intervals
+from mlfst.evaluation.scoring.uncertainty import FlightBootstrap, f1_difference, f1_intervals
 
 
 def _resampled(boot: FlightBootstrap, b: int, *arrays: np.ndarray) -> list[np.ndarray]:

@@ -399,7 +399,7 @@ def test_gather_inputs_turns_positions_into_the_heading_frame_and_scales():
 
 def test_future_targets_displacement_is_relative_to_the_last_input():
     a = hand_arrays()
-    y = future_targets(a, np.array([3, 7]), 2, HZ, "displacement")
+    y = future_targets(a, np.array([3, 7]), 2, HZ, "displacement", "enu")
     assert y.shape == (2, 2, 3)
     np.testing.assert_allclose(y[0], a["pos"][[4, 5]] - a["pos"][3])
     np.testing.assert_allclose(y[1], a["pos"][[8, 9]] - a["pos"][7])
@@ -412,12 +412,12 @@ def test_future_targets_in_the_heading_frame_turn_by_the_yaw_at_t():
         want = kin.rotate_xy((a["pos"][[end + 1, end + 2]] - a["pos"][end])[None],
                              -a["yaw"][[end]])[0]
         np.testing.assert_allclose(y[i], want)
-    assert np.abs(y - future_targets(a, np.array([3, 7]), 2, HZ, "displacement")).max() > 0.1
+    assert np.abs(y - future_targets(a, np.array([3, 7]), 2, HZ, "displacement", "enu")).max() > 0.1
 
 
 def test_future_targets_absolute_is_the_enu_position():
     a = hand_arrays()
-    y = future_targets(a, np.array([3, 7]), 2, HZ, "absolute")
+    y = future_targets(a, np.array([3, 7]), 2, HZ, "absolute", "enu")
     np.testing.assert_allclose(y[1], a["pos"][[8, 9]])
     with pytest.raises(ValueError, match="frame=enu"):
         future_targets(a, np.array([3, 7]), 2, HZ, "absolute", "heading")
@@ -425,7 +425,7 @@ def test_future_targets_absolute_is_the_enu_position():
 
 def test_future_targets_cv_residual_subtracts_constant_velocity():
     a = hand_arrays()
-    y = future_targets(a, np.array([3]), 2, HZ, "cv_residual")
+    y = future_targets(a, np.array([3]), 2, HZ, "cv_residual", "enu")
     cv = a["vel"][3] * np.array([[0.1], [0.2]])
     np.testing.assert_allclose(y[0], a["pos"][[4, 5]] - a["pos"][3] - cv)
 
@@ -437,12 +437,12 @@ def test_to_displacement_inverts_future_targets(target, frame):
     ends = np.array([2, 5, 8])
     y = future_targets(a, ends, 3, HZ, target, frame)
     np.testing.assert_allclose(to_displacement(y, a, ends, HZ, target, frame),
-                               future_targets(a, ends, 3, HZ, "displacement"), atol=1e-12)
+                               future_targets(a, ends, 3, HZ, "displacement", "enu"), atol=1e-12)
 
 
 def test_future_targets_rejects_an_unknown_target():
     with pytest.raises(ValueError, match=r"windows\.target"):
-        future_targets(hand_arrays(), np.array([3]), 2, HZ, "velocity")
+        future_targets(hand_arrays(), np.array([3]), 2, HZ, "velocity", "enu")
 
 
 # Saved arrays, loaded memory-mapped

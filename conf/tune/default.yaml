@@ -18,7 +18,7 @@ workers: 1
 # postgresql+psycopg://user:password@host/optuna (the `postgres` extra), for workers on several.
 storage: optuna-journal.log
 seed: ${seed}
-mlflow_experiment: mlfst-tune
+mlflow_experiment: ${mlflow.experiments.tune}  # named in conf/config.yaml
 # Windows per (WS, HS, strides), built by the windows stage's code once and reused by later trials.
 cache_dir: data/tune_cache
 # Where the best trial is written, as a Hydra overlay: `make repro EXPERIMENT=tuned`.

@@ -26,9 +26,9 @@ STAGE_MODULES: dict[str, str] = {
     "windows": "mlfst.data.windows",
     "train": "mlfst.model.train",
     "portable-train": "mlfst.model.portable",
-    "leave-out-train": "mlfst.evaluation.leave_out_train",
-    "leave-out": "mlfst.evaluation.leave_out",
-    "evaluate": "mlfst.evaluation.stage",
+    "leave-out-train": "mlfst.evaluation.stages.leave_out_train",
+    "leave-out": "mlfst.evaluation.stages.leave_out",
+    "evaluate": "mlfst.evaluation.stages.evaluate",
 }
 STAGES = tuple(STAGE_MODULES)
 
@@ -83,7 +83,7 @@ def _params(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     if args.flights is None:
         return run_stage(args)
-    from mlfst.evaluation.evaluate import evaluate_folder
+    from mlfst.evaluation.protocols.score import evaluate_folder
 
     evaluate_folder(args.flights, args.model, log_mlflow=not args.no_mlflow,
                     any_site=args.any_site)
@@ -121,7 +121,7 @@ def _study_config() -> dict:
 
 
 def _study_single_task(args: argparse.Namespace) -> int:
-    from mlfst.evaluation.studies import train_single_task
+    from mlfst.evaluation.stages.studies import train_single_task
 
     print("== study single-task ==", flush=True)
     train_single_task(_study_config(), args.task)
@@ -129,7 +129,7 @@ def _study_single_task(args: argparse.Namespace) -> int:
 
 
 def _study_seed(args: argparse.Namespace) -> int:
-    from mlfst.evaluation.studies import train_seed
+    from mlfst.evaluation.stages.studies import train_seed
 
     print("== study seed ==", flush=True)
     train_seed(_study_config(), args.seed)
@@ -137,8 +137,8 @@ def _study_seed(args: argparse.Namespace) -> int:
 
 
 def _study_leave_out(args: argparse.Namespace) -> int:
-    from mlfst.evaluation.leave_out import evaluate_held_out
-    from mlfst.evaluation.leave_out_train import train_held_out
+    from mlfst.evaluation.stages.leave_out import evaluate_held_out
+    from mlfst.evaluation.stages.leave_out_train import train_held_out
     from mlfst.paths import resolve
 
     print("== study leave-out ==", flush=True)
@@ -150,7 +150,7 @@ def _study_leave_out(args: argparse.Namespace) -> int:
 
 
 def _study_report(args: argparse.Namespace) -> int:
-    from mlfst.evaluation.study_report import report
+    from mlfst.evaluation.stages.study_report import report
 
     print("== study report ==", flush=True)
     report(_study_config())
@@ -232,9 +232,10 @@ def _monitor_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alert", action="store_true",
                    help="alert when the drone leaves the region predicted 1, 2 or 3 s earlier "
                         "(its error_m at h over the radius_m given h s before)")
-    p.add_argument("--level", type=float, default=0.9,
+    p.add_argument("--level", type=float, default=None,
                    help="the prediction regions' level: radius_m holds the drone this often "
-                        "(default 0.9; any calibrated level, 0.50 to 0.99 in steps of 0.01)")
+                        "(default the model's evaluate.region_level; any calibrated level, 0.50 "
+                        "to 0.99 in steps of 0.01)")
     p.add_argument("--gamma", type=float, default=None,
                    help="the online regions' step: each error paired with its radius moves that "
                         "drone's and horizon's log radius by gamma * (miss - (1 - level)); 0 "

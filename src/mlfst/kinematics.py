@@ -30,16 +30,18 @@ from scipy.spatial.transform import Rotation
 # --------------------------------------------------------------------------------------------
 
 
-def horizon_step(horizon_s: float, hz: float) -> int:
-    """The future step (1-based: step k is k / hz s after t) that a horizon in seconds is."""
+def steps_ahead(horizon_s: float, hz: float) -> int:
+    """How many steps after t a horizon in seconds is (k: k / hz s after t; 1-based, 10 for
+    1 s at 10 Hz). Its index among the HS predicted steps is k - 1 (`horizon_steps`)."""
     return int(round(horizon_s * hz))
 
 
 def horizon_steps(horizons_s: Sequence[float], hz: float, hs: int) -> dict[str, int]:
-    """Index into the HS future steps for each horizon, e.g. {"1s": 9, "2s": 19, "3s": 29}."""
+    """The 0-based index into the HS predicted steps of each horizon (`steps_ahead` - 1), e.g.
+    {"1s": 9, "2s": 19, "3s": 29} at 10 Hz."""
     out = {}
     for h in horizons_s:
-        k = horizon_step(h, hz)
+        k = steps_ahead(h, hz)
         if not 1 <= k <= hs:
             raise ValueError(f"horizon {h} s is step {k}, outside the {hs} predicted steps")
         out[f"{h:g}s"] = k - 1

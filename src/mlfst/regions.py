@@ -40,7 +40,6 @@ import numpy as np
 
 LEVELS: tuple[float, ...] = tuple(round(0.50 + 0.01 * i, 2) for i in range(50))
 MIN_GROUP_WINDOWS = 200   # a cell with fewer calibration windows falls back to the marginal
-DEFAULT_GAMMA = 0.05      # the online step on the log radius, per paired error (10 Hz)
 
 
 def conformal_quantile(scores: np.ndarray, level: float) -> float:

@@ -23,7 +23,6 @@ from mlflow.tracking import MlflowClient
 from mlfst.config import as_dict, flatten, load_params
 from mlfst.paths import repo_root, store_root
 
-DEFAULT_EXPERIMENT = "mlfst"
 ENV_VARS = ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI")
 EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
 
@@ -75,7 +74,7 @@ def artifact_root() -> str:
     return (store_root() / "mlartifacts").as_uri()
 
 
-def experiment_id(name: str = DEFAULT_EXPERIMENT) -> str:
+def experiment_id(name: str) -> str:
     """The experiment's id, created (once, even by workers racing) when it is missing.
 
     On a server the server picks the artefact location (its proxied --artifacts-destination),
@@ -155,10 +154,13 @@ def _sigterm_to_exit(signum: int, frame: Any) -> None:
 
 
 @contextmanager
-def mlflow_run(stage: str, run_name: str | None = None, run_id: str | None = None,
-               experiment: str = DEFAULT_EXPERIMENT,
+def mlflow_run(stage: str, *, experiment: str, run_name: str | None = None,
+               run_id: str | None = None,
                config: Mapping[str, Any] | None = None) -> Iterator[mlflow.ActiveRun]:
     """An MLflow run (new, or `run_id` resumed) that ends FAILED with the error on an exception.
+
+    `experiment` is the caller's `mlflow.experiments.<kind>` (conf/config.yaml): the one place
+    the experiments are named; a resumed run stays in its own.
 
     `run_id` of another DVC experiment (`of_another_experiment`) is not resumed: the run is a new
     one with this workspace's params, tagged `mlfst.trained_in_run`.

@@ -130,7 +130,7 @@ def future_displacement(arrays: Mapping[str, np.ndarray], ends: np.ndarray,
 
 
 def future_targets(arrays: Mapping[str, np.ndarray], ends: np.ndarray, hs: int, hz: float,
-                   target: str, frame: str = "enu") -> np.ndarray:
+                   target: str, frame: str) -> np.ndarray:
     """(n, HS, 3) metres: what the trajectory head learns for the windows ending at `ends`
     (`kinematics.to_target`)."""
     return kin.to_target(future_displacement(arrays, ends, hs), *kin.last_step(arrays, ends), hz,
@@ -138,7 +138,7 @@ def future_targets(arrays: Mapping[str, np.ndarray], ends: np.ndarray, hs: int, 
 
 
 def to_displacement(pred: np.ndarray, arrays: Mapping[str, np.ndarray], ends: np.ndarray,
-                    hz: float, target: str, frame: str = "enu") -> np.ndarray:
+                    hz: float, target: str, frame: str) -> np.ndarray:
     """Predictions in the target space back to ENU displacements from the last input position."""
     return kin.from_target(pred, *kin.last_step(arrays, ends), hz, target, frame)
 

@@ -1,8 +1,10 @@
-"""What an evaluation is: `evaluate.evaluate_windows` makes one, the report reads it.
+"""What an evaluation is: the contract between the scoring and the report.
+`protocols.score.evaluate_windows` makes one, `report` reads it, the stages pass it on.
 
-Its own module, importing nothing of the project, so that the report, the generalisation
-protocols and the studies can take an `Evaluation` without importing the evaluate stage (which
-imports them).
+Its own module, importing nothing of the project, so that every folder of the evaluation can
+take an `Evaluation` without importing another's code. One `Evaluation` is one set of windows;
+the generalisation protocols' summaries travel beside it (`report.files.write_outputs`), not in
+it.
 """
 
 from __future__ import annotations
@@ -49,12 +51,10 @@ class Evaluation:
     intervals: dict[str, Any]        # flight-bootstrap intervals: trajectory and states
     breakdowns: dict[str, Any]       # predictor -> window group -> member -> errors
     baselines_fitted: dict[str, Any]  # what fitting chose (empty without a fitted suite)
-    # the regions (mlfst.evaluation.forecasts.region_summary); None for an uncalibrated model
+    # the regions (scoring.forecasts.region_summary); None for an uncalibrated model
     regions: dict[str, Any] | None = None
     # state anticipation and onsets (forecasts.anticipation_summary, onset_summary)
     anticipation: dict[str, Any] | None = None
-    # the generalisation protocols side by side; only the evaluate stage adds them
-    protocols: dict[str, Any] | None = None
 
     @property
     def horizons(self) -> list[str]:
@@ -76,7 +76,7 @@ class Evaluation:
     def to_json(self) -> dict[str, Any]:
         """The figures, JSON-ready, as results.json holds them (after its flat headline)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _NOT_JSON}
-        for optional in ("regions", "anticipation", "protocols"):
+        for optional in ("regions", "anticipation"):
             if out[optional] is None:
                 del out[optional]
         return out

@@ -222,7 +222,7 @@ class Background:
 
 def build(sources: Sequence[str], model: str | None = None, backend: str = "auto",
           speed: float | None = None, alert_m: float | None = None, id_column: str = "drone",
-          threads: int | None = 1, bf16: bool = False, level: float = 0.9,
+          threads: int | None = 1, bf16: bool = False, level: float | None = None,
           alert: bool = False, gamma: float | None = None, ground_alt: float | None = None,
           stale_s: float = 2.0, echo: Any = sys.stderr) -> tuple[LiveFleet, LiveFeed]:
     """The monitor `mlfst monitor` would run, over every source, feeding a fleet."""
@@ -234,7 +234,7 @@ def build(sources: Sequence[str], model: str | None = None, backend: str = "auto
                            ground_alt, tool="live")
     for src in srcs:
         src.prepare(monitor, "live")
-    fleet = LiveFleet(monitor.format.in_s, monitor.hz, level, stale_s,
+    fleet = LiveFleet(monitor.format.in_s, monitor.hz, monitor.level, stale_s,
                       options={"alert": alert, "alert_m": alert_m,
                                "regions": monitor.has_regions,
                                "model": monitor.model.source})
@@ -244,7 +244,7 @@ def build(sources: Sequence[str], model: str | None = None, backend: str = "auto
 def live_main(sources: Sequence[str], model: str | None = None, backend: str = "auto",
               speed: float | None = None, alert_m: float | None = None,
               id_column: str = "drone", threads: int | None = 1, bf16: bool = False,
-              level: float = 0.9, alert: bool = False, gamma: float | None = None,
+              level: float | None = None, alert: bool = False, gamma: float | None = None,
               ground_alt: float | None = None, host: str = "127.0.0.1", port: int = 8050,
               stale_s: float = 2.0) -> int:
     """`mlfst live SOURCE...`: serve the page until interrupted."""

@@ -90,12 +90,12 @@ class MLFSTModule(pl.LightningModule):
             hz=float(cfg["data"]["resample_hz"]), target_mean=scaling.target_mean,
             target_scale=scaling.target_scale, net=dict(cfg["model"]), lr=float(t["lr"]),
             w_traj=float(t["w_traj"]), w_cls=float(t["w_cls"]),
-            traj_loss=str(t.get("traj_loss", "euclidean")),
+            traj_loss=str(t["traj_loss"]),
             lr_schedule=str(t["lr_schedule"]),
             threshold=float(cfg["evaluate"]["threshold"]), target=str(w["target"]),
             scaling=scaling.to_dict(), config=dict(cfg),
-            anticipate_s=[float(a) for a in w.get("anticipate_s", [])],
-            w_ahead=float(t.get("w_ahead", 1.0)), w_spread=float(t.get("w_spread", 1.0)),
+            anticipate_s=[float(a) for a in w["anticipate_s"]],
+            w_ahead=float(t["w_ahead"]), w_spread=float(t["w_spread"]),
         )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:

@@ -28,9 +28,6 @@ from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
 
-EXPERIMENT = "mlfst-portable"
-
-
 def portable_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """The configuration with the portable model's input features."""
     out = copy.deepcopy(dict(cfg))
@@ -46,7 +43,7 @@ def train_portable(cfg: Mapping[str, Any], out_dir: Path) -> dict[str, Any]:
     splits = json.loads(resolve("data/splits/splits.json").read_text())
     log.info("portable model: features %s", pcfg["windows"]["features"])
     return train_in_scratch(pcfg, labelled, splits, out_dir, "portable-train", "portable model",
-                            EXPERIMENT)
+                            cfg["mlflow"]["experiments"]["portable"])
 
 
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:

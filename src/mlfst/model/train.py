@@ -107,7 +107,7 @@ def fit(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, run_id: str |
     dm = WindowDataModule(windows_dir, int(w["ws"]), int(w["hs"]), hz,
                           int(t["batch_size"]), w["target"], int(cfg["seed"]),
                           mirror_probability(w),
-                          anticipation_steps(w.get("anticipate_s", []), hz, int(w["hs"])))
+                          anticipation_steps(w["anticipate_s"], hz, int(w["hs"])))
     module = MLFSTModule.from_config(cfg, dm.scaling)
     ckpt = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/loss", mode="min",
                            save_last=True, enable_version_counter=False)
@@ -171,6 +171,7 @@ def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models
     regions = calibrate_regions(load_model(ckpt.best_model_path), load_split(calib))
     write_calibrated(Path(ckpt.best_model_path), regions, models_dir / "model.ckpt")
     hz, hs = float(cfg["data"]["resample_hz"]), int(cfg["windows"]["hs"])
+    level = float(cfg["evaluate"]["region_level"])
     summary = {
         "mlflow_run_id": run_id,
         "epochs": int(trainer.current_epoch),
@@ -183,9 +184,11 @@ def train_best(cfg: Mapping[str, Any], windows_dir: Path, ckpt_dir: Path, models
                 if k.startswith("val/")},
         "calibrated_on": calib.name,
         "calibration_windows_per_cell": list(regions.counts),
-        # the conformal quantile of error / spread at 90 %, per whole second ahead
-        "region_factor_90": {h: float(regions.factor(0.9)[k]) for h, k in horizon_steps(
-            range(1, int(hs / hz) + 1), hz, hs).items()},
+        # the conformal quantile of error / spread at evaluate.region_level, per whole second
+        # ahead (region_factor_90 at the level 0.9)
+        f"region_factor_{round(level * 100)}": {
+            h: float(regions.factor(level)[k])
+            for h, k in horizon_steps(range(1, int(hs / hz) + 1), hz, hs).items()},
     }
     mlflow.log_metrics({"val/loss_best": summary["best_val_loss"],
                         "train/windows_per_s": summary["train_windows_per_s"]})
@@ -212,7 +215,8 @@ def recalibrate(windows_dir: Path, models_dir: Path) -> Regions:
 
 
 def run(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    with tracking.mlflow_run("train", config=cfg) as active:
+    with tracking.mlflow_run("train", experiment=cfg["mlflow"]["experiments"]["pipeline"],
+                             config=cfg) as active:
         tracking.log_data_quality()  # what prepare skipped, and why
         # checkpoints/ is not a DVC output: `dvc repro` leaves it, so `train.resume` can pick
         # up last.ckpt after a killed run (models/ itself is removed before a rerun); and a DVC

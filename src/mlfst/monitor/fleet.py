@@ -44,9 +44,9 @@ from mlfst.kinematics import (
     channels_for,
     constant_velocity,
     from_target,
-    horizon_step,
     sign_steps,
     step_channels,
+    steps_ahead,
     unwrap_steps,
     wind_components,
     window_features,
@@ -56,7 +56,7 @@ from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.checks import RowChecks, StartCheck
 from mlfst.monitor.records import RecordFormat, Steps, drone_json
 from mlfst.monitor.rows import COL, Row, RowBatch
-from mlfst.regions import DEFAULT_GAMMA, Regions, change_score, horizontal_speed, online_step
+from mlfst.regions import Regions, change_score, horizontal_speed, online_step
 
 _I = {c: i for i, c in enumerate(RESAMPLED)}
 _FROM_ROW = np.array([COL[c] for c in ("position_y", "position_x", "position_z",
@@ -157,9 +157,12 @@ class Windows:
 class Monitor:
     """Per-drone streaming preparation and batched prediction; see the module docstring."""
 
-    def __init__(self, model: Predictor, alert_m: float | None = None, level: float = 0.9,
-                 alert: bool = False, gamma: float | None = None) -> None:
+    def __init__(self, model: Predictor, alert_m: float | None = None,
+                 level: float | None = None, alert: bool = False,
+                 gamma: float | None = None) -> None:
         meta = model.meta
+        # the regions' level: the model's evaluate.region_level unless asked for another
+        level = float(meta.config["evaluate"]["region_level"] if level is None else level)
         self.model, self.meta, self.alert_m, self.level = model, meta, alert_m, level
         self.ws, self.hs, self.hz = meta.ws, meta.hs, meta.hz
         self.scaling = meta.scaling
@@ -174,20 +177,19 @@ class Monitor:
         self.start_check = StartCheck(list(self.scaling.features), meta.target, data)
         # (line, text) of warnings that are not about a skipped row; the caller reports them
         self.warnings: list[tuple[int, str]] = []
-        horizons = meta.config.get("evaluate", {}).get("horizons_s", [1, 2, 3])
+        horizons = meta.config["evaluate"]["horizons_s"]
         # (seconds ahead, as an int when whole; steps ahead), those the model predicts
-        self.horizons = [(int(h) if float(h).is_integer() else float(h), horizon_step(h, self.hz))
-                         for h in horizons if 1 <= horizon_step(h, self.hz) <= self.hs]
+        self.horizons = [(int(h) if float(h).is_integer() else float(h), steps_ahead(h, self.hz))
+                         for h in horizons if 1 <= steps_ahead(h, self.hz) <= self.hs]
         self.h_idx = np.array([s - 1 for _, s in self.horizons], dtype=int)
         self.regions = meta.regions
         self.factor = self._factor(meta.regions, level, alert)
         # the online regions' step (0: the calibrated radii as they are)
-        self.gamma = float(meta.config.get("evaluate", {}).get("online_gamma", DEFAULT_GAMMA)
-                           if gamma is None else gamma)
+        self.gamma = float(meta.config["evaluate"]["online_gamma"] if gamma is None else gamma)
         if self.gamma < 0:
             raise ValueError(f"the online regions' gamma must be >= 0, got {self.gamma}")
         # each horizon's anticipation head output (the one for the same step), or none
-        ahead = [horizon_step(a, self.hz) for a in meta.anticipate_s]
+        ahead = [steps_ahead(a, self.hz) for a in meta.anticipate_s]
         self.ahead_idx = [ahead.index(s) if s in ahead else None for _, s in self.horizons]
         self.format = RecordFormat([h for h, _ in self.horizons], meta.threshold, alert_m,
                                    [a is not None for a in self.ahead_idx], alert, level)

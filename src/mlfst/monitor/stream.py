@@ -177,7 +177,7 @@ def run_stream(stream: IO[bytes], out: IO[str], err: IO[str], monitor: Monitor, 
 
 
 def open_monitor(model: str | None = None, backend: str = "auto", alert_m: float | None = None,
-                 threads: int | None = 1, bf16: bool = False, level: float = 0.9,
+                 threads: int | None = 1, bf16: bool = False, level: float | None = None,
                  alert: bool = False, gamma: float | None = None,
                  ground_alt: float | None = None, tool: str = "monitor") -> Monitor:
     """The monitor that `mlfst monitor` (and `mlfst live`, over the same records) runs: the
@@ -261,7 +261,7 @@ class Source:
 def monitor_main(source: str, model: str | None = None, backend: str = "auto",
                  speed: float | None = None, alert_m: float | None = None,
                  id_column: str = "drone", threads: int | None = 1, bf16: bool = False,
-                 level: float = 0.9, alert: bool = False, gamma: float | None = None,
+                 level: float | None = None, alert: bool = False, gamma: float | None = None,
                  ground_alt: float | None = None) -> int:
     """`mlfst monitor FLIGHT.csv | LOG | -`: JSON lines on stdout, bad rows and a summary on
     stderr."""

@@ -8,7 +8,7 @@
 
 `mlfst study report` evaluates all of them with the evaluate stage's code and writes
 reports/studies/ (report.md, results.json, metrics.json, figures). Every training is an MLflow
-run of the `mlfst-studies` experiment, tagged with its study.
+run of the experiment `mlflow.experiments.studies`, tagged with its study.
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
 
-EXPERIMENT = "mlfst-studies"
 # The loss weights of a single-task model: the other task's heads are never trained. The
 # trajectory task includes its spread head (the regions), the state task its anticipation head.
 TASK_WEIGHTS = {"trajectory": {"w_traj": 1.0, "w_cls": 0.0, "w_ahead": 0.0, "w_spread": 1.0},
@@ -72,7 +71,8 @@ def seed_splits(labelled: pd.DataFrame, cfg: Mapping[str, Any]) -> dict[str, lis
 def _train(cfg: Mapping[str, Any], windows_dir: Path, out_dir: Path, study: str,
            run_name: str) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="ckpt-") as ckpt, tracking.mlflow_run(
-        f"study-{study}", run_name=run_name, experiment=EXPERIMENT, config=cfg,
+        f"study-{study}", run_name=run_name, experiment=cfg["mlflow"]["experiments"]["studies"],
+        config=cfg,
     ) as active:
         mlflow.set_tag("study", study)
         return train_best(cfg, windows_dir, Path(ckpt), out_dir, active.info.run_id)

@@ -1,8 +1,11 @@
 """The report's "Generalisation" section: each protocol, what it can and cannot show, and the
 model against constant velocity and against the best baseline on its windows, gaps plainly.
 
-A protocol's figures are `generalise.summary` dicts (the leave-one-value-out stage's come from
-JSON), so their keys are the horizons ("1s", ...).
+A protocol's figures are `protocols.base.summary` dicts (the leave-one-value-out stage's come
+from JSON), so their keys are the horizons ("1s", ...). The verdicts are the report's one set of
+words: "better", "within noise", "worse" (the paired interval of model − baseline). Owns: ABOUT
+(what each protocol can and cannot show), `section`, `block`, `protocol_verdict`,
+`side_by_side`.
 """
 
 from __future__ import annotations
@@ -10,8 +13,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from mlfst.evaluation.baseline_suite import TRAJECTORY_BASELINES
-from mlfst.evaluation.generalise import PROTOCOLS
+from mlfst.evaluation.baselines.suite import TRAJECTORY_BASELINES
+from mlfst.evaluation.protocols.base import title
 
 CV = "constant_velocity"
 
@@ -71,10 +74,11 @@ def _h(h: str) -> str:
 
 
 def _verdict(d: Mapping[str, float]) -> str:
+    """The report's words for a model − baseline error interval (lower is better)."""
     if d["high"] < 0:
-        return "ahead"
+        return "better"
     if d["low"] > 0:
-        return "behind"
+        return "worse"
     return "within noise"
 
 
@@ -160,8 +164,8 @@ def section(protocols: Mapping[str, Any] | None) -> list[str]:
         "R1 is one triangle flown from one site on one airframe; every log starts on the "
         "ground, and every test flight of the default split has a training flight of the same "
         "plan. Each protocol below takes one of those away. Every predictor is scored on the "
-        "same windows of each protocol, with paired flight-bootstrap intervals (\"ahead\" / "
-        "\"behind\": the interval of model − baseline excludes 0). The learned baselines are "
+        "same windows of each protocol, with paired flight-bootstrap intervals (\"better\" / "
+        "\"worse\": the interval of model − baseline excludes 0). The learned baselines are "
         "fitted on the training flights (mirror-augmented where the inputs allow). These are "
         "R1's own flights, transformed: none is another route, site or airframe, so passing "
         "them is necessary for generalisation, not proof of it. Turning or mirroring flights "
@@ -175,10 +179,10 @@ def section(protocols: Mapping[str, Any] | None) -> list[str]:
     return lines
 
 
-def block(key: str, s: Mapping[str, Any], title: str | None = None) -> list[str]:
+def block(key: str, s: Mapping[str, Any], heading: str | None = None) -> list[str]:
     """One protocol's lines: what it is, what it can and cannot show, its table and gaps."""
     what, can, cannot = ABOUT.get(key, ("", "", ""))
-    return [f"### {title or PROTOCOLS.get(key, key).capitalize()}", "", what, "",
+    return [f"### {heading or title(key).capitalize()}", "", what, "",
             f"It can show {can} It cannot show {cannot}", "", *_streams(key, s),
             f"{s['windows']:,} windows of {s['flights']} flights; mean 3-D error (m).", "",
             *_table(s), "", *_gaps(s), "",
@@ -192,7 +196,7 @@ def protocol_verdict(key: str, s: Mapping[str, Any]) -> str:
     baseline at each horizon."""
     fde = s["fde_m"]
     horizons = list(fde["model"]["all"])
-    head = (f"{PROTOCOLS.get(key, key).capitalize()}: the model's mean error is "
+    head = (f"{title(key).capitalize()}: the model's mean error is "
             + " / ".join(f"{fde['model']['all'][h]:.2f}" for h in horizons) + " m")
     parts = []
     diffs = s.get("model_minus", {})

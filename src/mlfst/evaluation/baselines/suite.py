@@ -1,7 +1,7 @@
 """Every baseline of the evaluation, fitted on the training flights and applied to any windows.
 
-The cores are the pure functions of `mlfst.evaluation.baselines`; this module gathers what they need
-from a split's step arrays (positions, velocities, the scaled model inputs, yaw, airborne) so that
+The cores are the pure functions of `predictors`; this module gathers what they need from a
+split's step arrays (positions, velocities, the scaled model inputs, yaw, airborne) so that
 each baseline sees exactly the model's input window, and holds what was fitted.
 
 Trajectory: hold last position; constant velocity (the measured ENU velocity at t); constant
@@ -42,8 +42,8 @@ from mlfst.data.windows import (
     raw_inputs,
     scale_inputs,
 )
-from mlfst.evaluation import anticipation as ant
-from mlfst.evaluation import baselines as bl
+from mlfst.evaluation.baselines import predictors as bl
+from mlfst.evaluation.scoring import anticipation as ant
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,7 @@ def _mirrored(y: np.ndarray) -> np.ndarray:
 def can_mirror(scaling: Scaling, b: Mapping[str, Any]) -> bool:
     """Whether the baselines are fitted on mirrored windows too: `evaluate.baselines.mirror`
     on, heading-frame features and target, every feature with a mirror image."""
-    return (bool(b.get("mirror", True)) and scaling.frame == "heading"
+    return (bool(b["mirror"]) and scaling.frame == "heading"
             and not kin.mirrorable(scaling.features))
 
 
@@ -152,6 +152,33 @@ class TrainingWindows:
         return cls(x=x, target=tgt, boost=boost, labels=labels, ends=np.asarray(ends))
 
 
+@dataclass(frozen=True)
+class Geometry:
+    """The windows the baselines see, exactly as the model sees them: WS inputs, HS future
+    steps at `hz`, the model's input scaling, trajectory target and anticipation horizons. One
+    source: the model (`of_model`), never params.yaml beside it."""
+
+    ws: int
+    hs: int
+    hz: float
+    scaling: Scaling
+    target: str              # ridge learns the model's target, in the model's frame
+    anticipate_s: tuple[float, ...]
+
+    @classmethod
+    def of_model(cls, module: Any) -> Geometry:
+        """The geometry of a trained model (`mlfst.model.module.MLFSTModule`)."""
+        hp = module.hparams
+        return cls(ws=int(hp.ws), hs=int(hp.hs), hz=float(hp.hz),
+                   scaling=Scaling.from_dict(hp.scaling), target=str(hp.target),
+                   anticipate_s=tuple(float(a) for a in hp.anticipate_s))
+
+    @property
+    def ahead_steps(self) -> list[int]:
+        """Steps after t of the anticipation horizons (10 is t + 1 s at 10 Hz)."""
+        return kin.anticipation_steps(list(self.anticipate_s), self.hz, self.hs)
+
+
 @dataclass
 class BaselineSuite:
     """The fitted baselines for windows of WS inputs and HS future steps at `hz`."""
@@ -175,15 +202,16 @@ class BaselineSuite:
 
     @classmethod
     def fit(cls, train: Mapping[str, np.ndarray], val: Mapping[str, np.ndarray],
-            scaling: Scaling, ws: int, hs: int, hz: float, cfg: Mapping[str, Any],
-            seed: int) -> BaselineSuite:
+            geometry: Geometry, cfg: Mapping[str, Any], seed: int) -> BaselineSuite:
         """Fit on (a seeded sample of) the training windows; kNN's k on validation windows.
 
-        `cfg` is the whole configuration: `evaluate.baselines` and `labels` are read.
+        The windows are the model's (`geometry`); `cfg` is the whole configuration, of which
+        `evaluate.baselines`, `evaluate.horizons_s` and `labels` are read.
         """
+        ws, hs, hz, scaling, target = (geometry.ws, geometry.hs, geometry.hz, geometry.scaling,
+                                       geometry.target)
         b = cfg["evaluate"]["baselines"]
         cap = int(b["max_windows"])
-        target = str(cfg["windows"]["target"])
         steps = list(kin.horizon_steps(cfg["evaluate"]["horizons_s"], hz, hs).values())
         mirror = can_mirror(scaling, b)
         tr = TrainingWindows.of(train, _sample(train["ends"], cap, seed), ws, hs, hz, scaling,
@@ -194,10 +222,9 @@ class BaselineSuite:
         log.info("fitting baselines on %d training windows%s", len(tr.ends),
                  " and their mirror images" if mirror else "")
         ratio = bl.tune_kalman_ratio(tr_pos, future_displacement(train, tr.ends, hs), hz)
-        alpha = bl.choose_ridge_alpha(tr.x, tr.target, va.x, va.target,
-                                      b.get("ridge_alphas", bl.RIDGE_ALPHAS))
+        alpha = bl.choose_ridge_alpha(tr.x, tr.target, va.x, va.target, b["ridge_alphas"])
         # kNN is only as good as its memory: it keeps every training window unless capped
-        knn_cap = b.get("knn_max_windows")
+        knn_cap = b["knn_max_windows"]
         knn_train, knn_val = (_motion(split, _sample(split["ends"], knn_cap, seed + i), ws,
                                       hs, hz, mirror and i == 0)
                               for i, split in enumerate((train, val)))
@@ -205,25 +232,25 @@ class BaselineSuite:
                           seed=seed)
         log.info("kNN: k = %d on %d training windows; ridge alpha %g", k, len(knn_train[0]),
                  alpha)
-        ahead = kin.anticipation_steps(cfg["windows"].get("anticipate_s", []), hz, hs)
+        ahead = geometry.ahead_steps
         summaries = bl.window_summary_features(tr.x)
         ahead_labels = ant.future_labels(np.asarray(train["labels"]), tr.ends, ahead)
         if mirror:
             ahead_labels = np.concatenate([ahead_labels, ahead_labels])
-        boost_cfg = b.get("boosting", {})
+        boost_cfg = b["boosting"]
         return cls(
             ws=ws, hs=hs, hz=hz, scaling=scaling, target=target, label_cfg=dict(cfg["labels"]),
             ridge=bl.fit_ridge(tr.x, tr.target, alpha),
             knn=bl.fit_knn(*knn_train, k, max_windows=None, seed=seed), knn_k=k,
             boosting=bl.fit_boosting(summaries, tr.boost, seed,
-                                     max_iter=int(boost_cfg.get("max_iter", 200)),
-                                     learning_rate=float(boost_cfg.get("learning_rate", 0.1))),
+                                     max_iter=int(boost_cfg["max_iter"]),
+                                     learning_rate=float(boost_cfg["learning_rate"])),
             steps=steps, mirrored=mirror,
             kalman_ratio=ratio,
             forest=bl.fit_state_forest(summaries, tr.labels, seed,
                                        n_estimators=int(b["forest_trees"]), max_windows=None),
             ahead_steps=ahead,
-            ahead_forest=ant.fit_anticipation_forest(
+            ahead_forest=bl.fit_anticipation_forest(
                 summaries, ahead_labels, seed,
                 n_estimators=int(b["forest_trees"]), max_windows=None) if ahead else None,
         )
@@ -266,10 +293,10 @@ class BaselineSuite:
         for the future labels, where fitted); `labels` is the split's step labels (persistence
         reads the label at t)."""
         a = len(self.ahead_steps)
-        out = {"persistence": ant.persistence(labels, ends, a).astype(np.float64),
-               "causal_rule": ant.held(self.states(w)["causal_rule"], a)}
+        out = {"persistence": bl.persistence(labels, ends, a).astype(np.float64),
+               "causal_rule": bl.held(self.states(w)["causal_rule"], a)}
         if self.ahead_forest is not None:
-            out["forest"] = ant.predict_anticipation_forest(
+            out["forest"] = bl.predict_anticipation_forest(
                 self.ahead_forest, bl.window_summary_features(w.x), a)
         return out
 
@@ -280,3 +307,11 @@ class BaselineSuite:
                 "ridge_alpha": float(self.ridge.alpha),
                 "forest_trees": len(self.forest.estimators_), "mirror_augmented": self.mirrored,
                 "boosting_iterations": [int(m.n_iter_) for m in self.boosting]}
+
+
+def fit_suite(module: Any, splits: Mapping[str, Mapping[str, np.ndarray]],
+              cfg: Mapping[str, Any]) -> BaselineSuite:
+    """Every baseline for `module`'s windows, fitted on a split's training windows (kNN's k and
+    ridge's alpha on its validation ones)."""
+    return BaselineSuite.fit(splits["train"], splits["val"], Geometry.of_model(module), cfg,
+                             int(cfg["seed"]))

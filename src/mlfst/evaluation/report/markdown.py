@@ -1,7 +1,10 @@
-"""The human-readable side of an evaluation: figures, report.md and the console table.
+"""The human-readable side of an evaluation: the figures, report.md and the console table.
 
-Everything here reads an `Evaluation` (made by `evaluate.evaluate_windows`); nothing is
-recomputed except what a figure draws.
+Everything here reads an `Evaluation` (made by `protocols.score.evaluate_windows`) and the
+protocols' summaries beside it; nothing is recomputed except what a figure draws. One test, one
+set of words everywhere: `verdict` ("better", "within noise", "worse": where the 95 % interval of
+the paired model − baseline difference lies). Owns: the display names (NAMES), the paper's
+figures, `verdict`, `opening_table`, `summary`, `markdown`, `figures`, `console_table`.
 """
 
 from __future__ import annotations
@@ -13,12 +16,12 @@ from typing import Any
 import numpy as np
 
 from mlfst import STATES
-from mlfst.evaluation import report_forecasts
-from mlfst.evaluation.baseline_suite import STATE_BASELINES, TRAJECTORY_BASELINES
-from mlfst.evaluation.metrics import best_baselines
-from mlfst.evaluation.plotting import plt, save_figure
-from mlfst.evaluation.report_generalise import protocol_verdict, section, side_by_side
+from mlfst.evaluation.baselines.suite import STATE_BASELINES, TRAJECTORY_BASELINES
+from mlfst.evaluation.report import forecasts as report_forecasts
+from mlfst.evaluation.report.generalise import protocol_verdict, section, side_by_side
+from mlfst.evaluation.report.plotting import plt, save_figure
 from mlfst.evaluation.result import Evaluation
+from mlfst.evaluation.scoring.metrics import best_baselines
 
 # Palamas et al., Dataset-1: Table II (mean Euclidean error, m), Table III, Table IV.
 PAPER_TABLE2 = {"1s": 2.5521, "2s": 2.6637, "3s": 3.4412}
@@ -258,17 +261,31 @@ def summary(results: Evaluation) -> str:
     regions = report_forecasts.verdict(results)
     if regions:
         parts.append(regions[0])
-    parts.append("The generalisation protocols, the regions' conditional coverage, "
-                 "anticipation and onsets follow below, each with its own verdicts.")
+    parts.append("Each generalisation protocol, the regions' conditional coverage, "
+                 "anticipation and onsets have one line each in the next section.")
     return " ".join(parts)
 
 
-def details(results: Evaluation) -> list[str]:
-    """The longer account under the opening: each protocol's and each forecast's verdict."""
-    parts = [protocol_verdict(k, s) for k, s in (results.protocols or {}).items()
+def details(results: Evaluation, protocols: Mapping[str, Any] | None) -> list[str]:
+    """The section under the opening: one line per protocol and per forecast, each with its
+    verdict, and how every figure is scored."""
+    lines = [f"- {protocol_verdict(k, s)}" for k, s in (protocols or {}).items()
              if k != "default"]
-    parts += report_forecasts.verdict(results)[1:]
-    return [" ".join(parts), ""] if parts else []
+    lines += [f"- {v}" for v in report_forecasts.verdict(results)[1:]]
+    iv = results.intervals
+    return [
+        "## The other tests, one line each",
+        "",
+        *lines, *([""] if lines else []),
+        f"Every predictor is scored on exactly the same {results.windows:,} windows. Errors "
+        "are Euclidean distances in metres between the predicted and the flown position. "
+        f"Intervals are {iv['level']:.0%} percentile intervals from {iv['resamples']} bootstrap "
+        "resamples of the test flights (not of windows: windows of one flight are strongly "
+        "correlated). \"Better\"/\"worse\" means the interval of the paired difference "
+        "excludes zero; otherwise the two are within noise. The paper's figures are on its own "
+        "split, targets and unpublished labels, so they are context, not a like-for-like match.",
+        "",
+    ]
 
 
 def _trajectory_table(results: Evaluation) -> list[str]:
@@ -372,8 +389,11 @@ def _state_tables(results: Evaluation) -> list[str]:
     return lines
 
 
-def markdown(results: Evaluation, title: str) -> str:
-    iv = results.intervals
+def markdown(results: Evaluation, title: str,
+             protocols: Mapping[str, Any] | None = None) -> str:
+    """report.md: the opening (the table and at most five sentences), one line per other test,
+    then every table and figure; `protocols` (the evaluate stage's) in its Generalisation
+    section."""
     fitted = results.baselines_fitted
     lines = [
         f"# MLF-ST evaluation: {title}",
@@ -384,15 +404,7 @@ def markdown(results: Evaluation, title: str) -> str:
         "",
         summary(results),
         "",
-        *details(results),
-        f"Every predictor is scored on exactly the same {results.windows:,} windows. Errors "
-        "are Euclidean distances in metres between the predicted and the flown position. "
-        f"Intervals are {iv['level']:.0%} percentile intervals from {iv['resamples']} bootstrap "
-        "resamples of the test flights (not of windows: windows of one flight are strongly "
-        "correlated). \"Better\"/\"worse\" below means the interval of the paired difference "
-        "excludes zero; otherwise the two are within noise. The paper's figures are on its own "
-        "split, targets and unpublished labels, so they are context, not a like-for-like match.",
-        "",
+        *details(results, protocols),
         "## Headline: mean 3-D error, all windows and airborne windows (m)",
         "",
         "About a quarter of the windows are on the ground, where every predictor is nearly "
@@ -402,7 +414,7 @@ def markdown(results: Evaluation, title: str) -> str:
                             for s in ("all", "airborne")}
                         for k, tm in results.trajectory.items()}, results.horizons),
         "",
-        *section(results.protocols),
+        *section(protocols),
         "## Trajectory: every predictor, all windows (paper Table II)",
         "",
         *_trajectory_table(results),

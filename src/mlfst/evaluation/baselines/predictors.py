@@ -24,6 +24,7 @@ from sklearn.preprocessing import StandardScaler
 
 from mlfst import STATES
 from mlfst.data.labels import states_from_signals
+from mlfst.evaluation.scoring.anticipation import check_steps
 from mlfst.kinematics import constant_velocity, from_heading, to_heading
 
 
@@ -167,11 +168,8 @@ def predict_ridge(model: Ridge, x: np.ndarray, hs: int) -> np.ndarray:
     return model.predict(x.reshape(len(x), -1)).reshape(len(x), hs, 3)
 
 
-RIDGE_ALPHAS = tuple(10.0 ** np.arange(-2, 5))   # the candidates `choose_ridge_alpha` tries
-
-
 def choose_ridge_alpha(x_train: np.ndarray, y_train: np.ndarray, x_val: np.ndarray,
-                       y_val: np.ndarray, alphas: Sequence[float] = RIDGE_ALPHAS) -> float:
+                       y_val: np.ndarray, alphas: Sequence[float]) -> float:
     """The alpha of `alphas` whose ridge (fitted on the training windows) has the lowest mean
     3-D error on the validation windows; ties go to the first (smallest).
 
@@ -438,3 +436,48 @@ def predict_state_forest(model: RandomForestClassifier, features: np.ndarray,
         if len(on):
             out[:, j] = proba[:, on[0]]
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Anticipation baselines: the state at t held, and the forest for the future labels
+# --------------------------------------------------------------------------------------------
+
+def held(state_at_t: np.ndarray, n_horizons: int) -> np.ndarray:
+    """A state known at t (n, C) held at every one of `n_horizons` horizons: (n, A, C).
+
+    Persistence holds the label at t; the causal rule's state at t is held the same way.
+    """
+    state = np.asarray(state_at_t)
+    if state.ndim != 2:
+        raise ValueError(f"state_at_t must be (n, states), got shape {state.shape}")
+    if n_horizons < 1:
+        raise ValueError(f"n_horizons must be >= 1, got {n_horizons}")
+    return np.repeat(state[:, None, :], n_horizons, axis=1)
+
+
+def persistence(labels: np.ndarray, ends: np.ndarray, n_horizons: int) -> np.ndarray:
+    """The label at t held at every horizon: (n, A, 5) uint8, "the current state stays"."""
+    labels, ends, _ = check_steps(labels, ends, [1])
+    return held(labels[ends].astype(np.uint8), n_horizons)
+
+
+def fit_anticipation_forest(features: np.ndarray, future: np.ndarray, seed: int,
+                            **forest_kw: int | None) -> RandomForestClassifier:
+    """`fit_state_forest` from window features (n, F) to the future labels (n, A, 5), flattened
+    to A * 5 outputs; `forest_kw` goes to fit_state_forest (n_estimators, max_windows, ...)."""
+    future = np.asarray(future)
+    if future.ndim != 3 or len(future) != len(features):
+        raise ValueError(f"future must be (n, horizons, states) with n = {len(features)} "
+                         f"windows, got shape {future.shape}")
+    return fit_state_forest(features, future.reshape(len(future), -1), seed, **forest_kw)
+
+
+def predict_anticipation_forest(model: RandomForestClassifier, features: np.ndarray,
+                                n_horizons: int) -> np.ndarray:
+    """Probabilities (n, A, 5) of each state at each horizon from `fit_anticipation_forest`."""
+    n_states = model.n_outputs_ // n_horizons
+    if n_states * n_horizons != model.n_outputs_:
+        raise ValueError(f"the forest has {model.n_outputs_} outputs, not a multiple of "
+                         f"{n_horizons} horizons")
+    probs = predict_state_forest(model, features, n_outputs=model.n_outputs_)
+    return probs.reshape(len(probs), n_horizons, n_states)

@@ -1,7 +1,7 @@
 """The report's part on forecasts an operator acts on: the regions and state anticipation.
 
-Read from an `Evaluation`'s `regions` and `anticipation` (mlfst.evaluation.forecasts); the
-main report (mlfst.evaluation.report) places the section, its verdict and its figures.
+Read from an `Evaluation`'s `regions` and `anticipation` (mlfst.evaluation.scoring.forecasts); the
+main report (mlfst.evaluation.report.markdown) places the section, its verdict and its figures.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from mlfst.evaluation.plotting import plt, save_figure
+from mlfst.evaluation.report.plotting import plt, save_figure
 from mlfst.evaluation.result import Evaluation
 
 REGION_NAMES = {"model": "model (spread head, per cell)",
@@ -28,10 +28,11 @@ def _ci(iv: Mapping[str, float], fmt: str = ".3f") -> str:
 
 
 def _sign(iv: Mapping[str, float]) -> str:
+    """The report's words for a model − baseline F1 interval (higher is better)."""
     if iv["low"] > 0:
-        return "ahead"
+        return "better"
     if iv["high"] < 0:
-        return "behind"
+        return "worse"
     return "within noise"
 
 
@@ -51,10 +52,10 @@ def verdict(results: Evaluation) -> list[str]:
         tr = ant["predictors"]["model"].get("transition", {})
         first = next(iter(tr), None)
         if first is not None:
-            parts = [f"{ANTICIPATION_NAMES.get(n, n)} {_sign(d['transition'][first])}"
+            parts = [f"{_sign(d['transition'][first])} against {ANTICIPATION_NAMES.get(n, n)}"
                      for n, d in ant["model_minus"].items() if first in d.get("transition", {})]
             out.append(f"Anticipating the states {first} ahead on transition windows (macro F1 "
-                       f"{tr[first]['f1_macro']['estimate']:.3f}), the model is against "
+                       f"{tr[first]['f1_macro']['estimate']:.3f}), the model is "
                        + "; ".join(parts) + ".")
         for state, o in ant.get("onsets", {}).get("states", {}).items():
             if o.get("threshold") is None:

@@ -1,14 +1,7 @@
-"""Stage `leave-out-train`: the model of a leave-one-value-out protocol (stage `leave-out`,
-`mlfst.evaluation.leave_out`): the default model trained on a split whose test flights are
-every flight with one planned value (`evaluate.leave_out.pipeline`, e.g. `altitude=100`: every
-flight planned at 100 m, the top edge of R1's altitude grid) and whose training and validation
-flights have none.
-
-Leave-configuration-out (whole speed x payload x altitude plans held out) removed almost
-nothing: every one of its test flights had a training flight with the same speed and altitude,
-differing only in payload. Holding out a whole value of one plan column does remove it: no
-training flight climbs to that altitude, or cruises at that speed, or was flown that day. At an
-edge of the grid the test flights are an extrapolation.
+"""Stage `leave-out-train`: the model of leave one value out (the protocol and its split rule:
+`mlfst.evaluation.protocols.leave_out`; evaluated by stage `leave-out`): the default model
+trained on the split that holds out every flight of `evaluate.leave_out.pipeline` (e.g.
+`altitude=100`), its MLflow run in the experiment `mlflow.experiments.leave_out`.
 
 A stage of its own, so that changing only evaluate parameters re-evaluates the model without
 training it again. Writes models_leave_out/ (model.ckpt, train.json, splits.json, held.json).
@@ -22,36 +15,16 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
 from mlfst import atomic
-from mlfst.data.split import SPLITS, calibration_share, with_calibration
+from mlfst.data.split import calibration_share, with_calibration
+from mlfst.evaluation.protocols.leave_out import leave_value_out, parse_held
 from mlfst.model.train import train_in_scratch
 from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
-
-# Its own experiment: the pipeline's run (experiment mlfst) gets the figures as metrics.
-EXPERIMENT = "mlfst-leave-out"
-PLAN_COLUMNS = ("speed", "altitude", "payload", "date")
-
-
-def parse_held(held: str) -> tuple[str, str]:
-    """`column=value` (e.g. `altitude=100`, `date=2019-07-15`) as (column, value)."""
-    column, sep, value = str(held).partition("=")
-    if not sep or column not in PLAN_COLUMNS or not value:
-        raise ValueError(f"a held-out value is COLUMN=VALUE with COLUMN one of "
-                         f"{', '.join(PLAN_COLUMNS)}, got {held!r}")
-    return column, value
-
-
-def held_name(held: str) -> str:
-    """A folder name for a held-out value: `altitude=100` -> `altitude-100`."""
-    column, value = parse_held(held)
-    return f"{column}-{value}"
-
 
 def flight_plans(labelled: pd.DataFrame, column: str) -> pd.DataFrame:
     """One row per flight with its plan value in `column`: from the labelled steps (speed,
@@ -61,32 +34,6 @@ def flight_plans(labelled: pd.DataFrame, column: str) -> pd.DataFrame:
         return plans.merge(labelled[["flight", column]].drop_duplicates("flight"), on="flight")
     params = pd.read_csv(resolve("data/raw/parameters.csv"), usecols=["flight", column])
     return plans.merge(params, on="flight", how="left")
-
-
-def _matches(values: pd.Series, value: str) -> np.ndarray:
-    try:
-        return np.isclose(values.astype(float).to_numpy(), float(value))
-    except (TypeError, ValueError):
-        return (values.astype(str) == value).to_numpy()
-
-
-def leave_value_out(plans: pd.DataFrame, column: str, value: str,
-                    fractions: Mapping[str, float], seed: int) -> dict[str, list[int]]:
-    """Every flight whose plan `column` is `value` into test; the others into train and
-    validation by the train and val fractions (shuffled with `seed`)."""
-    held = _matches(plans[column], value)
-    if not held.any():
-        raise ValueError(f"no flight has {column} = {value} (values: "
-                         f"{sorted(plans[column].dropna().astype(str).unique())})")
-    rest = np.sort(plans.loc[~held, "flight"].astype(int).to_numpy())
-    if len(rest) < 2:
-        raise ValueError(f"holding out {column} = {value} leaves {len(rest)} flights to train on")
-    rest = rest[np.random.default_rng(seed).permutation(len(rest))]
-    share = fractions["val"] / (fractions["train"] + fractions["val"])
-    n_val = min(max(1, int(round(len(rest) * share))), len(rest) - 1)
-    out = {"train": rest[n_val:], "val": rest[:n_val],
-           "test": plans.loc[held, "flight"].astype(int).to_numpy()}
-    return {s: sorted(int(f) for f in out[s]) for s in SPLITS}
 
 
 def train_held_out(cfg: Mapping[str, Any], held: str, out_dir: Path) -> dict[str, Any]:
@@ -100,7 +47,7 @@ def train_held_out(cfg: Mapping[str, Any], held: str, out_dir: Path) -> dict[str
                               calibration_share(cfg["split"]), seed)
     log.info("leave %s out: %s flights", held, {s: len(v) for s, v in splits.items()})
     summary = train_in_scratch(cfg, labelled, splits, out_dir, "leave-out",
-                               f"leave {held} out", EXPERIMENT,
+                               f"leave {held} out", cfg["mlflow"]["experiments"]["leave_out"],
                                tags={"protocol": f"leave {held} out"})
     atomic.write_json(out_dir / "splits.json", splits)
     atomic.write_json(out_dir / "held.json", {"held": held, "column": column, "value": value})

@@ -18,8 +18,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from mlfst.evaluation import anticipation as ant
-from mlfst.evaluation.forecasts import region_subsets
+from mlfst.evaluation.scoring import anticipation as ant
+from mlfst.evaluation.scoring.forecasts import region_subsets
 from mlfst.regions import Groups, replay_online
 
 

@@ -4,7 +4,7 @@ Multi-task: the pipeline's joint model against the two single-task models (same 
 budget) on the default split's test windows, each difference with a paired flight-bootstrap
 interval. Seeds: the default model's evaluation (model and every baseline) repeated on the test
 flights of each seed's split. Writes reports/studies/ (results.json, every figure; metrics.json,
-its headline scalars; report.md) and logs it to the `mlfst-studies` experiment.
+its headline scalars; report.md) and logs it to the experiment `mlflow.experiments.studies`.
 """
 
 from __future__ import annotations
@@ -25,14 +25,15 @@ import pandas as pd
 
 from mlfst import STATES, atomic, tracking
 from mlfst.data.windows import Scaling, build_windows, future_displacement, load_split
-from mlfst.evaluation import report_generalise
-from mlfst.evaluation.evaluate import evaluate_test, flight_parameters
-from mlfst.evaluation.forecasts import anticipation_summary, region_scores
-from mlfst.evaluation.metrics import state_metrics, trajectory_errors
-from mlfst.evaluation.report import ci, name, verdict
+from mlfst.evaluation.protocols.base import evaluate_test
+from mlfst.evaluation.protocols.score import flight_parameters
+from mlfst.evaluation.report import generalise as report_generalise
+from mlfst.evaluation.report.markdown import ci, name, verdict
 from mlfst.evaluation.result import Evaluation
-from mlfst.evaluation.studies import EXPERIMENT, seed_config, seed_dir, single_task_dir
-from mlfst.evaluation.uncertainty import FlightBootstrap, f1_difference
+from mlfst.evaluation.scoring.forecasts import anticipation_summary, region_scores
+from mlfst.evaluation.scoring.metrics import state_metrics, trajectory_errors
+from mlfst.evaluation.scoring.uncertainty import FlightBootstrap, f1_difference
+from mlfst.evaluation.stages.studies import seed_config, seed_dir, single_task_dir
 from mlfst.kinematics import horizon_steps
 from mlfst.model.module import MLFSTModule, load_model
 from mlfst.model.predict import forecast_windows
@@ -346,7 +347,8 @@ def report(cfg: Mapping[str, Any]) -> dict[str, Any]:
             line for h, r in held.items()
             for line in report_generalise.block("leave_out", r, f"Leave {h} out"))])
     atomic.write_text(out_dir / "report.md", text)
-    with tracking.mlflow_run("study-report", run_name="studies report", experiment=EXPERIMENT):
+    with tracking.mlflow_run("study-report", run_name="studies report",
+                             experiment=cfg["mlflow"]["experiments"]["studies"]):
         mlflow.set_tag("study", "report")
         mlflow.log_metrics(headline(results))
         for f in (out_dir / "metrics.json", out_dir / "results.json", out_dir / "report.md", fig):

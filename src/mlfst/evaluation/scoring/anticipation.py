@@ -1,6 +1,8 @@
-"""State anticipation: targets, baselines and onset detection for the labels 1 to 3 s ahead.
+"""State anticipation, scored: the targets (the labels 1 to 3 s ahead), transition windows and
+onset detection. The anticipation baselines (persistence, the rule held, the forest) are in
+`mlfst.evaluation.baselines.predictors`.
 
-Pure numpy / scikit-learn, no I/O. `labels` is a split's (N, 5) multi-hot step array (columns
+Pure numpy, no I/O. `labels` is a split's (N, 5) multi-hot step array (columns
 in the order of STATES), `ends` the windows' last input steps t (indices into it), and a
 horizon is a number of steps k ahead of t (t+1, t+2, t+3 s are k = 10, 20, 30 at 10 Hz). The
 target at horizon k is the offline label at t + k, made by the same labelling rule.
@@ -37,16 +39,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.ensemble import RandomForestClassifier
-
-from mlfst.evaluation.baselines import fit_state_forest, predict_state_forest
 
 # --------------------------------------------------------------------------------------------
-# Targets and the persistence baseline
+# Targets
 # --------------------------------------------------------------------------------------------
 
 
-def _check_steps(labels: np.ndarray, ends: np.ndarray, steps: Sequence[int] | np.ndarray,
+def check_steps(labels: np.ndarray, ends: np.ndarray, steps: Sequence[int] | np.ndarray,
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     labels = np.asarray(labels)
     if labels.ndim != 2:
@@ -71,61 +70,15 @@ def future_labels(labels: np.ndarray, ends: np.ndarray,
     The caller keeps t + max(steps) inside the window's segment (window_ends does, for
     max(steps) <= hs); only the array bounds are checked here.
     """
-    labels, ends, steps = _check_steps(labels, ends, steps)
+    labels, ends, steps = check_steps(labels, ends, steps)
     return labels[ends[:, None] + steps[None, :]].astype(np.uint8)
 
 
 def transition_windows(labels: np.ndarray, ends: np.ndarray, k: int) -> np.ndarray:
     """(n,) bool: the multi-hot label at some step in (t, t + k] differs from the label at t."""
-    labels, ends, ahead = _check_steps(labels, ends, np.arange(1, int(k) + 1))
+    labels, ends, ahead = check_steps(labels, ends, np.arange(1, int(k) + 1))
     future = labels[ends[:, None] + ahead[None, :]]                   # (n, k, 5)
     return (future != labels[ends][:, None, :]).any(axis=(1, 2))
-
-
-def held(state_at_t: np.ndarray, n_horizons: int) -> np.ndarray:
-    """A state known at t (n, C) held at every one of `n_horizons` horizons: (n, A, C).
-
-    Persistence holds the label at t; the causal rule's state at t is held the same way.
-    """
-    state = np.asarray(state_at_t)
-    if state.ndim != 2:
-        raise ValueError(f"state_at_t must be (n, states), got shape {state.shape}")
-    if n_horizons < 1:
-        raise ValueError(f"n_horizons must be >= 1, got {n_horizons}")
-    return np.repeat(state[:, None, :], n_horizons, axis=1)
-
-
-def persistence(labels: np.ndarray, ends: np.ndarray, n_horizons: int) -> np.ndarray:
-    """The label at t held at every horizon: (n, A, 5) uint8, "the current state stays"."""
-    labels, ends, _ = _check_steps(labels, ends, [1])
-    return held(labels[ends].astype(np.uint8), n_horizons)
-
-
-# --------------------------------------------------------------------------------------------
-# The forest on the window, one output per (horizon, state)
-# --------------------------------------------------------------------------------------------
-
-
-def fit_anticipation_forest(features: np.ndarray, future: np.ndarray, seed: int,
-                            **forest_kw: int | None) -> RandomForestClassifier:
-    """`fit_state_forest` from window features (n, F) to the future labels (n, A, 5), flattened
-    to A * 5 outputs; `forest_kw` goes to fit_state_forest (n_estimators, max_windows, ...)."""
-    future = np.asarray(future)
-    if future.ndim != 3 or len(future) != len(features):
-        raise ValueError(f"future must be (n, horizons, states) with n = {len(features)} "
-                         f"windows, got shape {future.shape}")
-    return fit_state_forest(features, future.reshape(len(future), -1), seed, **forest_kw)
-
-
-def predict_anticipation_forest(model: RandomForestClassifier, features: np.ndarray,
-                                n_horizons: int) -> np.ndarray:
-    """Probabilities (n, A, 5) of each state at each horizon from `fit_anticipation_forest`."""
-    n_states = model.n_outputs_ // n_horizons
-    if n_states * n_horizons != model.n_outputs_:
-        raise ValueError(f"the forest has {model.n_outputs_} outputs, not a multiple of "
-                         f"{n_horizons} horizons")
-    probs = predict_state_forest(model, features, n_outputs=model.n_outputs_)
-    return probs.reshape(len(probs), n_horizons, n_states)
 
 
 # --------------------------------------------------------------------------------------------

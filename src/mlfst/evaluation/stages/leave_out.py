@@ -1,5 +1,7 @@
 """Stage `leave-out`: a leave-one-value-out model (stage `leave-out-train`,
-`mlfst.evaluation.leave_out_train`) and every baseline on its held-out test flights.
+`mlfst.evaluation.stages.leave_out_train`; the protocol: `protocols.leave_out`) and every
+baseline on its held-out test flights, on the protocols' one code path
+(`protocols.base.evaluate_test`, `summary`).
 
 The baselines are fitted on the same split's training flights (k, ridge's alpha, regions and
 onset thresholds on its validation flights) and scored on the same windows, with paired
@@ -20,9 +22,9 @@ import pandas as pd
 
 from mlfst import atomic, tracking
 from mlfst.data.windows import build_windows
-from mlfst.evaluation import generalise
-from mlfst.evaluation.evaluate import evaluate_test, labelled_parameters
-from mlfst.evaluation.leave_out_train import EXPERIMENT, held_name
+from mlfst.evaluation.protocols.base import evaluate_test, headline, summary
+from mlfst.evaluation.protocols.leave_out import held_name
+from mlfst.evaluation.stages.inputs import labelled_parameters
 from mlfst.model.module import load_model
 from mlfst.paths import resolve
 
@@ -39,12 +41,13 @@ def evaluate_held_out(cfg: Mapping[str, Any], model_dir: Path, out: Path) -> dic
                                  float(cfg["data"]["resample_hz"]))
     del labelled
     module = load_model(model_dir / "model.ckpt")
-    summary = generalise.summary(evaluate_test(module, per_split, cfg, labelled_parameters(),
-                                               progress=False))
+    figures = summary(evaluate_test(module, per_split, cfg, labelled_parameters(),
+                                    progress=False))
     run_id = json.loads((model_dir / "train.json").read_text())["mlflow_run_id"]
-    with tracking.mlflow_run("leave-out", run_id=run_id, experiment=EXPERIMENT):
-        mlflow.log_metrics(generalise.headline(f"leave_out_{held_name(held)}", summary))
-    result = {"held": held, "splits": {k: len(v) for k, v in splits.items()}, **summary}
+    with tracking.mlflow_run("leave-out", run_id=run_id,
+                             experiment=cfg["mlflow"]["experiments"]["leave_out"]):
+        mlflow.log_metrics(headline(f"leave_out_{held_name(held)}", figures))
+    result = {"held": held, "splits": {k: len(v) for k, v in splits.items()}, **figures}
     atomic.write_json(out, result)
     return result
 
