@@ -282,6 +282,7 @@ stages:
       - reports/leave_out/results.json  # leave one value out, gathered into the report
       - src/mlfst/__init__.py
       - src/mlfst/atomic.py
+      - src/mlfst/choice.py
       - src/mlfst/cli.py
       - src/mlfst/config.py
       - src/mlfst/data/__init__.py
@@ -296,6 +297,7 @@ stages:
       - src/mlfst/data/logs/tlog.py
       - src/mlfst/data/logs/ulog.py
       - src/mlfst/data/plausibility.py
+      - src/mlfst/data/prepare.py
       - src/mlfst/data/problems.py
       - src/mlfst/data/reader.py
       - src/mlfst/data/schema.py
@@ -328,6 +330,7 @@ stages:
       - src/mlfst/evaluation/scoring/uncertainty.py
       - src/mlfst/evaluation/stages/__init__.py
       - src/mlfst/evaluation/stages/evaluate.py
+      - src/mlfst/evaluation/stages/folder.py
       - src/mlfst/evaluation/stages/inputs.py
       - src/mlfst/evaluation/stages/registry.py
       - src/mlfst/kinematics.py

@@ -25,7 +25,7 @@ from mlflow.tracking import MlflowClient
 
 sys.path.insert(0, str(Path(__file__).parent))
 from helpers import run_in
-from mlfst.evaluation.protocols.score import headline_metrics
+from mlfst.evaluation.report.files import headline_metrics
 from synthetic import write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]

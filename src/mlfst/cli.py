@@ -83,7 +83,7 @@ def _params(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     if args.flights is None:
         return run_stage(args)
-    from mlfst.evaluation.protocols.score import evaluate_folder
+    from mlfst.evaluation.stages.folder import evaluate_folder
 
     evaluate_folder(args.flights, args.model, log_mlflow=not args.no_mlflow,
                     any_site=args.any_site)

@@ -36,6 +36,11 @@ def _sign(iv: Mapping[str, float]) -> str:
     return "within noise"
 
 
+def _against(sign: str, name: str) -> str:
+    """"better than X", "within noise of X", "worse than X"."""
+    return f"within noise of {name}" if sign == "within noise" else f"{sign} than {name}"
+
+
 def verdict(results: Evaluation) -> list[str]:
     """Plain sentences for the report's opening."""
     out = []
@@ -52,7 +57,7 @@ def verdict(results: Evaluation) -> list[str]:
         tr = ant["predictors"]["model"].get("transition", {})
         first = next(iter(tr), None)
         if first is not None:
-            parts = [f"{_sign(d['transition'][first])} against {ANTICIPATION_NAMES.get(n, n)}"
+            parts = [_against(_sign(d["transition"][first]), ANTICIPATION_NAMES.get(n, n))
                      for n, d in ant["model_minus"].items() if first in d.get("transition", {})]
             out.append(f"Anticipating the states {first} ahead on transition windows (macro F1 "
                        f"{tr[first]['f1_macro']['estimate']:.3f}), the model is "
