@@ -60,7 +60,11 @@ def ned_from_cmu_quaternion(q_xyzw: np.ndarray) -> Rotation:
 def cmu_body_velocity(ned: Rotation, v_ned: np.ndarray) -> np.ndarray:
     """(n, 3) the CMU `velocity_x, y, z` (body RFU, m/s) of NED velocities under FRD -> NED
     attitudes: P R^T v."""
-    return swap_axes(ned.inv().apply(np.asarray(v_ned, dtype=np.float64)))
+    # R^T v as products summed per row, not Rotation.apply: scipy's apply rounds a single
+    # rotation differently from a batch, and a live stream's rows come one or a few at a time
+    v = np.asarray(v_ned, dtype=np.float64)
+    return swap_axes((ned.as_matrix().reshape(-1, 3, 3) * v.reshape(-1, 3)[:, :, None]).sum(
+        axis=1))
 
 
 def ned_velocity_from_cmu(q_xyzw: np.ndarray, v_rfu: np.ndarray) -> np.ndarray:

@@ -222,10 +222,12 @@ class Jump(NamedTuple):
 
 
 def jump_glitches(t: np.ndarray, lat: np.ndarray, lon: np.ndarray, alt: np.ndarray,
-                  max_speed: float) -> list[Jump]:
+                  max_speed: float, first_good: bool = False) -> list[Jump]:
     """Fixes that the last good fix before them could not reach at max_speed (t strictly
     increasing). A fix that fails is not the next one's reference, so a single bad row is one
-    record, not two; the first row is the glitch when it alone disagrees with the next two."""
+    record, not two; the first row is the glitch when it alone disagrees with the next two,
+    unless `first_good` says it was judged good already (a live stream's fixes, judged a few at
+    a time after the last good one)."""
     n = len(t)
     if n < 2:
         return []
@@ -233,7 +235,8 @@ def jump_glitches(t: np.ndarray, lat: np.ndarray, lon: np.ndarray, alt: np.ndarr
     if (step <= max_speed).all():  # every real flight: no scan
         return []
     out, last = [], 0
-    if not step[0] <= max_speed and (n < 3 or step[1] <= max_speed):
+    if (not first_good and not step[0] <= max_speed
+            and (n < 3 or step[1] <= max_speed)):
         out.append(Jump(0, 1, float(step[0])))
         last = 1
     for i in range(last + 1, n):

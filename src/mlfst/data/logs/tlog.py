@@ -1,10 +1,12 @@
 """MAVLink telemetry logs (`.tlog`, what a ground station records) through pymavlink, and the
-MAVLink message -> channel mapping a live link can reuse.
+MAVLink message -> channel mapping that the live link (`mlfst monitor --mavlink`) shares.
 
-`MavlinkChannels` takes MAVLink messages one at a time (`add`) and gives `LogChannels`
-(`channels`) for `channels.to_table`: a tlog is read by feeding it every message of one vehicle;
-a live `mlfst monitor --mavlink` source (not built yet) would feed the messages of each system id
-as they arrive and build rows from its recent window. Messages and units:
+`MavlinkChannels` takes one vehicle's MAVLink messages one at a time (`add`) and gives
+`LogChannels` (`channels`) for `channels.to_table` / `channels.StreamRows`: a tlog is read by
+feeding it every message of its first autopilot and taking the table once; the live link
+(`mlfst.monitor.mavlink`) keeps one per system id, feeds it the messages as they arrive, takes
+the rows no later message can change and drops what is behind them (`prune`), so the same
+messages give the same rows from a file and live. Messages and units:
 
 - fixes: `GLOBAL_POSITION_INT` (the autopilot's estimate: `lat`, `lon` 1e-7 degrees, `alt` mm
   above mean sea level), else `GPS_RAW_INT` (`fix_type` >= 3);
@@ -18,8 +20,11 @@ as they arrive and build rows from its recent window. Messages and units:
 - wind: ArduPilot's `WIND` (`direction` the wind comes from, degrees; `speed` m/s), when not 0.
 
 Time: the messages' `time_boot_ms` (or `time_usec` since boot) where they have it; a message
-without it (SYS_STATUS, WIND) is put on that clock by the median offset between the log's own
-receive stamps and the boot clock.
+without it (SYS_STATUS, WIND, GPS_RAW_INT) is put at the latest boot stamp its vehicle sent
+before it. That needs nothing after the message (a live link cannot wait for the whole log) and
+no receive clock (a tlog's stamps and a live link's arrival times differ), so a tlog and the
+link it was recorded from give the same times; it is late by at most the vehicle's interval
+between timed messages (0.1 s at 10 Hz).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ FIELDS = {
     "WIND": ("direction", "speed"),
 }
 AUTOPILOT_TYPES = {"HEARTBEAT"}
+FIX_TYPES = ("GLOBAL_POSITION_INT", "GPS_RAW_INT")
 
 
 class MavlinkChannels:
@@ -53,37 +59,57 @@ class MavlinkChannels:
 
     def __init__(self, source: str, system: int | None = None) -> None:
         self.source, self.system = source, system
+        # message type -> (time, fields...) in arrival order
         self.rows: dict[str, list[tuple[float, ...]]] = defaultdict(list)
-        self.boot_minus_wall: list[float] = []
-        self.texts: list[str] = []
+        self.clock: float | None = None   # the latest boot stamp (s) of the vehicle's messages
 
-    def add(self, msg: Any) -> None:
+    def add(self, msg: Any) -> bool:
         """One message (pymavlink's), of this vehicle's system id (the first autopilot's when
-        none was given)."""
+        none was given); whether it was one the channels read."""
         name = msg.get_type()
         if self.system is None and name == "HEARTBEAT" and msg.get_srcSystem() != 255:
             self.system = msg.get_srcSystem()
         if self.system is not None and msg.get_srcSystem() != self.system:
-            return
+            return False
         if name not in FIELDS:
-            return
+            return False
         boot = getattr(msg, "time_boot_ms", None)
         t = boot * 1e-3 if boot is not None else None
         if t is None and name == "HIGHRES_IMU":
             t = msg.time_usec * 1e-6
-        wall = float(getattr(msg, "_timestamp", 0.0) or 0.0)
-        if t is not None and wall:
-            self.boot_minus_wall.append(t - wall)
-        self.rows[name].append((np.nan if t is None else t, wall,
-                                *(float(getattr(msg, f)) for f in FIELDS[name])))
+        if t is not None:
+            self.clock = t
+        else:   # untimed: at the vehicle's latest stamp (module docstring)
+            t = self.clock
+        if t is None:   # before any timed message: no time to give it
+            return False
+        self.rows[name].append((t, *(float(getattr(msg, f)) for f in FIELDS[name])))
+        return True
+
+    def prune(self, before: float, fixes_from: float, keep: int = 3) -> None:
+        """Drop the messages before `before` (fixes: before `fixes_from` too, the reference of
+        the next fix's jump check), but the last `keep` of each type: what the rows after
+        `before` interpolate from and differentiate over."""
+        for name, rows in self.rows.items():
+            cut = min(before, fixes_from) if name in FIX_TYPES else before
+            n = 0
+            while n < len(rows) and rows[n][0] < cut:
+                n += 1
+            if n > keep:
+                del rows[:n - keep]
+
+    def rates(self) -> dict[str, float]:
+        """Message type -> messages per second on the vehicle's clock (the median interval)."""
+        out = {}
+        for name, rows in self.rows.items():
+            t = np.unique([r[0] for r in rows])
+            if len(t) > 1:
+                out[name] = float(1.0 / np.median(np.diff(t)))
+        return out
 
     def _array(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        a = np.array(self.rows.get(name, []), dtype=np.float64).reshape(-1, 2 + len(FIELDS[name]))
-        t = a[:, 0]
-        if np.isnan(t).any():
-            offset = float(np.median(self.boot_minus_wall)) if self.boot_minus_wall else 0.0
-            t = np.where(np.isnan(t), a[:, 1] + offset, t)
-        return t, a[:, 2:]
+        a = np.array(self.rows.get(name, []), dtype=np.float64).reshape(-1, 1 + len(FIELDS[name]))
+        return a[:, 0], a[:, 1:]
 
     def _has(self, name: str) -> bool:
         return bool(self.rows.get(name))
@@ -101,7 +127,7 @@ class MavlinkChannels:
                                    f"expected {', '.join(FIELDS[names[0]])}")
             return found
 
-        pos = need("GLOBAL_POSITION_INT", "GPS_RAW_INT")
+        pos = need(*FIX_TYPES)
         t, v = self._array(pos)
         if pos == "GPS_RAW_INT":
             ok = v[:, 0] >= 3
