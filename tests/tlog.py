@@ -22,11 +22,12 @@ class _Sink:
         self.buf += b
 
 
-def write_tlog(flight: pd.DataFrame, path: Path, system: int = 1, other: int | None = None
-               ) -> Path:
+def write_tlog(flight: pd.DataFrame, path: Path, system: int = 1, other: int | None = None,
+               position_every: int = 1, imu: bool = True) -> Path:
     """The flight's rows as ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, SCALED_IMU and
     SYS_STATUS of `system` (and, when `other` is given, the same flight moved 0.01 degrees
-    north from that system id, interleaved)."""
+    north from that system id, interleaved); `position_every` n: a position every n rows only
+    (a 5 Hz link of 10 Hz rows), `imu` False: no SCALED_IMU (rates and accelerations derived)."""
     out = bytearray()
     q = flight[["orientation_x", "orientation_y", "orientation_z", "orientation_w"]].to_numpy()
     wxyz = ned_from_cmu_quaternion(q).as_quat()[:, [3, 0, 1, 2]]
@@ -51,6 +52,10 @@ def write_tlog(flight: pd.DataFrame, path: Path, system: int = 1, other: int | N
                     mav.MAVLink_sys_status_message(0, 0, 0, 0, int(r.battery_voltage * 1000),
                                                    int(max(r.battery_current, 0) * 100), 50, 0,
                                                    0, 0, 0, 0, 0)]
+            if i % position_every:
+                del msgs[1]
+            if not imu:
+                msgs = [m for m in msgs if m.get_type() != "SCALED_IMU"]
             if i % 10 == 0:
                 msgs.insert(0, mav.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3))
             for m in msgs:

@@ -168,7 +168,8 @@ def _monitor(args: argparse.Namespace) -> int:
 
     return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
                         args.id_column, args.threads, args.bf16, args.level, args.alert,
-                        args.gamma, args.ground_alt)
+                        args.gamma, args.ground_alt, args.mavlink, args.duration,
+                        args.idle_timeout)
 
 
 def _live(args: argparse.Namespace) -> int:
@@ -299,9 +300,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_validate)
     p = sub.add_parser("monitor", help="live state and 3-s trajectory from streaming telemetry "
                                        "(one JSON line per step)")
-    p.add_argument("source", help="a flight CSV in the CMU per-flight format, an autopilot log "
-                                  "(.ulg, .bin, .tlog; replayed at --speed), or - for CSV rows "
-                                  "on stdin with a drone id column (several drones at once)")
+    p.add_argument("source", nargs="?",
+                   help="a flight CSV in the CMU per-flight format, an autopilot log (.ulg, "
+                        ".bin, .tlog; replayed at --speed), or - for CSV rows on stdin with a "
+                        "drone id column (several drones at once); or none, with --mavlink")
+    p.add_argument("--mavlink", metavar="CONN",
+                   help="read a live MAVLink link instead: any pymavlink connection string "
+                        "(udpin:127.0.0.1:14550, tcp:HOST:5760, /dev/ttyUSB0,57600, ...); each "
+                        "system id is a drone named sys<id>, its rows as a .tlog of the same "
+                        "messages gives them (after its first 2 s, which say its sources, "
+                        "rates and missing channels once); stops on Ctrl-C or SIGTERM")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="with --mavlink: stop after S seconds (default: run until stopped)")
+    p.add_argument("--idle-timeout", type=float, metavar="S",
+                   help="with --mavlink: stop when no message has come for S seconds (from the "
+                        "start, or the last message; default: wait for ever)")
     _monitor_options(p)
     p.set_defaults(func=_monitor)
     p = sub.add_parser("live", help="the monitor's fleet on a web page (loopback unless --host "

@@ -4,7 +4,7 @@
 with a drone id column), paces a replay at the rows' own time (`Pacer`), reports bad rows on
 stderr and writes one JSON line per record; `monitor_main` is the CLI entry, over
 `open_monitor` (the model and options) and `Source` (what a SOURCE argument names), which
-`mlfst live` shares.
+`mlfst live` shares, or `mlfst.monitor.mavlink` for a live MAVLink link (`--mavlink`).
 
 Its text comes through the reader validate uses (`mlfst.data.reader.Lines`: gzip, byte-order
 marks, over-long and non-UTF-8 lines skipped with a message, never the stream's end), and each
@@ -201,6 +201,24 @@ def open_monitor(model: str | None = None, backend: str = "auto", alert_m: float
     return monitor
 
 
+def say_log(tool: str, name: str, log: LogTable, monitor: Monitor, cells: int | None,
+            err: IO[str] | None = None) -> None:
+    """Say once what a log (or a live vehicle) was read from, what it lacks and its glitches,
+    and fit the monitor's checks to it (`RowChecks.adapt`: the pack of `cells`, no range check
+    of a missing channel)."""
+    err = err or sys.stderr
+    print(f"{tool}: {name}: read as a {log.what}", file=err)
+    for channel, source in log.sources.items():
+        print(f"{tool}: {name}: {channel} from {source}", file=err)
+    for group, why in log.missing.items():
+        print(f"{tool}: {name}: warning: no {group} ({why}): its columns are 0",
+              file=err)
+    for row, column, message in sorted([(r, c, m) for r, (c, m) in log.glitches.items()]
+                                       + log.warnings):
+        print(f"{tool}: {name}: row {row}, column '{column}': {message}", file=err)
+    monitor.checks.adapt(log.missing_columns, cells)
+
+
 @dataclass
 class Source:
     """A stream the monitor reads: `-` (stdin rows with a drone id column, as fast as they
@@ -229,21 +247,9 @@ class Source:
 
     def prepare(self, monitor: Monitor, tool: str = "monitor") -> None:
         """For a log: say once what was read from where and what it lacks, and fit the
-        monitor's checks to it (`RowChecks.adapt`: its pack, no range check of a missing
-        channel)."""
-        if self.log is None:
-            return
-        print(f"{tool}: {self.name}: read as a {self.log.what}", file=sys.stderr)
-        for channel, source in self.log.sources.items():
-            print(f"{tool}: {self.name}: {channel} from {source}", file=sys.stderr)
-        for group, why in self.log.missing.items():
-            print(f"{tool}: {self.name}: warning: no {group} ({why}): its columns are 0",
-                  file=sys.stderr)
-        for row, column, message in sorted([(r, c, m) for r, (c, m) in self.log.glitches.items()]
-                                           + self.log.warnings):
-            print(f"{tool}: {self.name}: row {row}, column '{column}': {message}",
-                  file=sys.stderr)
-        monitor.checks.adapt(self.log.missing_columns, self.log.cells)
+        monitor's checks to it (`say_log`)."""
+        if self.log is not None:
+            say_log(tool, self.name, self.log, monitor, self.log.cells)
 
     def open(self) -> IO[bytes]:
         """The byte stream (a log's step table as CSV text); the OS's refusal (permission, a
@@ -258,21 +264,37 @@ class Source:
             raise DataError(self.path, os_cause(exc)) from exc
 
 
-def monitor_main(source: str, model: str | None = None, backend: str = "auto",
+def monitor_main(source: str | None, model: str | None = None, backend: str = "auto",
                  speed: float | None = None, alert_m: float | None = None,
                  id_column: str = "drone", threads: int | None = 1, bf16: bool = False,
                  level: float = 0.9, alert: bool = False, gamma: float | None = None,
-                 ground_alt: float | None = None) -> int:
-    """`mlfst monitor FLIGHT.csv | LOG | -`: JSON lines on stdout, bad rows and a summary on
-    stderr."""
-    src = Source.of(source, speed)
-    model = choose_model(model, src.missing())
+                 ground_alt: float | None = None, mavlink: str | None = None,
+                 duration: float | None = None, idle_timeout: float | None = None) -> int:
+    """`mlfst monitor FLIGHT.csv | LOG | -` or `--mavlink CONN`: JSON lines on stdout, bad rows
+    and a summary on stderr."""
+    if (source is None) == (mavlink is None):
+        print("error: give a SOURCE (a flight file, a log or -) or --mavlink CONN, not both",
+              file=sys.stderr)
+        return 2
+    if mavlink is None and (duration is not None or idle_timeout is not None):
+        print("error: --duration and --idle-timeout are for --mavlink", file=sys.stderr)
+        return 2
+    src = Source.of(source, speed) if source is not None else None
+    # a link's vehicles are not known before the model loads; autopilots send no anemometer's
+    # wind (ArduPilot's WIND is an estimate, PX4 sends none), so the link is taken to lack it
+    missing = src.missing() if src is not None else {f"{mavlink} (MAVLink)": ["wind"]}
+    model = choose_model(model, missing)
     try:
         monitor = open_monitor(model, backend, alert_m, threads, bf16, level, alert, gamma,
                                ground_alt)
     except ValueError as exc:   # an uncalibrated --level, --alert without regions
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if mavlink is not None:
+        from mlfst.monitor.mavlink import mavlink_main
+
+        return mavlink_main(mavlink, monitor, duration, idle_timeout)
+    assert src is not None
     # a broken pipe on stdout (`| head`) and the OS's other refusals end in `cli.main`
     src.prepare(monitor)
     stream = src.open()
