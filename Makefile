@@ -12,7 +12,7 @@ PARAMS_ARGS := $(if $(EXPERIMENT),experiment=$(EXPERIMENT)) $(OVERRIDES)
 
 .PHONY: help install data params repro repro-check studies test test-fast lint ui server \
 	dashboard bench bench-monitor bench-validate data-download clean live vendor screenshots \
-	bench-live portable bench-readers
+	bench-live portable bench-readers bench-mavlink
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -123,6 +123,9 @@ portable: $(STAMP) params  ## the portable model (no battery, no wind inputs) al
 
 bench-readers: $(STAMP)  ## reader throughput on a long DataFlash log and tlog written from CMU flights
 	$(BIN)/python scripts/bench_readers.py
+
+bench-mavlink: data  ## mlfst monitor --mavlink: 20 vehicles at 10 Hz for a minute on one UDP link, messages lost
+	$(BIN)/python scripts/bench_mavlink.py
 
 clean:  ## remove derived data, models and reports (keeps data/raw, mlflow.db)
 	rm -rf data/prepared data/labelled data/splits data/windows models models_leave_out models_portable studies/single_task studies/leave_out \

@@ -43,7 +43,7 @@ from mlfst.monitor.rows import RowBatch, table_rows
 from mlfst.monitor.stream import StreamSummary, say_log
 
 SETTLE_S = 2.0      # a vehicle's first seconds (its clock) before its first rows
-TICK_S = 0.1        # rows are taken at most this often (more messages per take when busy)
+TICK_S = 0.2        # rows are taken at most this often (a take costs ~3 ms a vehicle)
 KEEP_S = 3.0        # messages kept behind a vehicle's last row (StreamRows.wait_s and margin)
 RCVBUF = 4 << 20    # a UDP socket's receive buffer: seconds of a 20-vehicle link, not 0.2 s
 GCS_SYSTEM = 255    # ground stations' system id by convention: never a vehicle
@@ -254,8 +254,11 @@ class MavlinkRun:
         drones: list[str] = []
         values, where, bad = [], [], []
         for v, table in parts:
-            frame = table.table.assign(drone=v.name)
-            batch, skipped = table_rows(frame, v.name)
+            # the checks of a CSV row (`table_rows`), on the table's arrays (a DataFrame's
+            # column access deep-copies its attrs: most of a take's cost)
+            frame = table.table.to_numpy(dtype=np.float64)
+            cols: dict[str, Any] = {c: frame[:, j] for j, c in enumerate(table.table.columns)}
+            batch, skipped = table_rows({**cols, "drone": [v.name] * len(frame)}, v.name)
             bad += [(v.name, v.given + i + 1, why) for i, why in skipped]
             where += [(v.name, v.given + i + 1) for i in batch.lines]
             drones += batch.drones

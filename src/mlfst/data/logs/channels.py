@@ -427,7 +427,9 @@ class StreamRows:
         for j, c in enumerate("xyz"):
             out[f"angular_{c}"] = g[:, j]
             out[f"linear_acceleration_{c}"] = a[:, j]
-        table = pd.DataFrame({c: out[c] for c in FLIGHT_COLUMNS})
+        # one float64 block: a fraction of a dict of columns' cost, a stream takes rows often
+        table = pd.DataFrame(np.column_stack([out[c] for c in FLIGHT_COLUMNS]),
+                             columns=list(FLIGHT_COLUMNS))
         glitches: dict[int, tuple[str, str]] = {}
         warnings: list[tuple[int, str, str]] = []
         for gl in found:   # the row at its time, numbered over every take
