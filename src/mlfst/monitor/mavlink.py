@@ -347,6 +347,10 @@ def run_mavlink(conn: str, monitor: Monitor, out: IO[str], err: IO[str],
 
 def mavlink_main(conn: str, monitor: Monitor, duration: float | None,
                  idle_timeout: float | None) -> int:
-    summary = run_mavlink(conn, monitor, sys.stdout, sys.stderr, duration, idle_timeout)
+    try:
+        summary = run_mavlink(conn, monitor, sys.stdout, sys.stderr, duration, idle_timeout)
+    except KeyboardInterrupt:   # a second Ctrl-C or SIGTERM: at once, without the last rows
+        print("monitor: stopped at once", file=sys.stderr)
+        return 130
     print(summary.line(), file=sys.stderr)
     return 0
