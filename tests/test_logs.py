@@ -252,6 +252,8 @@ def test_the_monitor_checks_follow_a_logs_pack_and_missing_battery(cfg: dict) ->
     four.adapt([], 4)
     rows[:, col["battery_voltage"]] = 15.5
     assert four.on_their_own(rows)[0].all()
+    four.adapt([], 4)    # a second 4S log (mlfst live's next file): scaled from 6S, not again
+    assert four.on_their_own(rows)[0].all()
 
 
 # --- the public samples ---------------------------------------------------------------------------

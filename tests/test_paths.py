@@ -56,3 +56,16 @@ def test_mlfst_root_wins(tmp_path: Path, fresh: pytest.MonkeyPatch) -> None:
     fresh.setenv("MLFST_ROOT", str(root))
     fresh.setenv("DVC_ROOT", str(other))
     assert repo_root() == store_root() == root.resolve()
+
+
+def test_a_command_outside_any_project_says_so_in_one_line(
+        tmp_path: Path, fresh: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from mlfst.cli import main
+    from synthetic import make_flight
+
+    flight = tmp_path / "7.csv"   # a flight with every channel, no --model: the project's default
+    make_flight(seed=7)[0].to_csv(flight, index=False)
+    fresh.chdir(tmp_path)
+    assert main(["monitor", str(flight)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: cannot find the MLF-ST project root from ")

@@ -77,8 +77,9 @@ def choose_model(model: str | None, missing: Mapping[str, Iterable[str]],
         return model   # a run id, an .onnx, a registry URI: the caller's to load
     files = ", ".join(f"{Path(f).name} ({', '.join(g)})" for f, g in list(short.items())[:3])
     more = f" and {len(short) - 3} more" if len(short) > 3 else ""
-    portable = resolve(PORTABLE_MODEL)
-    if model is None and portable.is_file() and not lacking(lacks, model_features(portable)):
+    portable = resolve(PORTABLE_MODEL) if model is None else None
+    if portable is not None and portable.is_file() and not lacking(lacks,
+                                                                    model_features(portable)):
         say.warning("flight(s) without a channel the default model reads: %s%s; using the "
                     "portable model %s (no battery, no wind inputs; --model picks another)",
                     files, more, PORTABLE_MODEL)

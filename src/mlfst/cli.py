@@ -17,6 +17,7 @@ import sys
 from collections.abc import Sequence
 
 from mlfst.data.schema import DataError
+from mlfst.paths import ProjectNotFound
 
 # Pipeline stage -> the module whose `run(cfg)` it is, in pipeline order.
 STAGE_MODULES: dict[str, str] = {
@@ -164,7 +165,7 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _monitor(args: argparse.Namespace) -> int:
-    from mlfst.monitor.stream import monitor_main
+    from mlfst.monitor.entry import monitor_main
 
     return monitor_main(args.source, args.model, args.backend, args.speed, args.alert_m,
                         args.id_column, args.threads, args.bf16, args.level, args.alert,
@@ -373,7 +374,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return rank_worker()
     try:
         return int(args.func(args))
-    except DataError as exc:
+    except (DataError, ProjectNotFound) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:

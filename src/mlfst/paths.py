@@ -23,6 +23,10 @@ def _is_project(path: Path) -> bool:
     return (path / "dvc.yaml").is_file() and (path / "conf").is_dir()
 
 
+class ProjectNotFound(RuntimeError):
+    """No MLF-ST project at or above the working directory, and no MLFST_ROOT."""
+
+
 @cache
 def repo_root() -> Path:
     if os.environ.get("MLFST_ROOT"):
@@ -33,7 +37,7 @@ def repo_root() -> Path:
             return parent
     if os.environ.get("DVC_ROOT"):
         return Path(os.environ["DVC_ROOT"]).resolve()
-    raise RuntimeError(
+    raise ProjectNotFound(
         f"cannot find the MLF-ST project root from {here}: run inside the project (a directory "
         "with dvc.yaml and conf/), or set MLFST_ROOT"
     )

@@ -75,6 +75,7 @@ class RowChecks:
 
     def __init__(self, data_cfg: Mapping[str, Any]) -> None:
         self.limits = lim = Limits.from_config(data_cfg)
+        self._config_limits = lim   # what `adapt` scales from: a second log is not scaled twice
         # the usual batch, all plausible, in a few array operations (squared norms, a hair
         # inside the limits so that only `row_checks` decides a row at a limit)
         col = {c: i for i, c in enumerate(FLIGHT_COLUMNS)}
@@ -108,7 +109,7 @@ class RowChecks:
         """A log's own battery, for every drone of this monitor: the voltage range scaled to
         its pack's cells, and no range check of the columns it lacks (zeros: no battery
         monitor, no anemometer)."""
-        self.limits = for_pack(self.limits, cells)
+        self.limits = for_pack(self._config_limits, cells)
         self.unchecked = self.unchecked | set(unchecked)
         for k, (column, name, _, _) in enumerate(RANGES):
             lo, hi = getattr(self.limits, name)

@@ -2,9 +2,9 @@
 
 `run_stream` (`StreamRun`) reads CSV as its lines arrive (`StreamRun.read`: a flight file, or stdin
 with a drone id column), paces a replay at the rows' own time (`Pacer`), reports bad rows on
-stderr and writes one JSON line per record; `monitor_main` is the CLI entry, over
-`open_monitor` (the model and options) and `Source` (what a SOURCE argument names), which
-`mlfst live` shares, or `mlfst.monitor.mavlink` for a live MAVLink link (`--mavlink`).
+stderr and writes one JSON line per record; `open_monitor` (the model and options) and `Source`
+(what a SOURCE argument names) are what `mlfst monitor` (`mlfst.monitor.entry`) and `mlfst live`
+share.
 
 Its text comes through the reader validate uses (`mlfst.data.reader.Lines`: gzip, byte-order
 marks, over-long and non-UTF-8 lines skipped with a message, never the stream's end), and each
@@ -25,7 +25,6 @@ from typing import IO
 
 import numpy as np
 
-from mlfst.choice import choose_model
 from mlfst.data.columns import split_line
 from mlfst.data.logs import LogTable, log_kind, read_log
 from mlfst.data.reader import Lines, os_cause
@@ -262,47 +261,3 @@ class Source:
             return open(self.path, "rb")
         except OSError as exc:
             raise DataError(self.path, os_cause(exc)) from exc
-
-
-def monitor_main(source: str | None, model: str | None = None, backend: str = "auto",
-                 speed: float | None = None, alert_m: float | None = None,
-                 id_column: str = "drone", threads: int | None = 1, bf16: bool = False,
-                 level: float | None = None, alert: bool = False, gamma: float | None = None,
-                 ground_alt: float | None = None, mavlink: str | None = None,
-                 duration: float | None = None, idle_timeout: float | None = None) -> int:
-    """`mlfst monitor FLIGHT.csv | LOG | -` or `--mavlink CONN`: JSON lines on stdout, bad rows
-    and a summary on stderr."""
-    if (source is None) == (mavlink is None):
-        print("error: give a SOURCE (a flight file, a log or -) or --mavlink CONN, not both",
-              file=sys.stderr)
-        return 2
-    if mavlink is None and (duration is not None or idle_timeout is not None):
-        print("error: --duration and --idle-timeout are for --mavlink", file=sys.stderr)
-        return 2
-    src = Source.of(source, speed) if source is not None else None
-    # a link's vehicles are not known before the model loads; autopilots send no anemometer's
-    # wind (ArduPilot's WIND is an estimate, PX4 sends none), so the link is taken to lack it
-    missing = src.missing() if src is not None else {f"{mavlink} (MAVLink)": ["wind"]}
-    model = choose_model(model, missing)
-    try:
-        monitor = open_monitor(model, backend, alert_m, threads, bf16, level, alert, gamma,
-                               ground_alt)
-    except ValueError as exc:   # an uncalibrated --level, --alert without regions
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if mavlink is not None:
-        from mlfst.monitor.mavlink import mavlink_main
-
-        return mavlink_main(mavlink, monitor, duration, idle_timeout)
-    assert src is not None
-    # a broken pipe on stdout (`| head`) and the OS's other refusals end in `cli.main`
-    src.prepare(monitor)
-    stream = src.open()
-    try:
-        summary = run_stream(stream, sys.stdout, sys.stderr, monitor, src.name, src.default_id,
-                             id_column, src.speed)
-    finally:
-        if src.path is not None:
-            stream.close()
-    print(summary.line(), file=sys.stderr)
-    return 0
