@@ -8,6 +8,9 @@ construction. Every drone's state is a row of arrays (`FleetBuffers`), so a flee
 handled in rounds of array operations: every drone's first row of the batch, then every second,
 ... (the order-dependent steps are per drone, never across drones):
 
+- rows come parsed (`rows.RowParser`: a CSV line's fields to a `RowBatch`; a log's or a MAVLink
+  link's rows through `rows.table_rows`) and are judged by `checks.RowChecks` (the limits of
+  `data.plausibility`, as validate and prepare apply them; a skipped row is said with its line);
 - a rolling resampler: each raw row emits the grid steps since the previous one (validate's
   `grid_ranges`), interpolated between the two rows as np.interp does; a gap over
   data.max_gap_s starts a new segment and empties the drone's window (nothing is interpolated
@@ -17,9 +20,10 @@ handled in rounds of array operations: every drone's first row of the batch, the
   velocity rotated to ENU, yaw unwrapped within the segment (`kinematics.unwrap_steps`);
 - the windows of every drone that advanced become the model's features
   (`kinematics.window_features`), are scaled with the checkpoint's scaler and run in one
-  forward pass; predictions go back to latitude, longitude and altitude, each with its region's
-  radius (the spread head's output times the conformal factor of `level` for the window's cell,
-  as `WindowForecast.radius` offline, times the drone's online scale) and the anticipated
+  forward pass (`backends.Predictor`: torch or onnxruntime); predictions go back to latitude,
+  longitude and altitude, each with its region's radius (the spread head's output times the
+  conformal factor of `level` for the window's cell, as `WindowForecast.radius` offline, times
+  the drone's online scale) and the anticipated
   states at its horizon; each is scored against where the drone is when its time comes (1, 2,
   3 s later), beside the radius given with it (`--alert`: outside it), and that pair moves the
   drone's online scale for the horizon in the cell of the window it was predicted from
