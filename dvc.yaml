@@ -249,7 +249,7 @@ stages:
       - src/mlfst/evaluation/scoring/__init__.py
       - src/mlfst/evaluation/scoring/anticipation.py
       - src/mlfst/evaluation/scoring/coverage.py
-      - src/mlfst/evaluation/scoring/forecasts.py
+      - src/mlfst/evaluation/scoring/regions_anticipation.py
       - src/mlfst/evaluation/scoring/metrics.py
       - src/mlfst/evaluation/scoring/uncertainty.py
       - src/mlfst/evaluation/stages/__init__.py
@@ -317,7 +317,7 @@ stages:
       - src/mlfst/evaluation/protocols/streams.py
       - src/mlfst/evaluation/report/__init__.py
       - src/mlfst/evaluation/report/files.py
-      - src/mlfst/evaluation/report/forecasts.py
+      - src/mlfst/evaluation/report/regions_anticipation.py
       - src/mlfst/evaluation/report/generalise.py
       - src/mlfst/evaluation/report/markdown.py
       - src/mlfst/evaluation/report/plotting.py
@@ -325,7 +325,7 @@ stages:
       - src/mlfst/evaluation/scoring/__init__.py
       - src/mlfst/evaluation/scoring/anticipation.py
       - src/mlfst/evaluation/scoring/coverage.py
-      - src/mlfst/evaluation/scoring/forecasts.py
+      - src/mlfst/evaluation/scoring/regions_anticipation.py
       - src/mlfst/evaluation/scoring/metrics.py
       - src/mlfst/evaluation/scoring/uncertainty.py
       - src/mlfst/evaluation/stages/__init__.py

@@ -120,7 +120,7 @@ stages:
         - src/mlfst/evaluation/scoring/__init__.py
         - src/mlfst/evaluation/scoring/anticipation.py
         - src/mlfst/evaluation/scoring/coverage.py
-        - src/mlfst/evaluation/scoring/forecasts.py
+        - src/mlfst/evaluation/scoring/regions_anticipation.py
         - src/mlfst/evaluation/scoring/metrics.py
         - src/mlfst/evaluation/scoring/uncertainty.py
         - src/mlfst/evaluation/stages/__init__.py
@@ -178,7 +178,7 @@ stages:
       - src/mlfst/evaluation/protocols/base.py
       - src/mlfst/evaluation/protocols/score.py
       - src/mlfst/evaluation/report/__init__.py
-      - src/mlfst/evaluation/report/forecasts.py
+      - src/mlfst/evaluation/report/regions_anticipation.py
       - src/mlfst/evaluation/report/generalise.py
       - src/mlfst/evaluation/report/markdown.py
       - src/mlfst/evaluation/report/plotting.py
@@ -186,7 +186,7 @@ stages:
       - src/mlfst/evaluation/scoring/__init__.py
       - src/mlfst/evaluation/scoring/anticipation.py
       - src/mlfst/evaluation/scoring/coverage.py
-      - src/mlfst/evaluation/scoring/forecasts.py
+      - src/mlfst/evaluation/scoring/regions_anticipation.py
       - src/mlfst/evaluation/scoring/metrics.py
       - src/mlfst/evaluation/scoring/uncertainty.py
       - src/mlfst/evaluation/stages/__init__.py

@@ -10,7 +10,7 @@ from scipy.stats import chi2
 
 from helpers import recovery_s
 from mlfst.evaluation.scoring.coverage import conditional_subsets, per_flight
-from mlfst.evaluation.scoring.forecasts import poisson_rate_interval, region_scores
+from mlfst.evaluation.scoring.regions_anticipation import poisson_rate_interval, region_scores
 from mlfst.regions import (
     LEVELS,
     MIN_GROUP_WINDOWS,

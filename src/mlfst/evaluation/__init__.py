@@ -4,7 +4,7 @@ Five rooms, each a folder that says what is inside, and one rule for who may tou
 
 - `scoring/`: pure metrics of predictions against the truth: errors and their summaries
   (`metrics`), flight-bootstrap intervals (`uncertainty`), the regions' coverage and scores
-  (`forecasts`, `coverage`), anticipation targets and onset detection (`anticipation`).
+  (`regions_anticipation`, `coverage`), anticipation targets and onset detection (`anticipation`).
 - `baselines/`: every baseline, defined (`predictors`) and fitted (`suite`: the point and state
   predictors; `reference`: the baselines' conformal regions) in one place, on windows whose
   geometry comes from one source, the model (`suite.Geometry.of_model`).
@@ -13,7 +13,7 @@ Five rooms, each a folder that says what is inside, and one rule for who may tou
   (`score.evaluate_windows`, through `base.evaluate_test` or `streams.evaluate_stream`) and
   summarised one way (`base.summary`); `leave_out` is the leave-one-value-out split rule.
 - `report/`: the writers: results.json, metrics.json and the plot data (`files`, which owns
-  every metric name), report.md and the figures (`markdown`, `generalise`, `forecasts`,
+  every metric name), report.md and the figures (`markdown`, `generalise`, `regions_anticipation`,
   `plotting`).
 - `stages/`: the commands dvc.yaml, studies/dvc.yaml and `mlfst evaluate --flights` run
   (`evaluate`, `leave_out_train`, `leave_out`, `studies`, `study_report`, `folder`), the

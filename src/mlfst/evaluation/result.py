@@ -51,9 +51,9 @@ class Evaluation:
     intervals: dict[str, Any]        # flight-bootstrap intervals: trajectory and states
     breakdowns: dict[str, Any]       # predictor -> window group -> member -> errors
     baselines_fitted: dict[str, Any]  # what fitting chose (empty without a fitted suite)
-    # the regions (scoring.forecasts.region_summary); None for an uncalibrated model
+    # the regions (scoring.regions_anticipation.region_summary); None for an uncalibrated model
     regions: dict[str, Any] | None = None
-    # state anticipation and onsets (forecasts.anticipation_summary, onset_summary)
+    # state anticipation and onsets (regions_anticipation.anticipation_summary, onset_summary)
     anticipation: dict[str, Any] | None = None
 
     @property

@@ -25,7 +25,7 @@ from mlfst.evaluation.baselines.predictors import persistence
 from mlfst.evaluation.baselines.reference import ValidationReference, onset_column
 from mlfst.evaluation.baselines.suite import BaselineSuite
 from mlfst.evaluation.result import Evaluation, WindowArrays
-from mlfst.evaluation.scoring import coverage, forecasts
+from mlfst.evaluation.scoring import coverage, regions_anticipation
 from mlfst.evaluation.scoring.metrics import (
     best_baselines,
     breakdown,
@@ -205,7 +205,7 @@ def regions_of(module: MLFSTModule, f: WindowForecast, errors_3d: Mapping[str, n
     airborne = np.asarray(arrays["airborne"][ends], dtype=bool)
     subsets = coverage.conditional_subsets(np.asarray(arrays["labels"]), ends, airborne, f.speed,
                                            max(steps.values()) + 1)
-    out = forecasts.region_summary(boot, errors, radii, steps, subsets, level)
+    out = regions_anticipation.region_summary(boot, errors, radii, steps, subsets, level)
     out["online_gamma"] = gamma
     out["per_flight"] = {name: coverage.per_flight(errors[name], radii[name], flights, steps)
                          for name in ("model", "model_online")}
@@ -225,13 +225,13 @@ def anticipation_of(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends:
     if not module.ahead_steps:
         return None
     labels = np.asarray(arrays["labels"])
-    out = forecasts.anticipation_summary(
+    out = regions_anticipation.anticipation_summary(
         labels, ends, flights, module.hparams.anticipate_s, module.ahead_steps, ahead_probs,
         float(eval_cfg["threshold"]), int(eval_cfg["bootstrap"]), seed)
     onsets = eval_cfg.get("onsets")
     if onsets and reference is not None and reference.onset_series is not None:
         j = onset_column(module, float(onsets["horizon_s"]))
-        out["onsets"] = forecasts.onset_summary(reference.onset_series,
+        out["onsets"] = regions_anticipation.onset_summary(reference.onset_series,
                                                 (labels, ends, f.ahead[:, j]),
                                                 float(module.hparams.hz), onsets)
         out["onsets"]["horizon_s"] = float(onsets["horizon_s"])

@@ -2,7 +2,7 @@
 
 `files`: results.json, metrics.json, the DVC plot data (plots/*.csv) and every metric name;
 `markdown`: report.md (the opening table and at most five sentences first), the figures and
-the console table; `generalise`: its Generalisation section; `forecasts`: its regions and
+the console table; `generalise`: its Generalisation section; `regions_anticipation`: its regions and
 anticipation sections; `plotting`: headless matplotlib, figures written atomically.
 
 Rule: reads an `Evaluation` and the protocols' summaries; may import result, scoring and the

@@ -102,7 +102,7 @@ def headline_metrics(full: Mapping[str, Any]) -> dict[str, float | str]:
             out[f"{protocol}/fde_{last}_m"] = flat[f"{protocol}/model/fde_{last}_m"]
             out[f"{protocol}/cv_fde_{last}_m"] = flat.get(
                 f"{protocol}/constant_velocity/fde_{last}_m", float("nan"))
-    # the forecasts: the region's coverage and radius at the longest horizon, anticipation
+    # the regions: their coverage and radius at the longest horizon; anticipation
     # 1 s ahead on transition windows, and TURN onsets (the conditional and online coverages and
     # the false-alarm rate's interval are among the MLflow metrics, `headline`)
     for key in (f"test/coverage_{last}_all", f"test/radius_{last}_all_m",

@@ -17,7 +17,7 @@ import numpy as np
 
 from mlfst import STATES
 from mlfst.evaluation.baselines.suite import STATE_BASELINES, TRAJECTORY_BASELINES
-from mlfst.evaluation.report import forecasts as report_forecasts
+from mlfst.evaluation.report import regions_anticipation
 from mlfst.evaluation.report.generalise import protocol_verdict, section, side_by_side
 from mlfst.evaluation.report.plotting import plt, save_figure
 from mlfst.evaluation.result import Evaluation
@@ -203,7 +203,7 @@ def figures(results: Evaluation, out_dir: Path) -> list[Path]:
              confusion_figure(results, out_dir / "confusion.png")]
     if len(results.per_window.ends):
         paths.append(flight_figure(results, out_dir / "flight.png"))
-    return paths + report_forecasts.figures(results, out_dir)
+    return paths + regions_anticipation.figures(results, out_dir)
 
 
 # ------------------------------------------------------------------------------------------
@@ -258,7 +258,7 @@ def summary(results: Evaluation) -> str:
                        else f"within noise of the {name(key)}")
     parts.append(f"State identification: macro F1 {ci(macro, '.3f')}, "
                  + ", ".join(against) + ".")
-    regions = report_forecasts.verdict(results)
+    regions = regions_anticipation.verdict(results)
     if regions:
         parts.append(regions[0])
     parts.append("Each generalisation protocol, the regions' conditional coverage, "
@@ -271,7 +271,7 @@ def details(results: Evaluation, protocols: Mapping[str, Any] | None) -> list[st
     verdict, and how every figure is scored."""
     lines = [f"- {protocol_verdict(k, s)}" for k, s in (protocols or {}).items()
              if k != "default"]
-    lines += [f"- {v}" for v in report_forecasts.verdict(results)[1:]]
+    lines += [f"- {v}" for v in regions_anticipation.verdict(results)[1:]]
     iv = results.intervals
     return [
         "## The other tests, one line each",
@@ -459,7 +459,7 @@ def markdown(results: Evaluation, title: str,
         "",
         "![confusion matrices](figures/confusion.png)",
         "",
-        *report_forecasts.section(results),
+        *regions_anticipation.section(results),
         "## How the baselines were fitted",
         "",
         "Hold, constant velocity (the measured ENU velocity at t), the finite-difference "

@@ -1,8 +1,8 @@
 """Where the regions keep their promise: the window subsets their coverage is reported on, the
 online regions replayed over each evaluated flight, and the spread of coverage across flights.
 
-Subsets (beside all windows, airborne and TURN at t, `forecasts.region_subsets`): airborne
-windows per horizontal speed band at t (the bands of the model's calibration cells,
+Subsets (beside all windows, airborne and TURN at t, `regions_anticipation.region_subsets`):
+airborne windows per horizontal speed band at t (the bands of the model's calibration cells,
 `regions.Groups`), transition windows (the multi-hot state at some step within the longest
 horizon differs from the state at t) and the steady rest. Each is a conditional coverage: the
 share of its windows whose true position lies inside the region.
@@ -19,7 +19,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from mlfst.evaluation.scoring import anticipation as ant
-from mlfst.evaluation.scoring.forecasts import region_subsets
+from mlfst.evaluation.scoring.regions_anticipation import region_subsets
 from mlfst.regions import Groups, replay_online
 
 

@@ -30,8 +30,8 @@ from mlfst.evaluation.protocols.score import flight_parameters
 from mlfst.evaluation.report import generalise as report_generalise
 from mlfst.evaluation.report.markdown import ci, name, verdict
 from mlfst.evaluation.result import Evaluation
-from mlfst.evaluation.scoring.forecasts import anticipation_summary, region_scores
 from mlfst.evaluation.scoring.metrics import state_metrics, trajectory_errors
+from mlfst.evaluation.scoring.regions_anticipation import anticipation_summary, region_scores
 from mlfst.evaluation.scoring.uncertainty import FlightBootstrap, f1_difference
 from mlfst.evaluation.stages.studies import seed_config, seed_dir, single_task_dir
 from mlfst.kinematics import horizon_steps
@@ -57,12 +57,12 @@ def multitask(joint: MLFSTModule, trajectory_only: MLFSTModule, state_only: MLFS
     boot = FlightBootstrap(np.asarray(test["flight"][ends]), int(cfg["evaluate"]["bootstrap"]),
                            int(cfg["seed"]))
     out: dict[str, Any] = {"windows": len(ends), "trajectory": {}, "states": {}}
-    preds, forecasts_ = {}, {}
+    preds, window_forecasts = {}, {}
     for key, module in (("joint", joint), ("trajectory_only", trajectory_only),
                         ("state_only", state_only)):
         f = forecast_windows(module, test, ends, Scaling.from_dict(module.hparams.scaling),
                              progress=False)
-        forecasts_[key] = f
+        window_forecasts[key] = f
         preds[key] = (f.probs, trajectory_errors(f.disp, true)["3d"])
     for key in ("joint", "trajectory_only"):
         err = preds[key][1]
@@ -82,12 +82,13 @@ def multitask(joint: MLFSTModule, trajectory_only: MLFSTModule, state_only: MLFS
     level = float(cfg["evaluate"]["region_level"])
     if joint.regions is not None and trajectory_only.regions is not None:
         out["regions"] = regions_comparison(
-            {k: (preds[k][1], forecasts_[k].radius(m.regions, level))
+            {k: (preds[k][1], window_forecasts[k].radius(m.regions, level))
              for k, m in (("joint", joint), ("trajectory_only", trajectory_only))},
             boot, steps, level)
     if joint.ahead_steps and joint.ahead_steps == state_only.ahead_steps:
         out["anticipation"] = anticipation_comparison(
-            test, ends, joint, forecasts_["joint"].ahead, forecasts_["state_only"].ahead, cfg)
+            test, ends, joint, window_forecasts["joint"].ahead,
+            window_forecasts["state_only"].ahead, cfg)
     return out
 
 

@@ -1,7 +1,8 @@
-"""The report's part on forecasts an operator acts on: the regions and state anticipation.
+"""The report's part on what an operator acts on: the regions and state anticipation.
 
-Read from an `Evaluation`'s `regions` and `anticipation` (mlfst.evaluation.scoring.forecasts); the
-main report (mlfst.evaluation.report.markdown) places the section, its verdict and its figures.
+Read from an `Evaluation`'s `regions` and `anticipation`
+(mlfst.evaluation.scoring.regions_anticipation); the main report
+(mlfst.evaluation.report.markdown) places the section, its verdict and its figures.
 """
 
 from __future__ import annotations
