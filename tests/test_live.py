@@ -249,11 +249,12 @@ def test_the_page_shows_the_fleet_predictions_alerts_and_stale_drones(browser_re
             now = rows(page)
             assert now["a"]["stale"] == "0" and "stale" in now["b"]["text"]
             t_a = float(now["a"]["t"])
-            # a page opened late shows the fleet within 1 s of its navigation
+            # a page opened late draws the whole fleet in its first frame, b too, whose rows
+            # have stopped: it came as the connect's snapshot, not drone by drone from new rows
             late = chrome.new_page(viewport={"width": 1300, "height": 800})
             late.goto(url)
-            late.wait_for_function("() => mlfstLive.firstFleetAt !== undefined", timeout=5000)
-            assert late.evaluate("() => mlfstLive.firstFleetAt") < 1000
+            late.wait_for_function("() => mlfstLive.firstFleet !== undefined", timeout=5000)
+            assert late.evaluate("() => mlfstLive.firstFleet") == ["a", "b"]
             late.wait_for_selector("tr[data-drone='b'][data-stale='1']", timeout=5000)
             assert set(rows(late)) == {"a", "b"}
             # a keeps moving on the first page; following it gives its charts

@@ -338,7 +338,8 @@
     drawHead();
     S.frames++;
     $("plan").dataset.frames = S.frames;
-    if (S.firstFleetAt === undefined && S.drones.size) S.firstFleetAt = performance.now();
+    // the drones of the first frame that drew any: the whole fleet when it came as a snapshot
+    if (S.firstFleet === undefined && S.drones.size) S.firstFleet = [...S.drones.keys()].sort();
     if (fresh.length)   // after Leaflet's redraw, which it asked for in this frame
       requestAnimationFrame(() => { const w = Date.now(); for (const t of fresh) S.lag.push([t, w]); });
   }
