@@ -36,8 +36,10 @@ data: $(STAMP)  ## dvc pull the raw flights into data/raw
 params: $(STAMP)  ## compose conf/ into params.yaml (EXPERIMENT=paper, OVERRIDES="train.lr=1e-3")
 	$(BIN)/mlfst params $(PARAMS_ARGS)
 
+# mlfst repro: dvc repro's stages with the DAG's two independent arms side by side, one per core
+# (src/mlfst/repro.py); `dvc repro` runs the same stages one at a time, to the same figures
 repro: data params  ## the whole pipeline: raw flights to an evaluated, tracked model
-	$(BIN)/dvc repro
+	$(BIN)/mlfst repro
 
 repro-check: repro  ## make repro, then exit 1 unless its metrics are byte for byte the committed dvc.lock's
 	$(BIN)/mlfst repro-check

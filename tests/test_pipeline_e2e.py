@@ -68,7 +68,7 @@ def tiny_project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for cmd in (["git", "init", "-q"], ["dvc", "init", "-q"],
                 ["dvc", "config", "hydra.enabled", "true"],
                 # params.yaml first: studies/dvc.yaml reads it (vars), for `dvc add` too
-                ["mlfst", "params"], ["dvc", "add", "-q", "data/raw"], ["dvc", "repro"],
+                ["mlfst", "params"], ["dvc", "add", "-q", "data/raw"], ["mlfst", "repro"],
                 ["git", "add", "-A"],
                 ["git", "-c", "user.name=t", "-c", "user.email=t@example.org", "commit", "-qm",
                  "baseline"]):

@@ -106,6 +106,13 @@ def _repro_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _repro(args: argparse.Namespace) -> int:
+    from mlfst import repro
+    from mlfst.config import as_dict, load_params
+
+    return repro.run(as_dict(load_params()))
+
+
 def _calibrate(args: argparse.Namespace) -> int:
     from mlfst.model.train import recalibrate
     from mlfst.paths import resolve
@@ -262,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. experiment=paper")
     p.add_argument("--check", action="store_true", help="exit 1 if params.yaml is out of date")
     p.set_defaults(func=_params)
+    sub.add_parser("repro", help="every stage, as `dvc repro` runs them, the two independent "
+                                 "arms side by side (make repro)").set_defaults(func=_repro)
     p = sub.add_parser("repro-check", help="after `make repro`: exit 1 unless every metrics "
                                            "file equals the committed dvc.lock's")
     p.add_argument("--rev", default="HEAD", help="the commit whose dvc.lock to compare with")

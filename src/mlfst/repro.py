@@ -1,0 +1,137 @@
+"""`mlfst repro` (`make repro`): every stage of dvc.yaml, as `dvc repro` runs them, with the
+pipeline's two independent arms side by side, one per core.
+
+`dvc dag` shows the arms: leave one value out (leave-out-train, leave-out) needs only
+data/labelled, and evaluate needs it and train but not portable-train. DVC runs a stage's
+command outside its repository lock (each stage's own inputs and outputs stay locked), so two
+`dvc --wait-for-lock repro <stage>` processes can share one project; a phase's targets run
+side by side, and a phase starts when the one before it has ended. Each training is one
+single-threaded process (`train.num_threads: 1`), so it gives the weights it gives alone, and
+the figures do not depend on what ran beside it. The last phase is a plain `dvc repro`: a stage
+no phase names runs there, and it says when nothing is left.
+"""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import sys
+import threading
+from collections.abc import Mapping, Sequence
+from typing import IO, Any
+
+# The phases, each a few arms side by side; an arm is stages in order. The first phase makes
+# what both arms read; `()` is the plain `dvc repro` of the whole DAG.
+Arm = tuple[str, ...]
+PHASES: tuple[tuple[Arm, ...], ...] = (
+    (("label",),),
+    (("leave-out-train", "leave-out"), ("split", "windows", "train")),
+    (("evaluate",), ("portable-train",)),
+    ((),),
+)
+
+
+def side_by_side(cfg: Mapping[str, Any]) -> bool:
+    """Whether the arms may share the machine: only when each training is one process on one
+    thread (DDP, or more threads, would give two arms more workers than cores, or share a GPU)."""
+    return int(cfg["train"]["num_threads"]) == 1 and int(cfg["trainer"]["devices"]) == 1 \
+        and int(cfg["trainer"]["num_nodes"]) == 1
+
+
+def arm_commands(arm: Arm, first: bool, dvc: str = "dvc") -> list[list[str]]:
+    """The `dvc repro` command lines of an arm's stages, in order. Beside another arm, each
+    reproduces its one stage only (`--single-item`): checking an upstream stage locks its
+    outputs for writing, which the other arm may be reading. The first phase's arm checks
+    everything upstream of it; `()` is one plain `dvc repro`."""
+    if not arm:
+        return [[dvc, "repro"]]
+    if first:
+        return [[dvc, "repro", *arm]]
+    # --quiet: the stages' own lines say what runs; DVC's git hints would repeat each stage
+    return [[dvc, "--quiet", "--wait-for-lock", "repro", "--single-item", stage]
+            for stage in arm]
+
+
+def _relay(name: str, source: IO[str], sink: IO[str]) -> None:
+    """A process's lines to `sink`, each after its arm's name; of a line that a progress bar
+    redrew (carriage returns), only its last state."""
+    for line in source:
+        last = line.rstrip("\n").split("\r")[-1]
+        if last.strip():
+            sink.write(f"[{name}] {last}\n")
+            sink.flush()
+
+
+class ArmRun:
+    """One arm's commands in turn, on a thread of its own, its lines relayed under its name;
+    it stops at the first command that fails, or when `stop` is set."""
+
+    def __init__(self, name: str, commands: Sequence[Sequence[str]], sink: IO[str],
+                 stop: threading.Event) -> None:
+        self.name, self.commands, self.sink, self.stop = name, commands, sink, stop
+        self.status = 0
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        for cmd in self.commands:
+            if self.stop.is_set():
+                return
+            self.proc = subprocess.Popen(list(cmd), stdout=subprocess.PIPE,
+                                         stderr=subprocess.STDOUT)
+            # lines end at "\n" only, so that a bar's redraws stay in the line they end
+            _relay(self.name, io.TextIOWrapper(self.proc.stdout, encoding="utf-8",
+                                               errors="replace", newline="\n"), self.sink)
+            code = self.proc.wait()
+            if code and self.stop.is_set():   # terminated: the other arm's failure says why
+                return
+            if code:
+                self.status = code
+                self.sink.write(f"[{self.name}] {' '.join(cmd)} failed (exit {code})\n")
+                self.stop.set()
+                return
+
+    def terminate(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+
+
+def run_phase(arms: Sequence[Sequence[Sequence[str]]], names: Sequence[str],
+              sink: IO[str] = sys.stdout) -> int:
+    """Run the arms (each its commands in turn) side by side; the first command to fail stops
+    the other arms. The exit status: 0, or the failed command's."""
+    if len(arms) == 1 and len(arms[0]) == 1:   # one command: its own output, bars and all
+        return subprocess.run(list(arms[0][0])).returncode
+    stop = threading.Event()
+    runs = [ArmRun(name, cmds, sink, stop) for name, cmds in zip(names, arms, strict=True)]
+    for arm in runs:
+        arm.thread.start()
+    while any(arm.thread.is_alive() for arm in runs):
+        if stop.wait(timeout=0.5):
+            for arm in runs:
+                arm.terminate()
+            break
+    for arm in runs:
+        arm.thread.join()
+    return next((arm.status for arm in runs if arm.status), 0)
+
+
+def run(cfg: Mapping[str, Any], dvc: str = "dvc", sink: IO[str] = sys.stdout) -> int:
+    """Every phase in turn, its arms side by side, where `side_by_side(cfg)`; else one plain
+    `dvc repro`. The exit status of the first command that fails, or 0."""
+    from mlfst import tracking
+
+    if not side_by_side(cfg):
+        sink.write("the trainings are not one single-threaded process each (train.num_threads, "
+                   "trainer.devices, trainer.num_nodes): `dvc repro`, one stage at a time\n")
+        sink.flush()
+        return subprocess.run([dvc, "repro"]).returncode
+    for i, phase in enumerate(PHASES):
+        if i == 1:
+            # MLflow creates a new store's tables on first use: once here, not by two arms racing
+            tracking.experiment_id(str(cfg["mlflow"]["experiments"]["pipeline"]))
+        arms = [arm_commands(arm, first=i == 0, dvc=dvc) for arm in phase]
+        status = run_phase(arms, [arm[-1] if arm else "repro" for arm in phase], sink)
+        if status:
+            return status
+    return 0
