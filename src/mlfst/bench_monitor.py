@@ -5,8 +5,10 @@ Per-step latency (p50, p99) for one drone, and throughput for 10, 100 and 1000 d
 fp32, torch in bfloat16 and onnxruntime with int8 weights, at 1 and 2 inference threads. A
 step is the whole path of one 10 Hz telemetry row per drone, the code `mlfst monitor -` runs
 (`monitor.stream.StreamRun.feed`): CSV parsing, resampling, ENU, scaling, the forward pass,
-conversion back to lat/lon and the JSON lines, written to a stream that drops them. A fleet
-"keeps up" when it is processed faster than 10 windows per drone per second.
+conversion back to lat/lon and the JSON lines, written to a stream that drops them; a push of
+many windows in chunks whose forward passes run on a worker thread, as `mlfst monitor` runs it
+(`--chunk 0`: in one forward pass, as before 2026-12-23). A fleet "keeps up" when it is
+processed faster than 10 windows per drone per second.
 
 The model is models/model.ckpt when present, else an untrained one of the default size (speed
 does not depend on training); a model without calibrated regions gets unit ones, so that every
@@ -39,7 +41,7 @@ from mlfst.data.windows import Scaling
 from mlfst.kinematics import channels_for
 from mlfst.model.export import ModelMeta, export_net_onnx
 from mlfst.model.module import MLFSTModule
-from mlfst.monitor.backends import Predictor, onnx_predictor, torch_predictor
+from mlfst.monitor.backends import CHUNK, Predictor, onnx_predictor, torch_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.stream import StreamRun
 from mlfst.paths import resolve
@@ -148,10 +150,12 @@ class StartWarningOnce(io.TextIOBase):
         self.err.flush()
 
 
-def stream(predictor: Predictor, err: IO[str] | None = None) -> StreamRun:
+def stream(predictor: Predictor, err: IO[str] | None = None, chunk: int | None = None,
+           ) -> StreamRun:
     """A monitor on a CSV stream whose header has been read; its warnings go to err
-    (default stderr)."""
-    run = StreamRun(Monitor(predictor), Discard(), sys.stderr if err is None else err, "bench")
+    (default stderr); `chunk`: its pushes in chunks, forward passes on a worker thread."""
+    run = StreamRun(Monitor(predictor, chunk=chunk), Discard(),
+                    sys.stderr if err is None else err, "bench")
     run.feed([",".join(HEADER)])
     return run
 
@@ -182,11 +186,11 @@ def latency(predictor: Predictor, n_steps: int, err: IO[str] | None = None
 
 
 def throughput(predictor: Predictor, n_drones: int, seconds: float,
-               err: IO[str] | None = None) -> dict[str, float]:
+               err: IO[str] | None = None, chunk: int | None = None) -> dict[str, float]:
     """Windows per second with every drone stepping together; the model's share alone too."""
     ws = predictor.meta.ws
     warm = ws + 2
-    run = stream(predictor, err)
+    run = stream(predictor, err, chunk)
     ticks = telemetry(n_drones, warm + 1, seed=2)
     for lines in ticks[:warm]:
         step(run, lines)
@@ -291,6 +295,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--drones", nargs="+", type=int, default=[10, 100, 1000])
     ap.add_argument("--steps", type=int, default=1000, help="latency steps per backend")
     ap.add_argument("--seconds", type=float, default=3.0, help="per throughput figure")
+    ap.add_argument("--chunk", type=int, default=CHUNK,
+                    help="the monitor's pushes in chunks of this many windows, their forward "
+                         f"passes on a worker thread (backends.ForwardPipe; default {CHUNK}, "
+                         "as `mlfst monitor` runs); 0: every push in one forward pass")
     ap.add_argument("--out", default="reports/bench_monitor.json")
     args = ap.parse_args(argv)
     module, source = load_module(args.model)
@@ -298,7 +306,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result: dict[str, Any] = {
         "machine": machine(), "model": source,
         "size": {"ws": hp.ws, "hs": hp.hs, "features": hp.n_features, "net": dict(hp.net)},
-        "drones": args.drones, "rows": []}
+        "drones": args.drones, "chunk": args.chunk, "rows": []}
     print(f"model: {source}", file=sys.stderr)
     err = StartWarningOnce(sys.stderr)
     gc.freeze()  # as `mlfst monitor` does once its model is loaded
@@ -308,7 +316,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"{name}, {threads} thread(s) ...", file=sys.stderr, flush=True)
                 row = {"backend": name, "threads": threads,
                        "latency": latency(pred, args.steps, err),
-                       "throughput": {str(n): throughput(pred, n, args.seconds, err)
+                       "throughput": {str(n): throughput(pred, n, args.seconds, err,
+                                                         args.chunk or None)
                                       for n in args.drones}}
                 result["rows"].append(row)
         reduced = [b for b in args.backends if b.endswith(("int8", "bf16"))]

@@ -4,10 +4,12 @@ exported .onnx with its JSON sidecar, or an MLflow model (`load_predictor`)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import tempfile
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +28,13 @@ class Predictor:
     meta: ModelMeta
     backend: str
     source: str
+    # what a thread other than the loading one calls before it runs the network: torch's
+    # thread count is per OS thread (a new one would use every core, not `--threads`)
+    enter_thread: Callable[[], None] = lambda: None
+    # a real network (a pure function of its input rows): the monitor may run a push's
+    # windows in chunks on a worker thread (`backends.ForwardPipe`), after checking it gives the
+    # same bits
+    chunkable: bool = False
 
 
 def torch_predictor(net: Any, meta: ModelMeta, source: str, threads: int | None = None,
@@ -42,7 +51,12 @@ def torch_predictor(net: Any, meta: ModelMeta, source: str, threads: int | None 
         with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             return net(torch.from_numpy(x)).float().numpy()
 
-    return Predictor(run, meta, "torch-bf16" if bf16 else "torch", source)
+    def enter_thread() -> None:
+        if threads:
+            torch.set_num_threads(threads)
+
+    return Predictor(run, meta, "torch-bf16" if bf16 else "torch", source, enter_thread,
+                     chunkable=True)
 
 
 def onnx_predictor(path: str | Path, threads: int | None = None,
@@ -66,7 +80,7 @@ def onnx_predictor(path: str | Path, threads: int | None = None,
     def run(x: np.ndarray) -> np.ndarray:
         return session.run(None, {name: x})[0]
 
-    return Predictor(run, meta, "onnxruntime", str(path))
+    return Predictor(run, meta, "onnxruntime", str(path), chunkable=True)
 
 
 @contextmanager
@@ -152,4 +166,79 @@ def load_predictor(source: str | None = None, backend: str = "auto", threads: in
     with tempfile.TemporaryDirectory() as tmp:
         path, _ = export_net_onnx(net, meta, Path(tmp) / "model.onnx")
         predictor = onnx_predictor(path, threads, meta)
-    return Predictor(predictor.run, meta, predictor.backend, source)
+    return Predictor(predictor.run, meta, predictor.backend, source, predictor.enter_thread,
+                     predictor.chunkable)
+
+
+# The pipelined push (`ForwardPipe`).
+#
+# One push's forward pass overlapped with the monitor's own work, on a second thread.
+#
+# A push of many windows (a fleet's tick) is cut into chunks of `CHUNK` windows (`chunks`). Every
+# chunk's inputs are handed to one worker thread as soon as they are built; it runs the network on
+# them in turn (torch and onnxruntime release the GIL while they compute, so it runs on the other
+# core) while the monitor's thread builds the next chunk's inputs and turns the finished chunks
+# into records and JSON lines, in order. Nothing waits for a later push: a push's lines are all
+# made before it returns, so a live stream gets no added latency. The worker runs the network at
+# the predictor's own thread count (`Predictor.enter_thread`, `--threads`).
+#
+# `mlfst monitor` and `mlfst live` run it (`stream.open_monitor`); a bare `Monitor` (the served
+# model, tests) only when asked (`chunk`). It needs the second core: with both taken by other
+# processes it costs a few ms of CPU a tick for nothing (BENCHMARKS.md, "Live monitor").
+#
+# Byte for byte: a window's outputs must not depend on the chunk it is run in. Math libraries
+# make no such promise in general (a row's sums may be blocked differently at another batch
+# size), but MKL's on x86 gives it for chunks that start at a multiple of 32 rows. That is not
+# assumed: the first push big enough to be cut checks it (`same_in_chunks`: random windows, whole
+# against in chunks through the worker, bit for bit, at that push's size and two others), and a
+# monitor whose network fails the check runs every push whole, as before.
+
+CHUNK = 256   # windows per forward pass: a multiple of 32, and 4 chunks a 1000-drone tick
+
+
+def chunks(n: int, size: int = CHUNK) -> list[tuple[int, int]]:
+    """(start, end) of the chunks of n windows: each starts at a multiple of `size`, the last
+    takes the rest (so none is under half a chunk unless n is)."""
+    k = max(1, round(n / size))
+    return list(itertools.pairwise([*(i * size for i in range(k)), n]))
+
+
+class ForwardPipe:
+    """The worker thread that runs a monitor's network on chunks, made at its first use."""
+
+    def __init__(self, predictor: Predictor, size: int | None = CHUNK) -> None:
+        self.predictor, self.size = predictor, size or CHUNK
+        self._pool: ThreadPoolExecutor | None = None
+        # None: not checked yet; off (size None) and test networks (`Predictor.chunkable`
+        # False) run every push whole
+        self._same: bool | None = None if size and predictor.chunkable else False
+
+    def cuts(self, n: int) -> list[tuple[int, int]] | None:
+        """The chunks to run n windows in, or None to run them whole."""
+        parts = chunks(n, self.size)
+        if len(parts) < 2:
+            return None
+        if self._same is None:
+            self._same = same_in_chunks(self, n)
+        return parts if self._same else None
+
+    def submit(self, x: np.ndarray) -> Future[np.ndarray]:
+        """The network's outputs for x, computed on the worker thread (in submission order)."""
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="mlfst-forward",
+                                            initializer=self.predictor.enter_thread)
+        return self._pool.submit(self.predictor.run, x)
+
+
+def same_in_chunks(pipe: ForwardPipe, n: int, seed: int = 0) -> bool:
+    """Whether the network gives every window the same outputs, bit for bit, run whole on this
+    thread and in chunks on the worker, for random windows at n and two other batch sizes."""
+    meta = pipe.predictor.meta
+    rng = np.random.default_rng(seed)
+    for size in sorted({n, 2 * CHUNK - CHUNK // 2, 5 * CHUNK - CHUNK // 2 - 1}):
+        x = rng.standard_normal((size, meta.ws, meta.n_features)).astype(np.float32)
+        whole = np.asarray(pipe.predictor.run(x))
+        parts = [pipe.submit(x[a:b]) for a, b in chunks(size)]
+        if not np.array_equal(np.concatenate([np.asarray(f.result()) for f in parts]), whole):
+            return False
+    return True

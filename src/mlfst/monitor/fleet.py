@@ -32,9 +32,9 @@ handled in rounds of array operations: every drone's first row of the batch, the
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pymap3d
@@ -56,7 +56,7 @@ from mlfst.kinematics import (
     wind_components,
     window_features,
 )
-from mlfst.monitor.backends import Predictor
+from mlfst.monitor.backends import ForwardPipe, Predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.checks import RowChecks, StartCheck
 from mlfst.monitor.records import RecordFormat, Steps, drone_json
@@ -70,6 +70,7 @@ _QI = np.array([_I[c] for c in QUAT])
 # Step columns the streaming preparation computes; the airborne flag (a centred filter) and
 # per-flight parameters are not known live.
 STREAMABLE = frozenset(STEP_CHANNELS)
+T = TypeVar("T")
 
 
 def step_local(channels: Sequence[str], features: Sequence[str], ws: int) -> np.ndarray:
@@ -159,12 +160,19 @@ class Windows:
     def __len__(self) -> int:
         return len(self.k)
 
+    def part(self, a: int, b: int) -> Windows:
+        """Windows a..b-1 (views)."""
+        return Windows(**{f.name: getattr(self, f.name)[a:b] for f in fields(self)})
+
+
 class Monitor:
     """Per-drone streaming preparation and batched prediction; see the module docstring."""
 
     def __init__(self, model: Predictor, alert_m: float | None = None,
                  level: float | None = None, alert: bool = False,
-                 gamma: float | None = None) -> None:
+                 gamma: float | None = None, chunk: int | None = None) -> None:
+        """`chunk`: run a push of many windows in chunks of that many, their forward passes on
+        a worker thread (`backends.ForwardPipe`); None (the default): every push in one pass."""
         meta = model.meta
         # the regions' level: the model's evaluate.region_level unless asked for another
         level = float(meta.config["evaluate"]["region_level"] if level is None else level)
@@ -221,6 +229,7 @@ class Monitor:
         self.buffers = FleetBuffers(self.ws, len(self._window_channels),
                                     [s for _, s in self.horizons], n_local=len(features),
                                     n_cells=1 if self.factor is None else len(self.factor))
+        self._pipe = ForwardPipe(model, chunk)
 
     def _factor(self, regions: Regions | None, level: float, alert: bool) -> np.ndarray | None:
         """(G, H) the conformal factor at `level` of each cell for each horizon's step (radius =
@@ -253,18 +262,39 @@ class Monitor:
     def push_lines(self, rows: RowBatch | Sequence[Row]) -> tuple[bytes, Steps,
                                                                   list[tuple[int, str]]]:
         """As `push`, the records as JSON lines (and as arrays, for counting)."""
-        steps, bad = self.advance(rows)
-        ids = self._ids
-        return self.format.lines(steps, [ids[i] for i in steps.slots.tolist()]), steps, bad
+        parts, bad = self._advance(rows, self._lines)
+        if len(parts) == 1:
+            return *parts[0], bad
+        return b"".join(t for t, _ in parts), Steps.joined([s for _, s in parts]), bad
 
     def advance(self, rows: RowBatch | Sequence[Row]) -> tuple[Steps, list[tuple[int, str]]]:
         """The rows through resampling, the buffers and the model: the steps as arrays."""
+        parts, bad = self._advance(rows, lambda s: s)
+        return (parts[0] if len(parts) == 1 else Steps.joined(parts)), bad
+
+    def _lines(self, steps: Steps) -> tuple[bytes, Steps]:
+        ids = self._ids
+        return self.format.lines(steps, [ids[i] for i in steps.slots.tolist()]), steps
+
+    def _advance(self, rows: RowBatch | Sequence[Row], each: Callable[[Steps], T],
+                 ) -> tuple[list[T], list[tuple[int, str]]]:
+        """`each` of the steps, in step order: of them all, or of each chunk of a push big
+        enough to be cut (`backends.ForwardPipe`: while the worker thread runs the chunks'
+        forward passes, this one builds the later chunks' inputs, then makes each chunk's
+        records as its pass is done)."""
         batch = rows if isinstance(rows, RowBatch) else RowBatch.of(rows)
         samples, bad = self._resample(batch)
         windows = self._windows(samples) if len(samples) else None
         if windows is None or not len(windows):
-            return Steps.empty(len(self.horizons)), bad
-        return self._predict(windows), bad
+            return [each(Steps.empty(len(self.horizons)))], bad
+        cuts = self._pipe.cuts(len(windows))
+        if cuts is None:
+            return [each(self._predict(windows))], bad
+        parts = [windows.part(a, b) for a, b in cuts]
+        # every chunk's inputs first: the worker runs their forward passes back to back
+        futures = [self._pipe.submit(self._inputs(p)) for p in parts]
+        return [each(self._predict(p, f.result())) for p, f in zip(parts, futures, strict=True)
+                ], bad
 
     # resampling
 
@@ -451,12 +481,12 @@ class Monitor:
             out[..., self._window_cols] = rel
         return out
 
-    def _outputs(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The network's output blocks (`ExportedMLFST`): state probabilities (B, 5), the
-        trajectory in the target space (B, HS, 3), the anticipated states (B, A, 5) and the
-        spread (B, HS)."""
-        out = np.asarray(self.model.run(x))
-        n, hs, b = len(STATES), self.hs, len(x)
+    def _outputs(self, out: np.ndarray, b: int) -> tuple[np.ndarray, ...]:
+        """The network's output for b windows in blocks (`ExportedMLFST`): state probabilities
+        (B, 5), the trajectory in the target space (B, HS, 3), the anticipated states (B, A, 5)
+        and the spread (B, HS)."""
+        out = np.asarray(out)
+        n, hs = len(STATES), self.hs
         if out.shape != (b, self.meta.output_width):
             raise ValueError(f"the model gave outputs of shape {out.shape}, expected "
                              f"({b}, {self.meta.output_width}): state probabilities, {hs} "
@@ -481,9 +511,12 @@ class Monitor:
         disp = from_target(at, pos, vel, yaw, self.hz, "displacement", self.scaling.frame)
         return disp + constant_velocity(vel, self.hs, self.hz)[:, self.h_idx]
 
-    def _predict(self, w: Windows) -> Steps:
+    def _predict(self, w: Windows, out: np.ndarray | None = None) -> Steps:
+        """The windows' records; `out`: the network's output for them, when already run."""
         b, n_h = len(w), len(self.horizons)
-        probs, traj, ahead_all, spread = self._outputs(self._inputs(w))
+        if out is None:
+            out = self.model.run(self._inputs(w))
+        probs, traj, ahead_all, spread = self._outputs(out, b)
         pos_t = w.pos[:, -1]
         at = pos_t[:, None, :] + self._displacement(traj, pos_t, w.vel, w.yaw)  # (B, H, 3) ENU
         origin = self.buffers.origin[w.slots][:, None, :]

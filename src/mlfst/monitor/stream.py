@@ -29,7 +29,7 @@ from mlfst.data.columns import split_line
 from mlfst.data.logs import LogTable, log_kind, read_log
 from mlfst.data.reader import Lines, os_cause
 from mlfst.data.schema import DataError
-from mlfst.monitor.backends import load_predictor
+from mlfst.monitor.backends import CHUNK, load_predictor
 from mlfst.monitor.fleet import Monitor
 from mlfst.monitor.records import Steps
 from mlfst.monitor.rows import COL, RowBatch, RowParser
@@ -178,13 +178,16 @@ def run_stream(stream: IO[bytes], out: IO[str], err: IO[str], monitor: Monitor, 
 def open_monitor(model: str | None = None, backend: str = "auto", alert_m: float | None = None,
                  threads: int | None = 1, bf16: bool = False, level: float | None = None,
                  alert: bool = False, gamma: float | None = None,
-                 ground_alt: float | None = None, tool: str = "monitor") -> Monitor:
+                 ground_alt: float | None = None, tool: str = "monitor",
+                 chunk: int | None = CHUNK) -> Monitor:
     """The monitor that `mlfst monitor` (and `mlfst live`, over the same records) runs: the
     model loaded, the options checked (ValueError naming the model for an uncalibrated
-    --level, --alert without regions), what was loaded frozen, the model said on stderr."""
+    --level, --alert without regions), what was loaded frozen, the model said on stderr; a
+    push of many windows in chunks of `chunk`, their forward passes on a worker thread
+    (`monitor.backends.ForwardPipe`)."""
     predictor = load_predictor(model, backend, threads, bf16=bf16)
     try:
-        monitor = Monitor(predictor, alert_m, level, alert, gamma)
+        monitor = Monitor(predictor, alert_m, level, alert, gamma, chunk)
     except ValueError as exc:
         raise ValueError(f"{predictor.source}: {exc}") from exc
     monitor.checks.default_ground = ground_alt
