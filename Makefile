@@ -48,7 +48,7 @@ studies: repro  ## single-task models, other split seeds, their report (about 11
 	$(BIN)/dvc repro studies/dvc.yaml
 
 # The tests' files spread over TEST_WORKERS processes (pytest-xdist; auto: one per core). A file's
-# tests stay in one process, so a module's fixture (a tiny project's `dvc repro`) is built once;
+# tests stay in one process, so a module's fixture (a tiny project's `mlfst repro`) is built once;
 # the longest files start first (tests/conftest.py). TEST_WORKERS=1: one process, no xdist.
 TEST_WORKERS ?= auto
 PYTEST := $(BIN)/python -m pytest -q $(if $(filter 1,$(TEST_WORKERS)),-p no:xdist,-n \

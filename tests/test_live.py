@@ -3,6 +3,7 @@ real browser (Debian's Chromium under Playwright) over two replayed synthetic fl
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -20,6 +21,7 @@ from typing import Any
 import pandas as pd
 import pymap3d
 import pytest
+import torch
 
 from mlfst import STATES
 from mlfst.cli import main
@@ -135,6 +137,23 @@ def test_server_gives_the_page_its_files_a_snapshot_and_events(ckpt: Path, tmp_p
         assert head[0] == "event: snapshot"
         first = json.loads(head[1].removeprefix("data: "))
         assert first["follow"]["id"] == "a" and len(first["follow"]["rows"]) > 100
+
+
+def test_each_source_thread_runs_the_network_at_the_monitors_thread_count(ckpt: Path,
+                                                                          tmp_path: Path):
+    a, _ = flights(tmp_path)
+    fleet, feed = build([str(a)], str(ckpt), speed=0.0, threads=1, echo=None)
+    model, seen = feed.monitor.model, []
+
+    def entered() -> None:
+        model.enter_thread()
+        seen.append((threading.current_thread().name, torch.get_num_threads()))
+
+    feed.monitor.model = dataclasses.replace(model, enter_thread=entered)
+    feed.start()
+    feed.join(60)
+    assert seen == [(f"live {a}", 1)]
+    assert fleet.sources[str(a)]["done"]
 
 
 def test_cli_live_refuses_a_missing_source(ckpt: Path, tmp_path: Path, capsys):

@@ -2,13 +2,14 @@
 pipeline's two independent arms side by side, one per core.
 
 `dvc dag` shows the arms: leave one value out (leave-out-train, leave-out) needs only
-data/labelled, and evaluate needs it and train but not portable-train. DVC runs a stage's
-command outside its repository lock (each stage's own inputs and outputs stay locked), so two
-`dvc --wait-for-lock repro <stage>` processes can share one project; a phase's targets run
-side by side, and a phase starts when the one before it has ended. Each training is one
-single-threaded process (`train.num_threads: 1`), so it gives the weights it gives alone, and
-the figures do not depend on what ran beside it. The last phase is a plain `dvc repro`: a stage
-no phase names runs there, and it says when nothing is left.
+data/labelled, and portable-train only that and data/splits; evaluate needs leave-out and train.
+So after prepare and label, one arm runs leave-out-train and leave-out while the other runs
+split, windows, train and portable-train; then evaluate runs alone, its baselines fitting on both
+cores. DVC runs a stage's command outside its repository lock (each stage's own inputs and
+outputs stay locked), so two `dvc --wait-for-lock repro` processes can share one project. Each
+training is one single-threaded process (`train.num_threads: 1`), so it gives the weights it
+gives alone, and no figure depends on what ran beside it. The last phase is a plain `dvc repro`:
+a stage no phase names runs there, and it says when nothing is left.
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ from typing import IO, Any
 Arm = tuple[str, ...]
 PHASES: tuple[tuple[Arm, ...], ...] = (
     (("label",),),
-    (("leave-out-train", "leave-out"), ("split", "windows", "train")),
-    (("evaluate",), ("portable-train",)),
+    (("leave-out-train", "leave-out"), ("split", "windows", "train", "portable-train")),
+    # alone: its baselines fit on both cores (beside a training it took 1.5 times as long)
+    (("evaluate",),),
     ((),),
 )
 

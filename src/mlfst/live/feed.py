@@ -119,6 +119,9 @@ class LiveFeed:
             th.join(timeout)
 
     def _run(self, src: Source) -> None:
+        # torch's thread count is per OS thread: this source's pushes run the network at the
+        # monitor's --threads, not at every core
+        self.monitor.model.enter_thread()
         fleet = self.fleet
         run = StreamRun(SharedMonitor(self.monitor, self.lock, fleet, src.name),  # type: ignore[arg-type]
                         Dropped(), FleetMessages(fleet, src.name, self.echo),
