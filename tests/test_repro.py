@@ -120,3 +120,8 @@ def test_the_first_failure_stops_the_other_arm_and_is_the_status() -> None:
     assert time.monotonic() - start < 30          # the sleeping arm was stopped, not waited for
     text = out.getvalue()
     assert "[bad] broken" in text and "failed (exit 4)" in text and "never" not in text
+
+
+def test_the_dvc_beside_this_python_runs_the_stages() -> None:
+    # `mlfst repro` run from the project's .venv without it on PATH still finds its dvc
+    assert Path(repro.dvc_command()) == Path(sys.executable).with_name("dvc")

@@ -19,6 +19,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import IO, Any
 
 # The phases, each a few arms side by side; an arm is stages in order. The first phase makes
@@ -118,10 +119,18 @@ def run_phase(arms: Sequence[Sequence[Sequence[str]]], names: Sequence[str],
     return next((arm.status for arm in runs if arm.status), 0)
 
 
-def run(cfg: Mapping[str, Any], dvc: str = "dvc", sink: IO[str] = sys.stdout) -> int:
+def dvc_command() -> str:
+    """The `dvc` installed beside this Python (the project's .venv), else the one on PATH."""
+    beside = Path(sys.executable).with_name("dvc")
+    return str(beside) if beside.exists() else "dvc"
+
+
+def run(cfg: Mapping[str, Any], dvc: str | None = None, sink: IO[str] = sys.stdout) -> int:
     """Every phase in turn, its arms side by side, where `side_by_side(cfg)`; else one plain
     `dvc repro`. The exit status of the first command that fails, or 0."""
     from mlfst import tracking
+
+    dvc = dvc or dvc_command()
 
     if not side_by_side(cfg):
         sink.write("the trainings are not one single-threaded process each (train.num_threads, "
