@@ -131,16 +131,14 @@ def run(cfg: Mapping[str, Any], dvc: str | None = None, sink: IO[str] = sys.stdo
     from mlfst import tracking
 
     dvc = dvc or dvc_command()
-
     if not side_by_side(cfg):
         sink.write("the trainings are not one single-threaded process each (train.num_threads, "
                    "trainer.devices, trainer.num_nodes): `dvc repro`, one stage at a time\n")
         sink.flush()
-        return subprocess.run([dvc, "repro"]).returncode
+        return run_phase([arm_commands((), first=True, dvc=dvc)], ["repro"], sink)
+    # MLflow creates a new store's tables on first use: once here, not by two arms racing
+    tracking.experiment_id(str(cfg["mlflow"]["experiments"]["pipeline"]))
     for i, phase in enumerate(PHASES):
-        if i == 1:
-            # MLflow creates a new store's tables on first use: once here, not by two arms racing
-            tracking.experiment_id(str(cfg["mlflow"]["experiments"]["pipeline"]))
         arms = [arm_commands(arm, first=i == 0, dvc=dvc) for arm in phase]
         status = run_phase(arms, [arm[-1] if arm else "repro" for arm in phase], sink)
         if status:
