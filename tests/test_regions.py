@@ -195,10 +195,23 @@ def test_online_coverage_returns_to_the_level_after_the_errors_double(seed):
     assert recovery_s(covered, at) <= RECOVERY_S
     assert (covered[at + int(RECOVERY_S * 10):].mean()) == pytest.approx(level, abs=0.03)
     assert covered[:at].mean() == pytest.approx(level, abs=0.03)
-    # the guarantee: |miss rate - alpha| <= (2 B + 2 gamma (d + 1)) / (gamma T), with B the
-    # largest |log(error / base)|
-    b = np.abs(np.log(errors / base)).max()
-    assert abs((~covered).mean() - (1 - level)) <= (2 * b + 2 * GAMMA * (delay + 1)) / (GAMMA * n)
+    # the guarantee: miss rate - alpha <= (B + gamma (d + 1)) / (gamma T), with B the largest
+    # log(error / base)
+    b = max(np.log(errors / base).max(), 0.0)
+    assert (~covered).mean() - (1 - level) <= (b + GAMMA * (delay + 1)) / (GAMMA * n)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_online_radius_never_goes_below_the_calibrated_one(seed):
+    # errors halve mid-way: two-sided, the rule would shrink the radius until 10 % miss again;
+    # floored, it comes back to the calibrated radius and stays there
+    n, at, delay, level = 4000, 2000, 30, 0.9
+    errors = scaled_up_stream(n, seed, at, factor=0.5)
+    base = np.full(n, np.sqrt(chi2.ppf(level, 3)))
+    online = replay_online(base, errors, np.zeros(n), np.arange(n), delay, 1 - level, GAMMA)
+    assert (online >= base - 1e-12).all()
+    np.testing.assert_allclose(online[at + 200:], base[at + 200:])
+    assert (errors[at:] <= online[at:]).mean() > 0.99
 
 
 def test_online_pairs_each_error_with_its_own_stream_and_skips_unscored_ones():
@@ -210,7 +223,8 @@ def test_online_pairs_each_error_with_its_own_stream_and_skips_unscored_ones():
     # stream 1: end 1 sees end 0's miss; end 2 sees end 1's NaN (no update); end 3 sees end 2
     np.testing.assert_allclose(np.log(r), [0, 0, 0.45, 0.45, 0.45, 0.45 - 0.05])
     assert online_step(np.zeros(2), np.array([True, False]), 0.1, 0.5) == pytest.approx(
-        [0.45, -0.05])
+        [0.45, 0.0])    # never below 0: a radius never tighter than calibrated
+    assert online_step(np.array([0.2]), np.array([False]), 0.1, 0.5) == pytest.approx([0.15])
     np.testing.assert_allclose(replay_online(base, errors, streams, ends, 1, 0.1, 0.0), base)
 
 

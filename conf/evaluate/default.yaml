@@ -6,7 +6,8 @@ threshold: 0.5
 region_level: 0.9
 # The online regions (`mlfst monitor`, and replayed over each test flight as model_online): each
 # error paired with the radius given h earlier moves that drone's and horizon's log radius by
-# online_gamma * (miss - (1 - region_level)); 0 keeps the calibrated radii.
+# online_gamma * (miss - (1 - region_level)), never below the calibrated radius; 0 keeps the
+# calibrated radii.
 online_gamma: 0.05
 # Onsets of these states, alarmed by the anticipation head's probability `horizon_s` ahead
 # (one of windows.anticipate_s). An onset counts as announced by an alarm that started at most

@@ -247,8 +247,9 @@ def _monitor_options(p: argparse.ArgumentParser) -> None:
                         "to 0.99 in steps of 0.01)")
     p.add_argument("--gamma", type=float, default=None,
                    help="the online regions' step: each error paired with its radius moves that "
-                        "drone's and horizon's log radius by gamma * (miss - (1 - level)); 0 "
-                        "keeps the calibrated radii (default evaluate.online_gamma)")
+                        "drone's and horizon's log radius by gamma * (miss - (1 - level)), never "
+                        "below the calibrated radius; 0 keeps the calibrated radii (default "
+                        "evaluate.online_gamma)")
     p.add_argument("--id-column", default="drone", help="the drone id column (default drone)")
     p.add_argument("--ground-alt", type=float,
                    help="the drones' ground altitude (m, as position_z): height is judged "

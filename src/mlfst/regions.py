@@ -19,14 +19,19 @@ quantile.
 Online (`online_step`, `replay_online`; the monitor's `Monitor`): per drone, cell and horizon,
 the radius is multiplied by exp(s), and s moves by gamma * (miss - alpha) each time an error is
 paired with the radius given h seconds earlier in that cell (miss 1 when the error exceeded
-it). A scale per cell, not one per drone: steady flight's covered errors would otherwise shrink
-the radius that a change of state then needs. This is adaptive conformal inference
-(Gibbs & Candes 2021) run on the log radius rather than on the level (online quantile tracking,
-Angelopoulos, Candes & Tibshirani 2023), so a radius never becomes infinite. Its guarantee,
-whatever the errors: while log(error / calibrated radius) stays within [-B, B], s stays within
-[-B - gamma (d + 1), B + gamma (d + 1)] for a feedback delay of d steps, and so the miss rate of
-any drone's stream of T paired errors in one cell is within (2 B + 2 gamma (d + 1)) / (gamma T)
-of alpha.
+it), and never below 0: a stream's regions widen when its errors outgrow the calibration and
+come back to the calibrated radius, never below it. A scale per cell, not one per drone: steady
+flight's covered errors would otherwise shrink the radius that a change of state then needs;
+the floor at 0 keeps a cell's covered steady errors from doing the same (docs/DESIGN.md,
+"Online regions"). This is
+adaptive conformal inference (Gibbs & Candes 2021) run on the log radius rather than on the
+level (online quantile tracking, Angelopoulos, Candes & Tibshirani 2023), so a radius never
+becomes infinite, projected onto s >= 0. Its guarantee, whatever the errors: while
+log(error / calibrated radius) stays at most B, s stays within [0, B + gamma (d + 1)] for a
+feedback delay of d steps, and the sum of gamma * (miss - alpha) is at most the final s (the
+floor only ever adds), so the miss rate of any drone's stream of T paired errors in one cell is
+at most alpha + (B + gamma (d + 1)) / (gamma T). Where the calibrated radius already covers
+more than the level, the stream is covered at that rate.
 
 `Regions` holds the quantile for a grid of levels (0.50, 0.51, ..., 0.99), every cell and every
 future step, so a checkpoint or an exported model serves any of these levels without the
@@ -210,10 +215,12 @@ def unconditional(errors: np.ndarray, levels: Sequence[float] = LEVELS) -> Regio
 # Online: the radius scaled by what the stream's own errors say
 # --------------------------------------------------------------------------------------------
 
-def online_step(log_scale: np.ndarray, missed: np.ndarray, alpha: float,
+def online_step(log_scale: np.ndarray | float, missed: np.ndarray | bool, alpha: float,
                 gamma: float) -> np.ndarray:
-    """One update of the log scale for each paired error: s + gamma * (miss - alpha)."""
-    return np.asarray(log_scale) + gamma * (np.asarray(missed, np.float64) - alpha)
+    """One update of the log scale for each paired error: max(0, s + gamma * (miss - alpha)),
+    so that a region is never tighter than its calibrated radius."""
+    return np.maximum(np.asarray(log_scale, np.float64)
+                      + gamma * (np.asarray(missed, np.float64) - alpha), 0.0)
 
 
 def replay_online(base: np.ndarray, errors: np.ndarray, streams: np.ndarray, ends: np.ndarray,
@@ -239,7 +246,8 @@ def replay_online(base: np.ndarray, errors: np.ndarray, streams: np.ndarray, end
         j = where.get((s, e - delay))
         if j is not None and np.isfinite(errors[j]):
             key = (s, int(cells[j]))
-            scale[key] = scale.get(key, 0.0) + gamma * (float(errors[j] > out[j]) - alpha)
+            missed = errors[j] > out[j]
+            scale[key] = float(online_step(scale.get(key, 0.0), missed, alpha, gamma))
         out[i] = base[i] * np.exp(scale.get((s, int(cells[i])), 0.0))
         where[(s, e)] = i
     return out
