@@ -7,8 +7,10 @@ For each calibrated level: coverage (the share of windows whose flown position l
 region) on all windows, on transition windows (the state changes within the longest horizon)
 and on airborne windows at 9 m/s or faster, the worst flight's, and the mean radius over the
 mean error, at t+1 / t+2 / t+3 s. At the configured level (`evaluate.region_level`) also the
-online regions as the monitor gives them (`evaluate.online_gamma`), with one scale per drone
-(one cell) and with one per drone and calibration cell (the default). One JSON object per line.
+online regions as the monitor gives them (`evaluate.online_gamma`): with one scale per drone
+(one cell) and with one per drone and calibration cell, each two-sided and floored at the
+calibrated radius (`regions.online_step`; the default: per drone and cell, floored at 0), and
+per drone and cell floored at 0.90x and 0.82x the calibrated radius. One JSON object per line.
 This is how the online rule was chosen, and what a user who wants transition windows covered
 pays for a higher `--level` (BENCHMARKS.md).
 """
@@ -71,12 +73,16 @@ def main() -> None:
                           **summary(errors, f.radius(regions, lv), groups, flights, steps)}))
     base, cells = f.radius(regions, level), f.cells(regions)
     grid = np.round(val["t"][ends] * hp.hz).astype(np.int64)
-    for keyed, key_cells in (("drone", None), ("drone_and_cell", cells)):
+    rules = [("drone", None, -np.inf), ("drone_and_cell", cells, -np.inf),
+             ("drone", None, 0.0), ("drone_and_cell", cells, -0.2),
+             ("drone_and_cell", cells, -0.1), ("drone_and_cell", cells, 0.0)]
+    for keyed, key_cells, floor in rules:
         online = base.copy()
         for k in steps:
             online[:, k] = replay_online(base[:, k], errors[:, k], flights, grid, k + 1,
-                                         1.0 - level, gamma, key_cells)
+                                         1.0 - level, gamma, key_cells, floor)
         print(json.dumps({"regions": f"online per {keyed}", "level": level, "gamma": gamma,
+                          "log_scale_floor": None if np.isinf(floor) else floor,
                           **summary(errors, online, groups, flights, steps)}))
 
 

@@ -212,6 +212,10 @@ def test_online_radius_never_goes_below_the_calibrated_one(seed):
     assert (online >= base - 1e-12).all()
     np.testing.assert_allclose(online[at + 200:], base[at + 200:])
     assert (errors[at:] <= online[at:]).mean() > 0.99
+    two_sided = replay_online(base, errors, np.zeros(n), np.arange(n), delay, 1 - level, GAMMA,
+                              floor=-np.inf)
+    assert two_sided[-1] < 0.7 * base[-1]
+    assert (errors[-1000:] <= two_sided[-1000:]).mean() == pytest.approx(level, abs=0.03)
 
 
 def test_online_pairs_each_error_with_its_own_stream_and_skips_unscored_ones():

@@ -216,16 +216,17 @@ def unconditional(errors: np.ndarray, levels: Sequence[float] = LEVELS) -> Regio
 # --------------------------------------------------------------------------------------------
 
 def online_step(log_scale: np.ndarray | float, missed: np.ndarray | bool, alpha: float,
-                gamma: float) -> np.ndarray:
-    """One update of the log scale for each paired error: max(0, s + gamma * (miss - alpha)),
-    so that a region is never tighter than its calibrated radius."""
+                gamma: float, floor: float = 0.0) -> np.ndarray:
+    """One update of the log scale for each paired error: max(floor, s + gamma * (miss -
+    alpha)); at the default floor 0 a region is never tighter than its calibrated radius
+    (-inf: the two-sided rule, for comparison)."""
     return np.maximum(np.asarray(log_scale, np.float64)
-                      + gamma * (np.asarray(missed, np.float64) - alpha), 0.0)
+                      + gamma * (np.asarray(missed, np.float64) - alpha), floor)
 
 
 def replay_online(base: np.ndarray, errors: np.ndarray, streams: np.ndarray, ends: np.ndarray,
                   delay: int, alpha: float, gamma: float, cells: np.ndarray | None = None,
-                  ) -> np.ndarray:
+                  floor: float = 0.0) -> np.ndarray:
     """(n,) the online radii of windows in stream order, as the monitor gives them.
 
     `base` (n,) the calibrated radii, `errors` (n,) what they are scored against (NaN: never
@@ -233,7 +234,8 @@ def replay_online(base: np.ndarray, errors: np.ndarray, streams: np.ndarray, end
     (n,) its grid step and `cells` (n,) its calibration cell (None: one); window i's error is
     known `delay` steps after its end, so the radius of the window ending at e has seen the
     errors of its stream's windows ending at e - delay and before, each moving the scale of its
-    own window's cell. Windows must be in step order per stream.
+    own window's cell, never below `floor` (`online_step`). Windows must be in step order per
+    stream.
     """
     base, errors = np.asarray(base, np.float64), np.asarray(errors, np.float64)
     streams, ends = np.asarray(streams), np.asarray(ends, np.int64)
@@ -247,7 +249,7 @@ def replay_online(base: np.ndarray, errors: np.ndarray, streams: np.ndarray, end
         if j is not None and np.isfinite(errors[j]):
             key = (s, int(cells[j]))
             missed = errors[j] > out[j]
-            scale[key] = float(online_step(scale.get(key, 0.0), missed, alpha, gamma))
+            scale[key] = float(online_step(scale.get(key, 0.0), missed, alpha, gamma, floor))
         out[i] = base[i] * np.exp(scale.get((s, int(cells[i])), 0.0))
         where[(s, e)] = i
     return out
