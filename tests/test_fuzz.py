@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from mlfst.data.schema import FLIGHT_COLUMNS, DataError
 from mlfst.data.validate import FlightRules, check_flight, read_flight, validate_paths
+from mlfst.monitor import rows as rows_module
 from mlfst.monitor.checks import RowChecks
 from mlfst.monitor.rows import BadRow, RowParser
 from synthetic import make_flight
@@ -150,9 +151,14 @@ def test_row_parser_raises_only_bad_row(parser: RowParser, flight_text: str, dat
     batch, bad = parser.parse_many(rows, list(range(2, len(rows) + 2)))
     assert np.isfinite(batch.values).all()
     assert len(batch) == good and len(batch) + len(bad) == len(rows)
-    plain = parser.parse_plain([",".join(f) for f in rows], 2)
-    if plain is not None:
-        assert np.isfinite(plain.values).all() and len(plain) == len(rows)
+    for pandas_rows in (10**9, 0):   # each of read_plain's parsers
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(rows_module, "PANDAS_ROWS", pandas_rows)
+            plain = parser.parse_plain([",".join(f) for f in rows], 2)
+        if plain is not None:   # every row good: the same rows, to the bit, as the careful path
+            assert np.isfinite(plain.values).all() and len(plain) == len(rows)
+            assert plain.values.tobytes() == batch.values.tobytes()
+            assert plain.drones == batch.drones
     checks = RowChecks({})
     ok, reasons = checks.on_their_own(batch.values)
     assert len(ok) == len(batch) and all(isinstance(r, str) for _, r in reasons)

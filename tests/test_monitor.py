@@ -32,6 +32,7 @@ from mlfst.data.windows import (
 )
 from mlfst.kinematics import unwrap_steps
 from mlfst.model.export import ModelMeta
+from mlfst.monitor import rows as rows_module
 from mlfst.monitor.backends import Predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
 from mlfst.monitor.fleet import Monitor
@@ -381,7 +382,9 @@ def csv_line(header: list[str], values: list[str], drone: str = "d1") -> str:
     return ",".join(fields[c] for c in header)
 
 
-def test_plain_lines_parse_as_the_csv_path_does_or_not_at_all():
+@pytest.mark.parametrize("pandas_rows", [10**9, 0], ids=["loadtxt", "pandas"])
+def test_plain_lines_parse_as_the_csv_path_does_or_not_at_all(pandas_rows, monkeypatch):
+    monkeypatch.setattr(rows_module, "PANDAS_ROWS", pandas_rows)   # each of read_plain's parsers
     df, _ = make_flight(seed=9)
     numbers = [[repr(float(v)) for v in row] for row in df.to_numpy()[:40]]
     for header in (["drone", *FLIGHT_COLUMNS], [*FLIGHT_COLUMNS, "drone"], list(FLIGHT_COLUMNS)):
@@ -390,6 +393,9 @@ def test_plain_lines_parse_as_the_csv_path_does_or_not_at_all():
         good = [line(v, f"d{i % 3}") for i, v in enumerate(numbers)]
         odd = numbers[5][:]
         odd[1:5] = [" 2.5", "+.5 ", "1E-3", "-0"]   # spellings float() takes
+        subtle = numbers[6][:]   # values whose bits a fast parser can get wrong
+        subtle[1:5] = ["-1e-400", "2.2250738585072011e-308", "0.1000000000000000055511151231257827",
+                       "  7  "]
         lat = FLIGHT_COLUMNS.index("position_y")
         bad = {"quoted": line([*numbers[3][:3], '"1.0"', *numbers[3][4:]]),
                "extra field": good[3] + ",1",
@@ -399,7 +405,7 @@ def test_plain_lines_parse_as_the_csv_path_does_or_not_at_all():
                "no fix": line([*numbers[3][:lat - 1], "0.0", "0.0", *numbers[3][lat + 1:]])}
         if "drone" in header:
             bad["empty id"] = line(numbers[3], " ")
-        for name, lines in {"good": good, "odd": [*good[:3], line(odd)],
+        for name, lines in {"good": good, "odd": [*good[:3], line(odd), line(subtle)],
                             **{k: [*good[:3], v, *good[3:6]] for k, v in bad.items()}}.items():
             plain = parser.parse_plain(lines, 2)
             slow, skipped = parser.parse_many(list(csv.reader(lines)), range(2, 2 + len(lines)))

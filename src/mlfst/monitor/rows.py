@@ -2,7 +2,7 @@
 
 `RowParser` reads a stream's header, then its rows one at a time (`parse`, which says what is
 wrong with a bad row), many at once (`parse_many`) or, for the usual batch of plain good rows,
-in one call of numpy's C parser (`parse_plain`). A row is usable when its numbers are finite, it
+in one call of a C parser (`parse_plain`). A row is usable when its numbers are finite, it
 passes validate's position rules (latitude, longitude, a GPS fix) and its quaternion is not zero.
 The header is mapped as validate maps it (`data.reader.map_header`): columns no reader knows
 are ignored (`warning` says which), a `ground_alt` column gives each drone's ground altitude
@@ -11,6 +11,7 @@ are ignored (`warning` says which), a `ground_alt` column gives each drone's gro
 
 from __future__ import annotations
 
+import io
 import math
 import operator
 from collections.abc import Mapping, Sequence
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
+import pandas as pd
 
 from mlfst.data.plausibility import NO_FIX_MESSAGE, bad_latitude, bad_longitude, no_fix
 from mlfst.data.reader import GROUND_COLUMN, map_header
@@ -151,19 +153,21 @@ class RowParser:
         return RowBatch([drones[i] for i in keep], values[keep], [lines[i] for i in keep]), bad
 
     def parse_plain(self, lines: Sequence[str], first_line: int) -> RowBatch | None:
-        """Lines that are all good rows of plain fields (no quotes), read by numpy's C parser
-        in one call; None when any line needs the care of `parse_many` (a quote, a blank
-        line, a field count, a field that is not a number, a value that fails the checks),
-        which then reads the whole batch. Numbers are parsed as float() parses them."""
+        """Lines that are all good rows of plain fields (no quotes), read in one call of a C
+        parser (`read_plain`); None when any line needs the care of `parse_many` (a quote, a
+        blank line, a field count, a field that is not a number, a missing value, a value that
+        fails the checks), which then reads the whole batch. Numbers are parsed to the same
+        bits as float() parses them (tests/test_monitor.py, tests/test_fuzz.py)."""
         text = "\n".join(lines)
         if not lines or '"' in text or "\r" in text or "\x00" in text:
             return None
         if {line.count(",") for line in lines} != {len(self.names) - 1}:
             return None
         try:
-            values = np.loadtxt(lines, delimiter=",", usecols=self._idx, dtype=np.float64,
-                                comments=None, ndmin=2)
-        except ValueError:
+            values = read_plain(lines, text, self._idx)
+        except ValueError:   # a field that is not a number (pandas' ParserError is one too)
+            return None
+        if values.shape != (len(lines), len(self._idx)):
             return None
         if self._id is None:
             drones = [self.default_id] * len(lines)
@@ -174,6 +178,23 @@ class RowParser:
         if self._ground is not None:
             self.note_grounds([line.split(",") for line in lines], drones)
         return RowBatch(drones, values, list(range(first_line, first_line + len(lines))))
+
+
+PANDAS_ROWS = 200   # from this many lines on, pandas' parser (about 0.75 ms a call + 0.65 us a
+                    # line here) beats numpy.loadtxt (4.5 us a line)
+
+
+def read_plain(lines: Sequence[str], text: str, columns: Sequence[int]) -> np.ndarray:
+    """(len(lines), len(columns)) float64: the fields at `columns` of plain CSV lines (`text`:
+    them joined by newlines), by numpy's or, for many lines, pandas' C parser; ValueError for
+    a field either cannot read."""
+    if len(lines) < PANDAS_ROWS:
+        return np.loadtxt(lines, delimiter=",", usecols=columns, dtype=np.float64,
+                          comments=None, ndmin=2)
+    # usecols come back in file order: picked again in the columns' order
+    table = pd.read_csv(io.StringIO(text), header=None, usecols=list(columns),
+                        dtype=np.float64, engine="c")
+    return table[list(columns)].to_numpy(np.float64)
 
 
 _NAN_FIELDS = ["nan"] * len(FLIGHT_COLUMNS)
