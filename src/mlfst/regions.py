@@ -23,15 +23,14 @@ it), and never below 0: a stream's regions widen when its errors outgrow the cal
 come back to the calibrated radius, never below it. A scale per cell, not one per drone: steady
 flight's covered errors would otherwise shrink the radius that a change of state then needs;
 the floor at 0 keeps a cell's covered steady errors from doing the same (docs/DESIGN.md,
-"Online regions"). This is
-adaptive conformal inference (Gibbs & Candes 2021) run on the log radius rather than on the
-level (online quantile tracking, Angelopoulos, Candes & Tibshirani 2023), so a radius never
-becomes infinite, projected onto s >= 0. Its guarantee, whatever the errors: while
-log(error / calibrated radius) stays at most B, s stays within [0, B + gamma (d + 1)] for a
-feedback delay of d steps, and the sum of gamma * (miss - alpha) is at most the final s (the
-floor only ever adds), so the miss rate of any drone's stream of T paired errors in one cell is
-at most alpha + (B + gamma (d + 1)) / (gamma T). Where the calibrated radius already covers
-more than the level, the stream is covered at that rate.
+"Online regions"). This is adaptive conformal inference (Gibbs & Candes 2021) run on the log
+radius rather than on the level (online quantile tracking, Angelopoulos, Candes & Tibshirani
+2023), so a radius never becomes infinite, projected onto s >= 0. Its guarantee, whatever the
+errors: while log(error / calibrated radius) stays at most B, s stays within
+[0, B + gamma (d + 1)] for a feedback delay of d steps, and the sum of gamma * (miss - alpha)
+is at most the final s (the floor only ever adds), so the miss rate of any drone's stream of T
+paired errors in one cell is at most alpha + (B + gamma (d + 1)) / (gamma T). Where the
+calibrated radius already covers more than the level, the stream is covered at that rate.
 
 `Regions` holds the quantile for a grid of levels (0.50, 0.51, ..., 0.99), every cell and every
 future step, so a checkpoint or an exported model serves any of these levels without the

@@ -239,8 +239,8 @@ def section(results: Evaluation) -> list[str]:
             "state to change: Mondrian calibration, nominal coverage per cell); the online "
             "rows scale it per flight, cell and horizon as `mlfst monitor` does, from the errors "
             "already paired with earlier radii, never below the calibrated radius; the "
-            "baselines' is the plain conformal quantile "
-            "of their calibration errors, the same for every window. Coverage is the share of "
+            "baselines' is the plain conformal quantile of their calibration errors, the same "
+            "for every window. Coverage is the share of "
             "windows whose flown position lies inside; it should be near the level in every "
             "row. " + radius_by_speed(reg),
             "",
