@@ -240,9 +240,10 @@ def section(results: Evaluation) -> list[str]:
             "rows scale it per flight, cell and horizon as `mlfst monitor` does, from the errors "
             "already paired with earlier radii, never below the calibrated radius; the "
             "baselines' is the plain conformal quantile of their calibration errors, the same "
-            "for every window. Coverage is the share of "
-            "windows whose flown position lies inside; it should be near the level in every "
-            "row. " + radius_by_speed(reg),
+            "for every window. Coverage is the share of windows whose flown position lies "
+            "inside; it should be near the level in every calibrated row, and at or above it in "
+            "the online rows (above it where the calibrated radius over-covers). "
+            + radius_by_speed(reg),
             "",
             *_region_table(reg),
             "",
