@@ -83,6 +83,21 @@ def test_a_network_that_depends_on_the_batch_runs_every_push_whole(cfg):
     assert len(sizes) == 1 and sizes[0] > 64 and checked > 1
 
 
+def test_the_check_cuts_its_windows_as_the_pipe_cuts_a_push(cfg):
+    on_worker: list[int] = []
+    main = threading.get_ident()
+
+    def net(x: np.ndarray) -> np.ndarray:
+        if threading.get_ident() != main:
+            on_worker.append(len(x))
+        return Echo(HS, 2)(x)
+
+    pipe = ForwardPipe(Predictor(net, echo_meta(cfg), "echo", "t", chunkable=True), 64)
+    assert same_in_chunks(pipe, 800)
+    # chunks of 64, the last taking the rest (at most 1.5 chunks), never the default 256
+    assert on_worker and all(len_ <= 96 for len_ in on_worker)
+
+
 def test_the_worker_runs_the_network_after_entering_its_thread_settings(cfg):
     entered: set[int] = set()
     ran: set[int] = set()

@@ -232,13 +232,14 @@ class ForwardPipe:
 
 def same_in_chunks(pipe: ForwardPipe, n: int, seed: int = 0) -> bool:
     """Whether the network gives every window the same outputs, bit for bit, run whole on this
-    thread and in chunks on the worker, for random windows at n and two other batch sizes."""
-    meta = pipe.predictor.meta
+    thread and in the pipe's chunks on the worker, for random windows at n and two other batch
+    sizes."""
+    meta, size = pipe.predictor.meta, pipe.size
     rng = np.random.default_rng(seed)
-    for size in sorted({n, 2 * CHUNK - CHUNK // 2, 5 * CHUNK - CHUNK // 2 - 1}):
-        x = rng.standard_normal((size, meta.ws, meta.n_features)).astype(np.float32)
+    for n_windows in sorted({n, 2 * size - size // 2, 5 * size - size // 2 - 1}):
+        x = rng.standard_normal((n_windows, meta.ws, meta.n_features)).astype(np.float32)
         whole = np.asarray(pipe.predictor.run(x))
-        parts = [pipe.submit(x[a:b]) for a, b in chunks(size)]
+        parts = [pipe.submit(x[a:b]) for a, b in chunks(n_windows, size)]
         if not np.array_equal(np.concatenate([np.asarray(f.result()) for f in parts]), whole):
             return False
     return True
