@@ -159,7 +159,7 @@ evaluate:
     - 10
     - 20
     - 50
-    forest_trees: 100
+    forest_trees: 50
     boosting:
       max_iter: 200
       learning_rate: 0.1

@@ -35,7 +35,9 @@ baselines:
   # kNN remembers training windows (all of them when null) and chooses k on validation windows.
   knn_max_windows: null
   knn_k: [1, 3, 5, 10, 20, 50]
-  forest_trees: 100
+  # The state and anticipation forests. 50 trees: on the validation windows macro F1 0.9621
+  # against 0.9625 with 100 (anticipation F1 within 0.003), in half the fit time.
+  forest_trees: 50
   # gradient-boosted trees on window summaries, one per horizon and axis (early stopping)
   boosting:
     max_iter: 200

@@ -408,8 +408,9 @@ def fit_state_forest(features: np.ndarray, labels: np.ndarray, seed: int,
     states at t, or (anticipation) the states at several horizons, flattened.
 
     Fitted on at most `max_windows` windows (seeded subsample); leaves of at least
-    `min_samples_leaf` windows keep the trees small. On the real windows (96 summary features)
-    10k windows fit in about 5 s on 2 cores, 20k in about 14 s for slightly better TURN F1.
+    `min_samples_leaf` windows keep the trees small. The evaluation's forests (40,000 windows,
+    mirror images included, 84 summary features) fit in about 12 s on 2 cores with 50 trees,
+    24 s with 100; the anticipation forest (15 outputs) in about twice that.
     """
     idx = subsample(len(features), max_windows, seed)
     forest = RandomForestClassifier(n_estimators=n_estimators, min_samples_leaf=min_samples_leaf,
