@@ -17,8 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from sklearn.base import clone
-from sklearn.ensemble import RandomForestClassifier
 from sklearn.metrics import f1_score
 
 from mlfst import kinematics as kin
@@ -52,7 +50,7 @@ def main() -> None:
                             geo.target, steps, False)
     x, x_val = bl.window_summary_features(tr.x), bl.window_summary_features(va.x)
     ahead = ant.future_labels(np.asarray(train["labels"]), tr.ends, geo.ahead_steps)
-    if mirror:
+    if mirror:   # the mirror images' future labels are the windows' own, as in the suite
         ahead = np.concatenate([ahead, ahead])
     ahead_val = ant.future_labels(np.asarray(val["labels"]), va.ends, geo.ahead_steps)
     print(f"{len(x)} training windows, {len(x_val)} validation windows, {x.shape[1]} features")
@@ -60,14 +58,12 @@ def main() -> None:
     if args.max_samples is not None:
         sizes.append((max(args.trees), args.max_samples))
     for trees, share in sizes:
-        # as `predictors.fit_state_forest` builds it, with the size under test
-        template = RandomForestClassifier(n_estimators=trees, min_samples_leaf=3, n_jobs=2,
-                                          random_state=seed, max_samples=share)
+        kw = {"n_estimators": trees, "max_windows": None, "max_samples": share}
         start = time.perf_counter()
-        state = clone(template).fit(x, np.asarray(tr.labels, np.uint8))
+        state = bl.fit_state_forest(x, tr.labels, seed, **kw)
         state_s = time.perf_counter() - start
         start = time.perf_counter()
-        future = clone(template).fit(x, ahead.reshape(len(ahead), -1).astype(np.uint8))
+        future = bl.fit_anticipation_forest(x, ahead, seed, **kw)
         future_s = time.perf_counter() - start
         probs = bl.predict_anticipation_forest(future, x_val, len(geo.ahead_steps))
         per_horizon = [macro_f1(ahead_val[:, i], probs[:, i]) for i in range(probs.shape[1])]

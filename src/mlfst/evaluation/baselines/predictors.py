@@ -403,18 +403,21 @@ def window_summary_features(x: np.ndarray) -> np.ndarray:
 
 def fit_state_forest(features: np.ndarray, labels: np.ndarray, seed: int,
                      n_estimators: int = 100, max_windows: int | None = 10_000,
-                     min_samples_leaf: int = 3, n_jobs: int = 2) -> RandomForestClassifier:
+                     min_samples_leaf: int = 3, n_jobs: int = 2,
+                     max_samples: float | None = None) -> RandomForestClassifier:
     """A multilabel RandomForestClassifier from window features to (n, k) 0/1 labels: the 5
     states at t, or (anticipation) the states at several horizons, flattened.
 
     Fitted on at most `max_windows` windows (seeded subsample); leaves of at least
     `min_samples_leaf` windows keep the trees small. The evaluation's forests (40,000 windows,
     mirror images included, 84 summary features) fit in about 12 s on 2 cores with 50 trees,
-    24 s with 100; the anticipation forest (15 outputs) in about twice that.
+    24 s with 100; the anticipation forest (15 outputs) in about twice that. `max_samples`: each
+    tree's bootstrap share (None: as many draws as windows, scikit-learn's default).
     """
     idx = subsample(len(features), max_windows, seed)
     forest = RandomForestClassifier(n_estimators=n_estimators, min_samples_leaf=min_samples_leaf,
-                                    n_jobs=min(n_jobs, 2), random_state=seed)
+                                    n_jobs=min(n_jobs, 2), random_state=seed,
+                                    max_samples=max_samples)
     return forest.fit(np.asarray(features)[idx], np.asarray(labels, np.uint8)[idx])
 
 
@@ -463,7 +466,7 @@ def persistence(labels: np.ndarray, ends: np.ndarray, n_horizons: int) -> np.nda
 
 
 def fit_anticipation_forest(features: np.ndarray, future: np.ndarray, seed: int,
-                            **forest_kw: int | None) -> RandomForestClassifier:
+                            **forest_kw: float | None) -> RandomForestClassifier:
     """`fit_state_forest` from window features (n, F) to the future labels (n, A, 5), flattened
     to A * 5 outputs; `forest_kw` goes to fit_state_forest (n_estimators, max_windows, ...)."""
     future = np.asarray(future)
