@@ -126,6 +126,7 @@ stages:
       - src/mlfst/tracking.py
     params:
       - seed
+      - windows.still  # rides in the checkpoint; the windows it reads do not change with it
       - model
       - train
       - trainer

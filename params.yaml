@@ -93,7 +93,15 @@ windows:
   - 3
   augment:
     mirror: 0.5
-    hold_s: 20.0
+    hold_s: 60.0
+  still:
+    lag_s: 1.0
+    speeds_mps:
+    - 0.05
+    - 0.2
+    change:
+    - 0.2
+    - 0.5
 model:
   arch: window
   hidden: 512

@@ -147,6 +147,46 @@ def test_absolute_target_needs_the_enu_frame_and_unknown_ones_are_refused():
 # Features
 
 
+STILL = {"lag_s": 1.0, "speeds_mps": [0.05, 0.2], "change": [0.2, 0.5]}
+
+
+def _drifting(speed_mps: np.ndarray, ws: int = 30, hz: float = 10.0) -> np.ndarray:
+    """(n, WS, 3) positions moving east at each window's steady `speed_mps`."""
+    t = np.arange(ws) / hz
+    return np.stack([np.outer(speed_mps, t), np.zeros((len(speed_mps), ws)),
+                     np.zeros((len(speed_mps), ws))], axis=-1)
+
+
+def test_a_still_windows_share_of_the_model_runs_from_0_to_1_between_the_two_speeds():
+    speeds = np.array([0.0, 0.05, 0.125, 0.2, 3.0])
+    np.testing.assert_allclose(kin.still_weight(_drifting(speeds), np.zeros(5), 10.0, STILL),
+                               [0.0, 0.0, 0.5, 1.0, 1.0], atol=1e-9)
+    # the window's fastest second decides: still but for one second's move of 0.5 m
+    jump = _drifting(np.zeros(1))
+    jump[0, 20:, 0] = 0.5
+    assert kin.still_weight(jump, np.zeros(1), 10.0, STILL)[0] == 1.0
+
+
+def test_a_still_window_keeps_the_model_where_it_expects_a_change_of_state():
+    still = _drifting(np.zeros(4))
+    np.testing.assert_allclose(kin.still_weight(still, np.array([0.0, 0.2, 0.35, 0.9]), 10.0,
+                                                STILL), [0.0, 0.0, 0.5, 1.0], atol=1e-9)
+
+
+def test_the_still_fallback_holds_the_last_seconds_drift_and_leaves_a_moving_window_alone():
+    past = _drifting(np.array([0.02, 5.0, 0.02]))
+    disp = np.full((3, 3, 3), 7.0)           # whatever the model said, at steps 10, 20, 30
+    change = np.array([0.0, 0.0, 1.0])       # the third: a take-off announced
+    out = kin.with_still_fallback(disp, past, change, [10, 20, 30], 10.0, STILL)
+    np.testing.assert_allclose(out[0, :, 0], [0.02, 0.04, 0.06], atol=1e-12)
+    np.testing.assert_allclose(out[0, :, 1:], 0.0, atol=1e-12)
+    np.testing.assert_array_equal(out[1:], disp[1:])
+    assert kin.with_still_fallback(disp, past, change, [10, 20, 30], 10.0, None) is disp
+    with pytest.raises(ValueError, match=r"windows\.still"):
+        kin.with_still_fallback(disp, past, change, [10], 10.0,
+                                {**STILL, "lag_s": 3.0})
+
+
 def test_channels_for_the_heading_frame_start_with_yaw_and_hold_each_column_once(
         default_features):
     ch = kin.channels_for(default_features, "heading")

@@ -126,10 +126,13 @@ def test_radius_m_equals_the_offline_region_for_the_same_window(ckpt: Path, tmp_
         i = i[key[i + s + 1] == key[i]]
         err = np.linalg.norm(pos[i] + f.disp[np.searchsorted(ends, i), s] - pos[i + s + 1],
                              axis=-1)
-        inside = err <= radius[np.searchsorted(ends, i), s]
+        margin = err - radius[np.searchsorted(ends, i), s]
+        inside = margin <= 0
         assert len(covered[h]) == len(i)
-        # (the lines round to the millimetre: a tie could flip one window; none does here)
-        assert sum(covered[h]) == int(inside.sum()), h
+        # the lines round to the millimetre: a window whose error is within a millimetre of
+        # its radius may fall either way, and no other
+        ties = int((np.abs(margin) < 1e-3).sum())
+        assert abs(sum(covered[h]) - int(inside.sum())) <= ties, (h, ties)
     # the exported model (its sidecar carries the regions and horizons) gives the same
     onnx, _ = export_onnx(module, tmp_path / "m.onnx")
     on_ort, _ = replay(Monitor(load_predictor(str(onnx), threads=1), gamma=0.0), text,

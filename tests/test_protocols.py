@@ -81,12 +81,47 @@ def test_a_held_hover_stays_put_for_minutes_and_starts_at_height_zero(labelled):
         # in the air from the first step: height 0 there, the drift down after
         assert s["height"].iloc[0] == pytest.approx(0.0, abs=1e-9)
         assert s["height"].iloc[-1] == pytest.approx(-2.0, abs=0.3)
-    # the known answer: the future is a hold, so constant velocity is all but exact
+    # the known answer: the future is a hold, so the truth barely moves and constant velocity
+    # errs by no more than the logged velocity's wander
     arrays = flight_windows(held, sorted(held["flight"].unique()), ["yaw"], 30, 30)
     true = future_displacement(arrays, arrays["ends"], 30)
     cv = kin.constant_velocity(np.asarray(arrays["vel"][arrays["ends"]], np.float64), 30, HZ)
     assert np.linalg.norm(true[:, -1, :2], axis=-1).mean() < 0.3
     assert np.linalg.norm((cv - true)[:, -1], axis=-1).mean() < 0.5
+
+
+def _a_hover_stretch(labelled: pd.DataFrame) -> pd.DataFrame:
+    for _, g in labelled.groupby("flight"):
+        g = g.sort_values(["segment", "t"]).reset_index(drop=True)
+        runs = [r for r in streams.hover_stretches(g) if r[1] - r[0] >= 15]
+        if runs:
+            return g.iloc[runs[0][0]:runs[0][1]]
+    raise AssertionError("the synthetic flights hover after their climb and between legs")
+
+
+def test_a_held_hover_is_not_its_stretch_repeated_and_its_steps_are_the_stretchs(labelled):
+    stretch = _a_hover_stretch(labelled)
+    rows = len(stretch)
+    # a hover's wander: the synthetic flights hold still, so give the stretch some
+    phase = np.linspace(0.0, 3.0 * np.pi, rows)
+    stretch = stretch.assign(e=stretch["e"] + 0.2 * np.sin(phase),
+                             n=stretch["n"] + 0.1 * np.cos(phase))
+    out = streams.held(stretch, 600, HZ, np.random.default_rng(0))
+    again = streams.held(stretch, 600, HZ, np.random.default_rng(0))
+    pd.testing.assert_frame_equal(out, again)
+    assert len(out) == 600 and out["segment"].nunique() == 1
+    pos = out[["e", "n", "u"]].to_numpy(np.float64)
+    # looping the stretch made the position one period on exactly the position now, which no
+    # real hover does; a block bootstrap does so nowhere but by chance
+    same = np.linalg.norm(pos[rows:] - pos[:-rows], axis=1) < 1e-9
+    assert same.mean() < 0.1
+    # every step is one of the stretch's own (net drift out, turned: the same length), seams
+    # included, so position and yaw are continuous
+    src = stretch[["e", "n", "u"]].to_numpy(np.float64)
+    flat = src - src[0] - np.arange(rows)[:, None] / (rows - 1) * (src[-1] - src[0])
+    longest = np.linalg.norm(np.diff(flat, axis=0), axis=1).max()
+    assert np.linalg.norm(np.diff(pos, axis=0), axis=1).max() <= longest + 1e-9
+    assert np.abs(np.diff(out["yaw"])).max() <= np.abs(np.diff(stretch["yaw"])).max() + 1e-9
 
 
 def test_a_flight_without_an_airborne_hover_has_no_hover_stream(labelled):

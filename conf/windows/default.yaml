@@ -55,9 +55,21 @@ anticipate_s: [1, 2, 3]
 # M100 flies along its body y axis) with this probability,
 # so that a route flown one way round teaches turns both ways. Rotation and translation need no
 # augmentation: the heading frame and the positions relative to t are invariant to them.
-# hold_s: each training flight's longest airborne hover looped into this many seconds of held
-# hover, added as a flight of its own (data/streams.py's hover hold). R1's hovers all end in a
-# departure within seconds; without these, a hover teaches that a departure is coming.
+# hold_s: each training flight's longest airborne hover held for this many seconds (seeded
+# blocks of its steps, data/streams.py's hover hold), added as a flight of its own. R1's hovers
+# all end in a departure within seconds; without these, a hover teaches that a departure is
+# coming.
 augment:
   mirror: 0.5
-  hold_s: 20.0
+  hold_s: 60.0
+# A still window's fallback (kinematics.with_still_fallback): where the window's positions never
+# move faster than speeds_mps[0] over lag_s seconds and the anticipation head expects no change
+# of state (change score below change[0]), the prediction is that last lag_s's drift held on,
+# blended linearly into the model's up to speeds_mps[1] or change[1]. R1's hovers all end in a
+# departure, which nothing in a still window announces; a spin-up to take off is announced (the
+# throttle), and there the model's prediction stays. Chosen on the validation and calibration
+# flights and their held hovers (BENCHMARKS.md). null: the model's prediction everywhere.
+still:
+  lag_s: 1.0
+  speeds_mps: [0.05, 0.2]
+  change: [0.2, 0.5]

@@ -409,6 +409,57 @@ def last_step(arrays: Mapping[str, np.ndarray], ends: np.ndarray,
 
 
 # --------------------------------------------------------------------------------------------
+# A still window: the last second's drift instead of a departure
+# --------------------------------------------------------------------------------------------
+
+def still_weight(past_pos: np.ndarray, change: np.ndarray, hz: float,
+                 still: Mapping[str, Any]) -> np.ndarray:
+    """(n,) the model's share of each window's prediction: 1 but in a still window whose
+    states the model expects to stay as they are.
+
+    A window's speed here is the largest distance its positions `past_pos` (n, WS, 3) move
+    in `still["lag_s"]` seconds, over that time; by it the share runs linearly from 0 at
+    `still["speeds_mps"][0]` to 1 at `[1]`. Positions, not the velocity channel: in a hover the
+    logged velocity wanders by tenths of a metre per second while GPS barely moves. By
+    `change` (n,), the model's expected change of state (`regions.change_score`), the share
+    runs from 0 at `still["change"][0]` to 1 at `[1]`, and the larger of the two is taken: a
+    still drone that spins up to take off announces it (the anticipation head reads the
+    throttle), and the model's prediction is kept."""
+    lag = steps_ahead(float(still["lag_s"]), hz)
+    pos = np.asarray(past_pos, np.float64)
+    (low, high), (c_low, c_high) = ((float(a), float(b)) for a, b in
+                                    (still["speeds_mps"], still["change"]))
+    if not 0 < lag < pos.shape[1] or not 0 <= low < high or not 0 <= c_low < c_high:
+        raise ValueError(f"windows.still needs 0 < lag_s < the window, 0 <= speeds_mps[0] < "
+                         f"speeds_mps[1] and 0 <= change[0] < change[1], got {dict(still)} "
+                         f"for a window of {pos.shape[1]} steps")
+    speed = (np.linalg.norm(pos[:, lag:] - pos[:, :-lag], axis=-1) * hz / lag).max(axis=1)
+    by_change = (np.asarray(change, np.float64) - c_low) / (c_high - c_low)
+    return np.clip(np.maximum((speed - low) / (high - low), by_change), 0.0, 1.0)
+
+
+def with_still_fallback(disp: np.ndarray, past_pos: np.ndarray, change: np.ndarray,
+                        steps: Sequence[int], hz: float,
+                        still: Mapping[str, Any] | None) -> np.ndarray:
+    """ENU displacements `disp` (n, K, 3) at the future `steps` (1-based, K of them), blended
+    in a still window (`still_weight`) toward the last `lag_s` seconds' drift held on.
+
+    Why: R1's hovers all end in a departure, so from a still window the model predicts the
+    departure R1's mission script had next, where nothing in the window announces it. The drift
+    of the last second is what a still drone's GPS position does next (measured on the
+    validation and calibration flights and the held hovers built from them: BENCHMARKS.md).
+    `still` None: `disp` as it is."""
+    if still is None:
+        return disp
+    pos = np.asarray(past_pos, np.float64)
+    share = still_weight(pos, change, hz, still)[:, None, None]
+    lag = steps_ahead(float(still["lag_s"]), hz)
+    drift = (pos[:, -1] - pos[:, -1 - lag]) / lag        # metres per step
+    held = drift[:, None, :] * np.asarray(steps, np.float64)[None, :, None]
+    return share * disp + (1.0 - share) * held
+
+
+# --------------------------------------------------------------------------------------------
 # A whole flight turned about the vertical axis, or mirrored
 # --------------------------------------------------------------------------------------------
 

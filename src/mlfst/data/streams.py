@@ -9,9 +9,10 @@ never what happened.
   or a log starts in the air: the ENU origin (the first fix) moves there, so `height` is 0 there
   and goes below 0 on the way down, and a slow linear drift of a few metres is added to the
   altitude over the rest of the stream, as GPS altitude drifts.
-- `hover_hold`: each flight's longest real airborne hover stretch (IDLE-HOVER alone), looped
-  into a stream of minutes with continuity (each copy turned and moved to start where the one
-  before ended), starting in the air (height re-referenced there), with a seeded downward drift.
+- `hover_hold`: each flight's longest real airborne hover stretch (IDLE-HOVER alone), resampled
+  into a stream of minutes with continuity (seeded blocks of its steps, each turned and moved to
+  start where the one before ended), starting in the air (height re-referenced there), with a
+  seeded downward drift.
 - `another_pack`: battery current scaled and offset and voltage of another cell count, seeded
   per flight, as another airframe's pack would read.
 """
@@ -91,30 +92,55 @@ def hover_stretches(flight: pd.DataFrame) -> list[tuple[int, int]]:
     return sorted(runs, key=lambda r: (r[0] - r[1], r[0]))
 
 
-def looped(stretch: pd.DataFrame, n_rows: int, hz: float) -> pd.DataFrame:
-    """`stretch` repeated to `n_rows` rows as a hold: its net displacement taken out (positions
-    less a linear ramp from 0 to it, velocities less its mean velocity), so that every copy
-    ends where it started, and each copy turned about the vertical by the yaw the stretch
-    turned through, so that yaw goes on where it stopped (`turn_flight`: positions,
-    velocities, attitude and wind turn together)."""
+def held(stretch: pd.DataFrame, n_rows: int, hz: float, rng: np.random.Generator,
+         min_block_s: float = 0.5) -> pd.DataFrame:
+    """`stretch` resampled into a hold of `n_rows` rows: a block bootstrap of its steps.
+
+    The stretch's net displacement is taken out first (positions less a linear ramp from 0 to
+    it, velocities less its mean velocity). The hold is then blocks of its consecutive steps, of
+    seeded lengths from `min_block_s` to the whole stretch and seeded starts, each moved to go on
+    where the one before ended (its anchor, the step before it, on the last position) and turned
+    about the vertical by the yaw between them (`turn_flight`: positions, velocities, attitude
+    and wind turn together), so that position and yaw are continuous. Of two seeded candidate
+    blocks, the one that ends nearer the stretch's first position is kept, as a position hold
+    keeps the drone near its point: the wander stays bounded over minutes.
+
+    Blocks, not copies of the whole stretch: looping a stretch of 1 to 3 s repeats the motion
+    with that period, so that the truth 1, 2 or 3 s ahead is exactly the position at t, which no
+    real hover gives and which flatters holding the last position."""
     base = stretch.reset_index(drop=True)
+    rows = len(base)
+    if rows < 3:
+        raise ValueError(f"a hover stretch to hold needs at least 3 steps, got {rows}")
     pos = base[["e", "n", "u"]].to_numpy(np.float64)
     net = pos[-1] - pos[0]
-    ramp = np.arange(len(base))[:, None] / max(len(base) - 1, 1) * net
-    held = pos - pos[0] - ramp
-    bias = net * hz / max(len(base) - 1, 1)
-    at_origin = base.assign(e=held[:, 0], n=held[:, 1], u=held[:, 2],
+    ramp = np.arange(rows)[:, None] / (rows - 1) * net
+    flat = pos - pos[0] - ramp
+    bias = net * hz / (rows - 1)
+    at_origin = base.assign(e=flat[:, 0], n=flat[:, 1], u=flat[:, 2],
                             ve=base["ve"] - bias[0], vn=base["vn"] - bias[1],
                             vu=base["vu"] - bias[2])
-    turn = float(base["yaw"].iloc[-1] - base["yaw"].iloc[0])
-    copies: list[pd.DataFrame] = []
-    while sum(len(c) for c in copies) < n_rows:
-        c = turn_flight(at_origin, len(copies) * turn)
-        for i, col in enumerate(("e", "n", "u")):
-            c[col] = c[col] + pos[0, i]
-        c["height"] = c["u"]
-        copies.append(c)
-    out = pd.concat(copies, ignore_index=True).iloc[:n_rows].copy()
+    yaw = base["yaw"].to_numpy(np.float64)
+    shortest = min(max(int(round(min_block_s * hz)), 1), rows - 1)
+    end, end_yaw = pos[0].copy(), float(yaw[0])
+    blocks: list[pd.DataFrame] = []
+    while sum(len(b) for b in blocks) < n_rows:
+        candidates = []
+        for _ in range(2):
+            k = int(rng.integers(shortest, rows))      # steps in the block, after its anchor
+            first = int(rng.integers(1, rows - k + 1))  # its first step; first - 1: the anchor
+            block = turn_flight(at_origin.iloc[first - 1:first + k], end_yaw - yaw[first - 1])
+            p = block[["e", "n", "u"]].to_numpy(np.float64)
+            p = p - p[0] + end
+            block["e"], block["n"], block["u"] = p[:, 0], p[:, 1], p[:, 2]
+            candidates.append(block.iloc[1:])
+        block = min(candidates, key=lambda b: float(np.linalg.norm(
+            b[["e", "n"]].to_numpy(np.float64)[-1] - pos[0, :2])))
+        end = block[["e", "n", "u"]].to_numpy(np.float64)[-1]
+        end_yaw = float(block["yaw"].iloc[-1])
+        blocks.append(block)
+    out = pd.concat(blocks, ignore_index=True).iloc[:n_rows].copy()
+    out["height"] = out["u"]
     out["t"] = float(base["t"].iloc[0]) + np.arange(n_rows) / hz
     out["segment"] = int(base["segment"].iloc[0])
     return out
@@ -124,8 +150,8 @@ def hover_hold(steps: pd.DataFrame, seed: int, hz: float, hold_s: float = 120.0,
                min_stretch_s: float = 1.0, trim_s: float = 0.2,
                drift_m: Sequence[float] = (0.0, 7.0),
                ) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
-    """Each flight's longest airborne hover stretch of at least `min_stretch_s`, looped into
-    `hold_s` seconds (`looped`), re-referenced at its first step, with a seeded downward
+    """Each flight's longest airborne hover stretch of at least `min_stretch_s`, held for
+    `hold_s` seconds (`held`, seeded), re-referenced at its first step, with a seeded downward
     altitude drift of a size in `drift_m`. Flights without such a stretch are left out."""
     rng = np.random.default_rng(seed)
     parts, done = [], []
@@ -139,7 +165,7 @@ def hover_hold(steps: pd.DataFrame, seed: int, hz: float, hold_s: float = 120.0,
         if not runs:
             continue
         a, b = runs[0]
-        stream = looped(g.iloc[a:b], int(round(hold_s * hz)), hz)
+        stream = held(g.iloc[a:b], int(round(hold_s * hz)), hz, rng)
         parts.append(rereferenced(stream.assign(height=stream["u"]), 0, drift))
         done.append({"flight": f, "stretch_s": round((b - a) / hz, 1),
                      "height_m": round(float(g["height"].iloc[a]), 1),

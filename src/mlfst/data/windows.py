@@ -221,7 +221,7 @@ def with_held_hovers(arrays: dict[str, np.ndarray], labelled: pd.DataFrame,
                      flights: Sequence[int], channels: Sequence[str], ws: int, hs: int,
                      stride: int, hz: float, hold_s: float, seed: int = 0,
                      ) -> dict[str, np.ndarray]:
-    """Training arrays with each training flight's longest airborne hover looped into `hold_s`
+    """Training arrays with each training flight's longest airborne hover held for `hold_s`
     seconds (`streams.hover_hold`, the hover-hold protocol's construction) appended as a flight
     of its own (id: minus the flight's), windowed at the training stride.
 

@@ -49,6 +49,7 @@ class ModelMeta:
     config: dict[str, Any]
     anticipate_s: tuple[float, ...] = ()
     regions: Regions | None = None      # None: trained before calibration, no radius
+    still: dict[str, Any] | None = None  # windows.still: None, no still-window fallback
 
     @property
     def output_width(self) -> int:
@@ -66,7 +67,8 @@ class ModelMeta:
                    threshold=float(hp.threshold), n_features=int(hp.n_features),
                    scaling=Scaling.from_dict(hp.scaling), config=_plain(hp.config),
                    anticipate_s=tuple(float(a) for a in hp.get("anticipate_s", ())),
-                   regions=module.regions)
+                   regions=module.regions,
+                   still=_plain(hp.still) if hp.get("still") else None)
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": META_FORMAT, "ws": self.ws, "hs": self.hs, "hz": self.hz,
@@ -74,7 +76,8 @@ class ModelMeta:
                 "n_features": self.n_features, "states": list(STATES),
                 "scaling": self.scaling.to_dict(), "config": self.config,
                 "anticipate_s": list(self.anticipate_s),
-                "regions": self.regions.to_dict() if self.regions is not None else None}
+                "regions": self.regions.to_dict() if self.regions is not None else None,
+                "still": self.still}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ModelMeta:
@@ -84,7 +87,8 @@ class ModelMeta:
                    threshold=float(d["threshold"]), n_features=int(d["n_features"]),
                    scaling=Scaling.from_dict(d["scaling"]), config=dict(d["config"]),
                    anticipate_s=tuple(float(a) for a in d.get("anticipate_s", ())),
-                   regions=Regions.from_dict(d["regions"]) if d.get("regions") else None)
+                   regions=Regions.from_dict(d["regions"]) if d.get("regions") else None,
+                   still=dict(d["still"]) if d.get("still") else None)
 
 
 def _plain(obj: Any) -> Any:

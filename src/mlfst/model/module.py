@@ -52,7 +52,8 @@ class MLFSTModule(pl.LightningModule):
                  scaling: dict[str, Any] | None = None,
                  config: dict[str, Any] | None = None,
                  anticipate_s: Sequence[float] = (), w_ahead: float = 1.0,
-                 w_spread: float = 1.0, regions: dict[str, Any] | None = None) -> None:
+                 w_spread: float = 1.0, regions: dict[str, Any] | None = None,
+                 still: dict[str, Any] | None = None) -> None:
         super().__init__()
         if traj_loss not in TRAJ_LOSSES:
             raise ValueError(f"train.traj_loss must be one of {', '.join(TRAJ_LOSSES)}, "
@@ -96,6 +97,7 @@ class MLFSTModule(pl.LightningModule):
             scaling=scaling.to_dict(), config=dict(cfg),
             anticipate_s=[float(a) for a in w["anticipate_s"]],
             w_ahead=float(t["w_ahead"]), w_spread=float(t["w_spread"]),
+            still=dict(w["still"]) if w.get("still") else None,
         )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:

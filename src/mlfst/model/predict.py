@@ -12,7 +12,14 @@ import torch
 from tqdm import tqdm
 
 from mlfst import STATES, atomic
-from mlfst.data.windows import Scaling, future_displacement, gather_inputs, to_displacement
+from mlfst.data.windows import (
+    Scaling,
+    future_displacement,
+    gather_inputs,
+    input_index,
+    to_displacement,
+)
+from mlfst.kinematics import with_still_fallback
 from mlfst.model.module import MLFSTModule
 from mlfst.regions import Groups, Regions, change_score, horizontal_speed
 
@@ -56,7 +63,11 @@ def forecast_windows(module: MLFSTModule, arrays: Mapping[str, np.ndarray], ends
             f = module.forecast(torch.from_numpy(gather_inputs(arrays, e, hp.ws, scaling)))
             disp = to_displacement(f.traj_m.numpy().astype(np.float64), arrays, e, hp.hz,
                                    hp.target, scaling.frame)
-            parts.append((f.probs.numpy(), disp, f.ahead.numpy(),
+            probs, ahead = f.probs.numpy(), f.ahead.numpy()
+            disp = with_still_fallback(disp, arrays["pos"][input_index(e, hp.ws)],
+                                       change_score(probs, ahead), range(1, hp.hs + 1), hp.hz,
+                                       hp.get("still"))
+            parts.append((probs, disp, ahead,
                           f.spread.numpy().astype(np.float64),
                           horizontal_speed(np.asarray(arrays["vel"][e]))))
     if not parts:

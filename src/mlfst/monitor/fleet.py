@@ -55,6 +55,7 @@ from mlfst.kinematics import (
     unwrap_steps,
     wind_components,
     window_features,
+    with_still_fallback,
 )
 from mlfst.monitor.backends import ForwardPipe, Predictor
 from mlfst.monitor.buffers import FleetBuffers, occurrence, rounds
@@ -497,19 +498,25 @@ class Monitor:
         return (out[:, :n], out[:, n:a0].reshape(b, hs, 3).astype(np.float64),
                 out[:, a0:a1].reshape(b, -1, n), out[:, a1:].astype(np.float64))
 
-    def _displacement(self, traj: np.ndarray, pos: np.ndarray, vel: np.ndarray,
-                      yaw: np.ndarray) -> np.ndarray:
+    def _displacement(self, traj: np.ndarray, past_pos: np.ndarray, vel: np.ndarray,
+                      yaw: np.ndarray, change: np.ndarray) -> np.ndarray:
         """(B, H, 3) ENU displacements from t at the horizons' steps: `to_displacement` of the
         (B, HS, 3) predictions (`kinematics.from_target`), on those steps only, with the same
         arithmetic for each (the turn back to ENU is per step; constant velocity is added as
-        `from_target` adds it)."""
-        pos, vel = np.asarray(pos, np.float64), np.asarray(vel, np.float64)
+        `from_target` adds it), then the still-window fallback as `forecast_windows` applies
+        it; `past_pos` (B, WS, 3): the windows' positions, `change` (B,) the expected change
+        of state (`regions.change_score`)."""
+        past_pos = np.asarray(past_pos, np.float64)
+        pos, vel = past_pos[:, -1], np.asarray(vel, np.float64)
         yaw, target = np.asarray(yaw, np.float64), self.meta.target
         at = traj[:, self.h_idx]
         if target != "cv_residual":
-            return from_target(at, pos, vel, yaw, self.hz, target, self.scaling.frame)
-        disp = from_target(at, pos, vel, yaw, self.hz, "displacement", self.scaling.frame)
-        return disp + constant_velocity(vel, self.hs, self.hz)[:, self.h_idx]
+            disp = from_target(at, pos, vel, yaw, self.hz, target, self.scaling.frame)
+        else:
+            disp = from_target(at, pos, vel, yaw, self.hz, "displacement", self.scaling.frame)
+            disp = disp + constant_velocity(vel, self.hs, self.hz)[:, self.h_idx]
+        return with_still_fallback(disp, past_pos, change, self.h_idx + 1, self.hz,
+                                   self.meta.still)
 
     def _predict(self, w: Windows, out: np.ndarray | None = None) -> Steps:
         """The windows' records; `out`: the network's output for them, when already run."""
@@ -518,12 +525,13 @@ class Monitor:
             out = self.model.run(self._inputs(w))
         probs, traj, ahead_all, spread = self._outputs(out, b)
         pos_t = w.pos[:, -1]
-        at = pos_t[:, None, :] + self._displacement(traj, pos_t, w.vel, w.yaw)  # (B, H, 3) ENU
+        change = change_score(probs, ahead_all)
+        at = pos_t[:, None, :] + self._displacement(traj, w.pos, w.vel, w.yaw, change)
         origin = self.buffers.origin[w.slots][:, None, :]
         lat, lon, alt = pymap3d.enu2geodetic(at[..., 0], at[..., 1], at[..., 2], origin[..., 0],
                                              origin[..., 1], origin[..., 2])
         if self.factor is not None:
-            cells = self.regions.cells(horizontal_speed(w.vel), change_score(probs, ahead_all))
+            cells = self.regions.cells(horizontal_speed(w.vel), change)
             base = spread[:, self.h_idx] * self.factor[cells]
         else:
             cells, base = np.zeros(b, np.int64), np.full((b, n_h), np.nan)

@@ -35,19 +35,23 @@ ABOUT: dict[str, tuple[str, str, str]] = {
         "hover (the longest of all 182 flights is 4.3 s; an input and its future span 6 s), so "
         "the streams are built: each test flight's longest real airborne hover stretch "
         "(IDLE-HOVER alone, its edges trimmed; most are just after take-off at about 0.5 m) "
-        "looped into two "
-        "minutes with continuity (its net drift taken out, each copy turned so that yaw goes on "
-        "where it stopped), the stream starting in the air (height 0 there) with a downward "
-        "altitude drift of up to 7 m, as a log that starts airborne with lifting current and "
-        "holds a low hover.",
+        "held for two minutes: seeded blocks of its steps, each moved and turned to go on "
+        "where the one before ended (its net drift taken out; of two candidate blocks the one "
+        "ending nearer the hold point, as a position hold keeps the drone near it), the stream "
+        "starting in the air (height 0 there) with a downward altitude drift of up to 7 m, as "
+        "a log that starts airborne with lifting current and holds a low hover.",
         "whether a predictor announces a departure that never comes when nothing in the window "
-        "announces one (the truth is a hold: constant velocity is nearly exact here).",
-        "real minutes of hover: the stretch repeats every few seconds (seams in battery and "
-        "attitude), so wind gusts, drift and battery sag over minutes are not those of a real "
-        "long hover; and only flights with such a stretch take part. The model is trained "
+        "announces one (the truth is a hold that wanders by centimetres: holding the last "
+        "position is close to exact here, and constant velocity extrapolates the logged "
+        "velocity's wander).",
+        "real minutes of hover: the blocks come from one stretch of 1 to 4 s (seams in battery "
+        "and attitude), so wind gusts, drift and battery sag over minutes are not those of a "
+        "real long hover; and only flights with such a stretch take part. The model is trained "
         "with held hovers of the training flights built the same way "
         "(windows.augment.hold_s), so on the model this checks what that teaches rather than "
-        "testing it blind."),
+        "testing it blind; and in most of these windows the model's prediction is its "
+        "still-window fallback (windows.still: the last second's drift held on), so they test "
+        "that rule as much as the network."),
     "another_pack": (
         "Each test flight's battery current scaled by a seeded factor of 0.5 to 2 plus an "
         "offset of up to 3 A, and its voltage that of a pack of 3, 4, 8 or 12 cells instead "
