@@ -58,8 +58,8 @@ protocols:
     drift_m: [3.0, 7.0]     # size of the linear altitude drift over the stream (seeded sign)
     min_left_s: 60.0        # the join leaves at least this much of the flight
   hover_hold:
-    hold_s: 120.0           # each stream: a real hover stretch looped this long
-    min_stretch_s: 1.0      # the shortest stretch looped (after trimming its edges)
+    hold_s: 120.0           # each stream: a real hover stretch held this long (streams.held)
+    min_stretch_s: 1.0      # the shortest stretch held (after trimming its edges)
     trim_s: 0.2
     drift_m: [0.0, 7.0]     # downward altitude drift over the stream
   another_pack:
