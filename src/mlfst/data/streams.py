@@ -124,7 +124,8 @@ def held(stretch: pd.DataFrame, n_rows: int, hz: float, rng: np.random.Generator
     shortest = min(max(int(round(min_block_s * hz)), 1), rows - 1)
     end, end_yaw = pos[0].copy(), float(yaw[0])
     blocks: list[pd.DataFrame] = []
-    while sum(len(b) for b in blocks) < n_rows:
+    filled = 0
+    while filled < n_rows:
         candidates = []
         for _ in range(2):
             k = int(rng.integers(shortest, rows))      # steps in the block, after its anchor
@@ -139,6 +140,7 @@ def held(stretch: pd.DataFrame, n_rows: int, hz: float, rng: np.random.Generator
         end = block[["e", "n", "u"]].to_numpy(np.float64)[-1]
         end_yaw = float(block["yaw"].iloc[-1])
         blocks.append(block)
+        filled += len(block)
     out = pd.concat(blocks, ignore_index=True).iloc[:n_rows].copy()
     out["height"] = out["u"]
     out["t"] = float(base["t"].iloc[0]) + np.arange(n_rows) / hz
