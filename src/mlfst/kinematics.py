@@ -472,6 +472,41 @@ BODY_MIRROR = {  # body-frame channels under the mirror x -> -x (body x axis too
 }
 
 
+def turn_columns(cols: Mapping[str, np.ndarray], angle: float, mirror: bool = False,
+                 ) -> dict[str, np.ndarray]:
+    """`turn_flight` on a flight's columns as arrays (name -> (n,) array): the same columns,
+    those that turn or mirror replaced, `yaw_sin` and `yaw_cos` added where missing. The pure
+    core that `turn_flight` and the hover hold's blocks (`data.streams.held`) share."""
+    out = dict(cols)
+    sign = -1.0 if mirror else 1.0
+    for e, n in (("e", "n"), ("ve", "vn")):
+        east = sign * np.asarray(out[e], np.float64)
+        turned = rotate_xy(np.column_stack([east, np.asarray(out[n], np.float64)]),
+                           np.full(1, angle))
+        out[e], out[n] = turned[:, 0], turned[:, 1]
+    yaw = angle + sign * np.asarray(out["yaw"], np.float64)
+    out["yaw"], out["yaw_sin"], out["yaw_cos"] = yaw, np.sin(yaw), np.cos(yaw)
+    # the mirror M R M of a rotation R (M = diag(-1, 1, 1)) has the quaternion (x, -y, -z, w)
+    q = np.column_stack([np.asarray(out[c], np.float64) for c in QUAT])
+    if mirror:
+        q = q * np.array([1.0, -1.0, -1.0, 1.0])
+    q = (Rotation.from_euler("z", angle) * Rotation.from_quat(q)).as_quat()
+    for i, c in enumerate(QUAT):
+        out[c] = q[:, i]
+    # a compass bearing b points along (sin b, cos b) (east, north): the mirror negates the
+    # sine, and a counter-clockwise turn by `angle` lowers the bearing by it
+    bearing = np.arctan2(sign * np.asarray(out["wind_angle_sin"], np.float64),
+                         np.asarray(out["wind_angle_cos"], np.float64)) - angle
+    out["wind_angle_sin"], out["wind_angle_cos"] = np.sin(bearing), np.cos(bearing)
+    if "wind_angle" in out:
+        out["wind_angle"] = np.rad2deg(bearing) % 360.0
+    if mirror:
+        for col, s in BODY_MIRROR.items():
+            if col in out:
+                out[col] = s * np.asarray(out[col])
+    return out
+
+
 def turn_flight(steps: pd.DataFrame, angle: float, mirror: bool = False) -> pd.DataFrame:
     """The flight of `steps` (prepared or labelled columns) mirrored in the east axis's normal
     plane (east -> -east, with the body's x axis) when `mirror`, then turned counter-clockwise
@@ -483,29 +518,6 @@ def turn_flight(steps: pd.DataFrame, angle: float, mirror: bool = False) -> pd.D
     airborne flag and everything else stay as they are. Latitude and longitude are dropped:
     the turned flight is not on the same ground.
     """
-    out = steps.drop(columns=[c for c in ("lat", "lon") if c in steps.columns]).copy()
-    sign = -1.0 if mirror else 1.0
-    for e, n in (("e", "n"), ("ve", "vn")):
-        east = sign * out[e].to_numpy(np.float64)
-        turned = rotate_xy(np.column_stack([east, out[n].to_numpy(np.float64)]), np.full(1, angle))
-        out[e], out[n] = turned[:, 0], turned[:, 1]
-    yaw = angle + sign * out["yaw"].to_numpy(np.float64)
-    out["yaw"], out["yaw_sin"], out["yaw_cos"] = yaw, np.sin(yaw), np.cos(yaw)
-    # the mirror M R M of a rotation R (M = diag(-1, 1, 1)) has the quaternion (x, -y, -z, w)
-    q = out[list(QUAT)].to_numpy(np.float64)
-    if mirror:
-        q = q * np.array([1.0, -1.0, -1.0, 1.0])
-    q = (Rotation.from_euler("z", angle) * Rotation.from_quat(q)).as_quat()
-    out[list(QUAT)] = q
-    # a compass bearing b points along (sin b, cos b) (east, north): the mirror negates the
-    # sine, and a counter-clockwise turn by `angle` lowers the bearing by it
-    bearing = np.arctan2(sign * out["wind_angle_sin"].to_numpy(np.float64),
-                         out["wind_angle_cos"].to_numpy(np.float64)) - angle
-    out["wind_angle_sin"], out["wind_angle_cos"] = np.sin(bearing), np.cos(bearing)
-    if "wind_angle" in out.columns:
-        out["wind_angle"] = np.rad2deg(bearing) % 360.0
-    if mirror:
-        for col, s in BODY_MIRROR.items():
-            if col in out.columns:
-                out[col] = s * out[col]
-    return out
+    kept = steps.drop(columns=[c for c in ("lat", "lon") if c in steps.columns])
+    cols = turn_columns({c: kept[c].to_numpy() for c in kept.columns}, angle, mirror)
+    return pd.DataFrame(cols, index=kept.index)

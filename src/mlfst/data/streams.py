@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from mlfst import STATES
-from mlfst.kinematics import turn_flight
+from mlfst.kinematics import turn_columns
 
 HOVER = f"state_{STATES[0]}"
 STATE_COLUMNS = [f"state_{s}" for s in STATES]
@@ -100,7 +100,7 @@ def held(stretch: pd.DataFrame, n_rows: int, hz: float, rng: np.random.Generator
     it, velocities less its mean velocity). The hold is then blocks of its consecutive steps, of
     seeded lengths from `min_block_s` to the whole stretch and seeded starts, each moved to go on
     where the one before ended (its anchor, the step before it, on the last position) and turned
-    about the vertical by the yaw between them (`turn_flight`: positions, velocities, attitude
+    about the vertical by the yaw between them (`turn_columns`: positions, velocities, attitude
     and wind turn together), so that position and yaw are continuous. Of two seeded candidate
     blocks, the one that ends nearer the stretch's first position is kept, as a position hold
     keeps the drone near its point: the wander stays bounded over minutes.
@@ -117,31 +117,36 @@ def held(stretch: pd.DataFrame, n_rows: int, hz: float, rng: np.random.Generator
     ramp = np.arange(rows)[:, None] / (rows - 1) * net
     flat = pos - pos[0] - ramp
     bias = net * hz / (rows - 1)
-    at_origin = base.assign(e=flat[:, 0], n=flat[:, 1], u=flat[:, 2],
-                            ve=base["ve"] - bias[0], vn=base["vn"] - bias[1],
-                            vu=base["vu"] - bias[2])
+    # the stretch's columns as arrays: a block is a slice of each, turned by `turn_columns`
+    # (a DataFrame per candidate block cost most of a minute per training run)
+    at_origin = {c: base[c].to_numpy() for c in base.columns if c not in ("lat", "lon")}
+    at_origin.update(e=flat[:, 0], n=flat[:, 1], u=flat[:, 2],
+                     ve=at_origin["ve"] - bias[0], vn=at_origin["vn"] - bias[1],
+                     vu=at_origin["vu"] - bias[2])
     yaw = base["yaw"].to_numpy(np.float64)
     shortest = min(max(int(round(min_block_s * hz)), 1), rows - 1)
     end, end_yaw = pos[0].copy(), float(yaw[0])
-    blocks: list[pd.DataFrame] = []
+    blocks: list[dict[str, np.ndarray]] = []
     filled = 0
     while filled < n_rows:
         candidates = []
         for _ in range(2):
             k = int(rng.integers(shortest, rows))      # steps in the block, after its anchor
             first = int(rng.integers(1, rows - k + 1))  # its first step; first - 1: the anchor
-            block = turn_flight(at_origin.iloc[first - 1:first + k], end_yaw - yaw[first - 1])
-            p = block[["e", "n", "u"]].to_numpy(np.float64)
-            p = p - p[0] + end
+            block = turn_columns({c: v[first - 1:first + k] for c, v in at_origin.items()},
+                                 end_yaw - yaw[first - 1])
+            p = np.column_stack([block["e"], block["n"], block["u"]]) - np.array(
+                [block["e"][0], block["n"][0], block["u"][0]]) + end
             block["e"], block["n"], block["u"] = p[:, 0], p[:, 1], p[:, 2]
-            candidates.append(block.iloc[1:])
+            candidates.append({c: v[1:] for c, v in block.items()})
         block = min(candidates, key=lambda b: float(np.linalg.norm(
-            b[["e", "n"]].to_numpy(np.float64)[-1] - pos[0, :2])))
-        end = block[["e", "n", "u"]].to_numpy(np.float64)[-1]
-        end_yaw = float(block["yaw"].iloc[-1])
+            np.array([b["e"][-1], b["n"][-1]]) - pos[0, :2])))
+        end = np.array([block["e"][-1], block["n"][-1], block["u"][-1]])
+        end_yaw = float(block["yaw"][-1])
         blocks.append(block)
-        filled += len(block)
-    out = pd.concat(blocks, ignore_index=True).iloc[:n_rows].copy()
+        filled += len(block["e"])
+    out = pd.DataFrame({c: np.concatenate([blk[c] for blk in blocks])[:n_rows]
+                        for c in blocks[0]})
     out["height"] = out["u"]
     out["t"] = float(base["t"].iloc[0]) + np.arange(n_rows) / hz
     out["segment"] = int(base["segment"].iloc[0])
