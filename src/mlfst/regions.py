@@ -56,13 +56,21 @@ def conformal_quantile(scores: np.ndarray, level: float) -> float:
     probability at least `level`. Fewer scores than the level needs give +inf (no finite region
     is guaranteed).
     """
+    return float(conformal_quantiles(scores, [level])[0])
+
+
+def conformal_quantiles(scores: np.ndarray, levels: Sequence[float]) -> np.ndarray:
+    """(L,) `conformal_quantile` of the same scores at each of `levels`, sorting them once."""
     s = np.sort(np.asarray(scores, dtype=np.float64).ravel())
-    if not 0.0 < level < 1.0:
-        raise ValueError(f"the region level must lie strictly between 0 and 1, got {level}")
     if np.isnan(s).any():
         raise ValueError("conformal scores contain NaN")
-    rank = int(np.ceil((len(s) + 1) * level))
-    return float(s[rank - 1]) if rank <= len(s) else float("inf")
+    out = np.empty(len(levels))
+    for i, level in enumerate(levels):
+        if not 0.0 < level < 1.0:
+            raise ValueError(f"the region level must lie strictly between 0 and 1, got {level}")
+        rank = int(np.ceil((len(s) + 1) * level))
+        out[i] = float(s[rank - 1]) if rank <= len(s) else float("inf")
+    return out
 
 
 def change_score(probs: np.ndarray, ahead: np.ndarray) -> np.ndarray:
@@ -143,8 +151,9 @@ class Regions:
         scores = errors / spread
 
         def quantiles(s: np.ndarray) -> np.ndarray:
-            return np.array([[conformal_quantile(s[:, k], lv) for k in range(s.shape[1])]
-                             for lv in levels])
+            # each step's scores sorted once for all the levels (50 sorts a step otherwise)
+            return np.stack([conformal_quantiles(s[:, k], levels) for k in range(s.shape[1])],
+                            axis=1)
 
         marginal = quantiles(scores)
         levels = tuple(float(lv) for lv in levels)

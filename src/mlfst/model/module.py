@@ -140,21 +140,27 @@ class MLFSTModule(pl.LightningModule):
                 "loss_ahead": loss_ahead, "loss_spread": loss_spread, "logits": logits,
                 "traj_m": traj_m, "err": err}
 
-    def _log_losses(self, split: str, out: dict[str, torch.Tensor], windows: int) -> None:
-        """The epoch's mean losses per window, over every rank's batches."""
+    def _log_losses(self, split: str, out: dict[str, torch.Tensor], windows: int,
+                    first: bool) -> None:
+        """The epoch's mean losses per window, over every rank's batches. Every batch updates
+        the metrics; they are logged on the epoch's `first` batch only, since Lightning computes
+        and resets a logged metric object at the epoch's end, whatever batch logged it: a log
+        call costs about a millisecond, and five per training batch were a tenth of training."""
         for k in self.LOSSES:
             metric = self.losses[f"{split}_{k}"]
             metric.update(out[k].detach().float(), windows)
-            self.log(f"{split}/{k}", metric, on_step=False, on_epoch=True, prog_bar=k == "loss")
+            if first:
+                self.log(f"{split}/{k}", metric, on_step=False, on_epoch=True,
+                         prog_bar=k == "loss")
 
-    def training_step(self, batch: dict[str, torch.Tensor], _: int) -> torch.Tensor:
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         out = self._losses(batch)
-        self._log_losses("train", out, len(batch["x"]))
+        self._log_losses("train", out, len(batch["x"]), first=batch_idx == 0)
         return out["loss"]
 
-    def validation_step(self, batch: dict[str, torch.Tensor], _: int) -> None:
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         out = self._losses(batch)
-        self._log_losses("val", out, len(batch["x"]))
+        self._log_losses("val", out, len(batch["x"]), first=batch_idx == 0)
         # float(): under bf16-mixed precision the outputs are bfloat16
         err = out["err"].float()
         self.val_ade.update(err)
