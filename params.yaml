@@ -60,7 +60,7 @@ split:
 windows:
   ws: 30
   hs: 30
-  stride_train: 4
+  stride_train: 2
   stride_val: 2
   stride_test: 1
   frame: heading
@@ -113,7 +113,7 @@ train:
   lr: 0.001
   lr_schedule: one_cycle
   batch_size: 256
-  max_epochs: 20
+  max_epochs: 10
   max_time_min: null
   patience: 6
   traj_loss: euclidean

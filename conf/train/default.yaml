@@ -4,7 +4,7 @@ lr: 1.0e-3
 # constant, or one_cycle: warm up to 2 x lr, then anneal over max_epochs
 lr_schedule: one_cycle
 batch_size: 256
-max_epochs: 20
+max_epochs: 10   # over windows.stride_train 2: as many steps as 20 epochs at stride 4
 # Optional wall-clock cap on training (minutes). null by default: a cap makes the model depend
 # on how busy the machine is, epochs and early stopping do not.
 max_time_min: null

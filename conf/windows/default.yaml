@@ -1,6 +1,9 @@
 ws: 30            # input steps (3 s at 10 Hz)
 hs: 30            # future steps; t+1, t+2, t+3 s are steps 10, 20, 30
-stride_train: 4   # every 4th training window: neighbours are nearly identical
+# every other training window (neighbours are nearly identical), each seen for train.max_epochs:
+# twice the windows of stride 4 for half the epochs, the same steps, beat it on the validation
+# and calibration flights at two seeds (BENCHMARKS.md)
+stride_train: 2
 stride_val: 2     # every other validation window (early stopping only)
 stride_test: 1    # every test window
 # The frame of the inputs and of the trajectory target. heading: each window turned about the up
