@@ -136,7 +136,7 @@ def _streams(key: str, s: Mapping[str, Any]) -> list[str]:
     done = s.get("streams") or []
     if key == "hover_hold" and done:
         lengths = sorted(d["stretch_s"] for d in done)
-        return [f"{len(done)} test flights have a hover stretch to loop (stretches "
+        return [f"{len(done)} test flights have a hover stretch to hold (stretches "
                 f"{lengths[0]:g} to {lengths[-1]:g} s, at {min(d['height_m'] for d in done):g} to "
                 f"{max(d['height_m'] for d in done):g} m, mean current "
                 f"{min(d['current_a'] for d in done):g} to "
