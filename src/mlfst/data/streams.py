@@ -118,7 +118,7 @@ def held(stretch: pd.DataFrame, n_rows: int, hz: float, rng: np.random.Generator
     flat = pos - pos[0] - ramp
     bias = net * hz / (rows - 1)
     # the stretch's columns as arrays: a block is a slice of each, turned by `turn_columns`
-    # (a DataFrame per candidate block cost most of a minute per training run)
+    # (a DataFrame per candidate block cost about half a minute per training split)
     at_origin = {c: base[c].to_numpy() for c in base.columns if c not in ("lat", "lon")}
     at_origin.update(e=flat[:, 0], n=flat[:, 1], u=flat[:, 2],
                      ve=at_origin["ve"] - bias[0], vn=at_origin["vn"] - bias[1],
