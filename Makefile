@@ -44,7 +44,7 @@ repro: data params  ## the whole pipeline: raw flights to an evaluated, tracked 
 repro-check: repro  ## make repro, then exit 1 unless its metrics are byte for byte the committed dvc.lock's
 	$(BIN)/mlfst repro-check
 
-studies: repro  ## single-task models, other split seeds, their report (about 11 min after repro): reports/studies/
+studies: repro  ## leave-one-value-out studies, single-task models, other split seeds, their report (over half an hour after repro): reports/studies/
 	$(BIN)/dvc repro studies/dvc.yaml
 
 # The tests' files spread over TEST_WORKERS processes (pytest-xdist; auto: one per core). A file's
