@@ -44,8 +44,10 @@ repro: data params  ## the whole pipeline: raw flights to an evaluated, tracked 
 repro-check: repro  ## make repro, then exit 1 unless its metrics are byte for byte the committed dvc.lock's
 	$(BIN)/mlfst repro-check
 
-studies: repro  ## leave-one-value-out studies, single-task models, other split seeds, their report (over half an hour after repro): reports/studies/
-	$(BIN)/dvc repro studies/dvc.yaml
+# mlfst repro --studies: the pipeline as make repro runs it, then the studies two at a time
+# (they read only the pipeline's outputs), then their report
+studies: data params  ## make repro, then the leave-one-value-out studies, single-task models, other split seeds and their report (about half an hour more): reports/studies/
+	$(BIN)/mlfst repro --studies
 
 # The tests' files spread over TEST_WORKERS processes (pytest-xdist; auto: one per core). A file's
 # tests stay in one process, so a module's fixture (a tiny project's `mlfst repro`) is built once;

@@ -1,5 +1,5 @@
 """One tiny end-to-end run of the real stages: real DVC, real MLflow store, in a temp project;
-then, on the same project, `mlfst evaluate --flights`, the studies (`dvc repro studies/dvc.yaml`)
+then, on the same project, `mlfst evaluate --flights`, the studies (`mlfst repro --studies`)
 and two queued DVC experiments run at once (real DVC queue with its celery workers), each in its
 own copy of the project.
 
@@ -254,7 +254,10 @@ def test_report_reads_without_code(tiny_project: Path) -> None:
 @pytest.mark.slow
 def test_studies_train_single_task_and_seed_models_and_write_their_report(
         tiny_project: Path) -> None:
-    run_in(["dvc", "repro", "studies/dvc.yaml"], tiny_project)
+    # `make studies`: the pipeline's phases (nothing left to run), then the studies two at a time
+    lines = run_in(["mlfst", "repro", "--studies"], tiny_project).stdout.splitlines()
+    for stage in ("leave_out@speed=8", "seed@1", "single_task@state"):
+        assert any(line.startswith(f"[{stage}] ") for line in lines), stage
     for out in ("studies/single_task/trajectory/model.ckpt", "studies/single_task/state/model.ckpt",
                 "studies/seeds/1/model.ckpt", "studies/seeds/1/splits.json",
                 "reports/studies/report.md", "reports/studies/figures/seeds.png",

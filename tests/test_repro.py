@@ -125,3 +125,49 @@ def test_the_first_failure_stops_the_other_arm_and_is_the_status() -> None:
 def test_the_dvc_beside_this_python_runs_the_stages() -> None:
     # `mlfst repro` run from the project's .venv without it on PATH still finds its dvc
     assert Path(repro.dvc_command()) == Path(sys.executable).with_name("dvc")
+
+
+def _study_stages() -> dict[str, dict]:
+    return yaml.safe_load((ROOT / repro.STUDIES).read_text())["stages"]
+
+
+def test_the_studies_read_only_the_pipelines_outputs_never_each_others() -> None:
+    # what lets `study_phases` put any two studies side by side; the report reads them all
+    for name, stage in _study_stages().items():
+        deps = _paths(stage.get("do", stage).get("deps"))
+        reads_studies = {d for d in deps if d.startswith("studies/")}
+        assert bool(reads_studies) == (name == "report"), (name, reads_studies)
+
+
+def test_every_study_runs_once_in_two_arms_of_about_equal_cost_then_the_report() -> None:
+    listed = repro.listed_stages(repro.STUDIES, repro.dvc_command())   # DVC's own expansion
+    foreach = {name: st["foreach"] for name, st in _study_stages().items() if "foreach" in st}
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    assert len(listed) == 1 + sum(
+        len(items if isinstance(items, list) else
+            params["evaluate"]["leave_out"]["studies"] if "leave_out" in items else
+            params["studies"]["seeds"]) for items in foreach.values())
+    arms, last = repro.study_phases(listed)
+    assert last == ((),)                           # the plain `dvc repro` runs the report
+    assert sorted(s for arm in arms for s in arm) == sorted(s for s in listed
+                                                            if not s.endswith(":report"))
+    costs = [sum(map(repro.study_cost, arm)) for arm in arms]
+    assert len(arms) == 2 and abs(costs[0] - costs[1]) <= max(repro.STUDY_COST.values())
+    assert repro.study_cost("studies/dvc.yaml:leave_out@speed=12") == 3
+    assert repro.study_cost("studies/dvc.yaml:seed@1") == 1
+    assert repro.arm_commands((), first=False, target=repro.STUDIES) == [
+        ["dvc", "repro", "studies/dvc.yaml"]]
+
+
+def test_the_cheaper_arm_takes_the_next_study() -> None:
+    stages = ["s:seed@1", "s:leave_out@a", "s:seed@2", "s:leave_out@b", "s:leave_out@c",
+              "s:single_task@x", "s:report"]
+    arms, _ = repro.study_phases(stages)
+    assert arms == (("s:leave_out@a", "s:leave_out@c"),
+                    ("s:leave_out@b", "s:seed@1", "s:seed@2", "s:single_task@x"))
+
+
+def test_an_arms_lines_are_named_by_the_stage_running() -> None:
+    arm = repro.arm_commands(("windows", "studies/dvc.yaml:seed@1"), first=False)
+    assert [repro.line_label("portable-train", cmd) for cmd in arm] == ["windows", "seed@1"]
+    assert repro.line_label("label", ["dvc", "repro", "label"]) == "label"

@@ -110,7 +110,7 @@ def _repro(args: argparse.Namespace) -> int:
     from mlfst import repro
     from mlfst.config import as_dict, load_params
 
-    return repro.run(as_dict(load_params()))
+    return repro.run(as_dict(load_params()), studies=args.studies)
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -270,8 +270,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. experiment=paper")
     p.add_argument("--check", action="store_true", help="exit 1 if params.yaml is out of date")
     p.set_defaults(func=_params)
-    sub.add_parser("repro", help="every stage, as `dvc repro` runs them, the two independent "
-                                 "arms side by side (make repro)").set_defaults(func=_repro)
+    p = sub.add_parser("repro", help="every stage, as `dvc repro` runs them, the two "
+                                     "independent arms side by side (make repro)")
+    p.add_argument("--studies", action="store_true",
+                   help="then studies/dvc.yaml's studies, two at a time, and their report "
+                        "(make studies)")
+    p.set_defaults(func=_repro)
     p = sub.add_parser("repro-check", help="after `make repro`: exit 1 unless every metrics "
                                            "file equals the committed dvc.lock's")
     p.add_argument("--rev", default="HEAD", help="the commit whose dvc.lock to compare with")
