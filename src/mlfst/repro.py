@@ -179,9 +179,10 @@ def run(cfg: Mapping[str, Any], dvc: str | None = None, sink: IO[str] = sys.stdo
         sink.write("the trainings are not one single-threaded process each (train.num_threads, "
                    "trainer.devices, trainer.num_nodes): `dvc repro`, one stage at a time\n")
         sink.flush()
-        # DVC's graph spans every dvc.yaml: reproducing the studies reproduces what they read
-        return run_phase([arm_commands((), first=True, dvc=dvc,
-                                       target=STUDIES if studies else None)], ["repro"], sink)
+        commands = arm_commands((), first=True, dvc=dvc)
+        if studies:
+            commands += arm_commands((), first=True, dvc=dvc, target=STUDIES)
+        return run_phase([commands], ["repro"], sink)
     # MLflow creates a new store's tables on first use, and each experiment once: here, not by
     # two arms racing
     experiments = cfg["mlflow"]["experiments"]
