@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import functools
 import io
+import operator
 import sys
 import time
 from pathlib import Path
@@ -141,12 +143,14 @@ def test_the_studies_read_only_the_pipelines_outputs_never_each_others() -> None
 
 def test_every_study_runs_once_in_two_arms_of_about_equal_cost_then_the_report() -> None:
     listed = repro.listed_stages(repro.STUDIES, repro.dvc_command())   # DVC's own expansion
-    foreach = {name: st["foreach"] for name, st in _study_stages().items() if "foreach" in st}
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    assert len(listed) == 1 + sum(
-        len(items if isinstance(items, list) else
-            params["evaluate"]["leave_out"]["studies"] if "leave_out" in items else
-            params["studies"]["seeds"]) for items in foreach.values())
+
+    def items(foreach: list | str) -> list:   # a list, or "${a.b}" of params.yaml
+        return foreach if isinstance(foreach, list) else functools.reduce(
+            operator.getitem, foreach.strip("${}").split("."), params)
+
+    assert len(listed) == 1 + sum(len(items(st["foreach"])) for st in _study_stages().values()
+                                  if "foreach" in st)
     arms, last = repro.study_phases(listed)
     assert last == ((),)                           # the plain `dvc repro` runs the report
     assert sorted(s for arm in arms for s in arm) == sorted(s for s in listed
