@@ -135,8 +135,8 @@ def held(stretch: pd.DataFrame, n_rows: int, hz: float, rng: np.random.Generator
             first = int(rng.integers(1, rows - k + 1))  # its first step; first - 1: the anchor
             block = turn_columns({c: v[first - 1:first + k] for c, v in at_origin.items()},
                                  end_yaw - yaw[first - 1])
-            p = np.column_stack([block["e"], block["n"], block["u"]]) - np.array(
-                [block["e"][0], block["n"][0], block["u"][0]]) + end
+            p = np.column_stack([block["e"], block["n"], block["u"]])
+            p = p - p[0] + end
             block["e"], block["n"], block["u"] = p[:, 0], p[:, 1], p[:, 2]
             candidates.append({c: v[1:] for c, v in block.items()})
         block = min(candidates, key=lambda b: float(np.linalg.norm(
