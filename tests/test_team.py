@@ -156,7 +156,7 @@ def test_two_machines_share_a_study_and_survive_kill_9(
                          and "mlflow_run_id" in t.user_attrs), None)
 
         killed = wait_for(a_training, 240, "worker a to train a trial", logs)
-        time.sleep(0.5)  # into its training
+        # at once: a trial of a few seconds may otherwise end, and be stored, before the kill
         a.send_signal(signal.SIGKILL)
         a.wait()
         assert b.wait(timeout=300) == 0, logs[1].read_text()[-3000:]

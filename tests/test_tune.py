@@ -22,6 +22,7 @@ from mlfst.tune import cache
 from mlfst.tune.context import compose, require_inputs
 from mlfst.tune.space import SearchParam, baseline_point, config_values, parse_space
 from mlfst.tune.storage import FINISHED, is_journal
+from mlfst.tune.summary import ENDED_UNRECORDED, close_dead_runs
 
 MLFLOW_PARENT = "mlflow.parentRunId"
 # A tiny model and short trials; two window sizes, one below HS and one not.
@@ -137,6 +138,41 @@ def test_missing_inputs_say_run_split(tmp_path: Path, monkeypatch: pytest.Monkey
 
 
 @pytest.mark.slow
+def test_every_failed_trial_s_run_says_failed(tmp_path: Path) -> None:
+    """A worker killed mid-trial leaves its run RUNNING; one killed between ending its run and
+    the study storing the result leaves it FINISHED and "complete", and the study runs the trial
+    again. The summary's close_dead_runs makes both runs say what the study says: failed."""
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    experiment = client.create_experiment("close-dead-runs")
+    study = optuna.create_study(storage=f"sqlite:///{tmp_path / 'optuna.db'}")
+
+    def trial(state: TrialState, status: str, trial_state: str) -> str:
+        rid = client.create_run(experiment, tags={"trial_state": trial_state}).info.run_id
+        if status != "RUNNING":
+            client.set_terminated(rid, status)
+        t = study.ask()
+        t.set_user_attr("mlflow_run_id", rid)
+        study.tell(t, 1.0 if state == TrialState.COMPLETE else None, state=state)
+        return rid
+
+    mid_trial = trial(TrialState.FAIL, "RUNNING", "running")
+    after_its_run = trial(TrialState.FAIL, "FINISHED", "complete")
+    raised = trial(TrialState.FAIL, "FAILED", "failed")
+    complete = trial(TrialState.COMPLETE, "FINISHED", "complete")
+    raised_end = client.get_run(raised).info.end_time
+
+    close_dead_runs(study, client)
+
+    for rid in (mid_trial, after_its_run, raised):
+        run = client.get_run(rid)
+        assert (run.info.status, run.data.tags["trial_state"]) == ("FAILED", "failed")
+    assert client.get_run(after_its_run).data.tags["error"] == ENDED_UNRECORDED
+    assert "error" not in client.get_run(mid_trial).data.tags
+    assert client.get_run(raised).info.end_time == raised_end  # left as its worker closed it
+    run = client.get_run(complete)
+    assert (run.info.status, run.data.tags["trial_state"]) == ("FINISHED", "complete")
+
+
 def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     builds: list[int] = []
     real_build = cache.build_cache

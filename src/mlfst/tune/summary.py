@@ -64,14 +64,25 @@ def parent_run(ctx: Context, study: optuna.Study, client: MlflowClient,
     return rid
 
 
+ENDED_UNRECORDED = ("the study holds this trial as failed although its run had ended: the "
+                    "worker died before the study stored the result, or the study refused "
+                    "the value")
+
+
 def close_dead_runs(study: optuna.Study, client: MlflowClient) -> None:
-    """MLflow runs of trials that died with their worker are closed as failed."""
+    """Every failed trial's MLflow run says it failed, as the study does: one left running by a
+    worker that died mid-trial, and one the worker ended (complete) just before it died, so
+    that the study never stored the result and runs the trial again."""
     for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,)):
         rid = t.user_attrs.get("mlflow_run_id")
         with contextlib.suppress(MlflowException):
-            if rid and client.get_run(rid).info.status == "RUNNING":
-                with_retry(client.set_tag, rid, "trial_state", "failed")
-                with_retry(client.set_terminated, rid, "FAILED")
+            run = client.get_run(rid) if rid else None
+            if run is None or run.info.status == "FAILED":
+                continue
+            if run.info.status != "RUNNING" and "error" not in run.data.tags:
+                with_retry(client.set_tag, rid, "error", ENDED_UNRECORDED)
+            with_retry(client.set_tag, rid, "trial_state", "failed")
+            with_retry(client.set_terminated, rid, "FAILED")
 
 
 def overlay(cfg: Mapping[str, Any], default: Mapping[str, Any]) -> dict[str, Any]:
