@@ -137,7 +137,6 @@ def test_missing_inputs_say_run_split(tmp_path: Path, monkeypatch: pytest.Monkey
         repo_root.cache_clear()
 
 
-@pytest.mark.slow
 def test_every_failed_trial_s_run_says_failed(tmp_path: Path) -> None:
     """A worker killed mid-trial leaves its run RUNNING; one killed between ending its run and
     the study storing the result leaves it FINISHED and "complete", and the study runs the trial
@@ -173,6 +172,7 @@ def test_every_failed_trial_s_run_says_failed(tmp_path: Path) -> None:
     assert (run.info.status, run.data.tags["trial_state"]) == ("FINISHED", "complete")
 
 
+@pytest.mark.slow
 def test_study_of_three_trials(root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     builds: list[int] = []
     real_build = cache.build_cache
