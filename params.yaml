@@ -204,6 +204,12 @@ evaluate:
       - 4
       - 8
       - 12
+    low_takeoff:
+      cut_m:
+      - 1.0
+      - 5.0
+      after_s: 3.0
+      depart_mps: 1.0
 studies:
   seeds:
   - 1

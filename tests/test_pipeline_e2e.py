@@ -128,12 +128,12 @@ def test_dvc_metrics_are_the_scalar_headline_of_the_results(tiny_project: Path) 
     assert metrics["best_baseline_3s/name"] == best
     assert metrics["best_baseline_3s/fde_m"] == \
         results["trajectory"][best]["all"]["3d"]["3s"]["mean"]
-    for protocol in ("joined_midair", "hover_hold", "another_pack", "leave_out"):
+    for protocol in ("joined_midair", "hover_hold", "another_pack", "low_takeoff", "leave_out"):
         fde = results["protocols"][protocol]["fde_m"]
         assert metrics[f"{protocol}/fde_3s_m"] == fde["model"]["all"]["3s"]
         assert metrics[f"{protocol}/cv_fde_3s_m"] == fde["constant_velocity"]["all"]["3s"]
     assert all(isinstance(v, float) for k, v in metrics.items() if not k.endswith("/name"))
-    assert len(metrics) < 25  # the headline, and each protocol's 3-s error of model and cv
+    assert len(metrics) <= 25  # the headline, and each protocol's 3-s error of model and cv
     # what DVC shows: the stages' small metric files (and the studies' one), not the results
     shown = json.loads(run_in(["dvc", "metrics", "show", "--json"], tiny_project).stdout)
     files = set(shown[""]["data"]) - {"reports/studies/metrics.json"}

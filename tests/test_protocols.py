@@ -146,6 +146,54 @@ def test_another_pack_scales_and_offsets_the_battery_and_nothing_else(labelled):
         pd.testing.assert_frame_equal(new[rest], old[rest])
 
 
+# A low take-off
+
+
+def test_a_low_take_off_levels_off_near_its_cut_and_keeps_the_real_motion(labelled):
+    """Synthetic take-offs climb at 2 m/s to 25 m or more, hover 3 s, turn and fly off: cut at
+    1 to 5 m, the stream goes on with the top of the climb (its last 6 m) moved down, so it
+    levels off about 6 m above its cut, and ends 3 s after the drone flies off."""
+    low, done = streams.low_takeoff(labelled, seed=2, cut_m=(1.0, 5.0), after_s=3.0,
+                                    depart_mps=1.0)
+    assert [d["flight"] for d in done] == sorted(labelled["flight"].unique())
+    for d in done:
+        new, old = _one(low, d["flight"]), _one(labelled, d["flight"])
+        np.testing.assert_allclose(np.diff(new["t"]), 0.1, atol=1e-6)  # one clock through it
+        ground = old["height"].iloc[0]
+        assert 1.0 <= d["cut_m"] <= 5.0 and d["climb_mps"] == pytest.approx(2.0, abs=0.05)
+        seam = int(np.flatnonzero(new["height"].to_numpy() - ground >= d["cut_m"] - 1e-9)[0])
+        # the take-off up to the cut is the flight's own, row for row
+        shared = [c for c in new.columns if c in old.columns]
+        pd.testing.assert_frame_equal(new[shared].iloc[:seam + 1], old[shared].iloc[:seam + 1])
+        # then it levels off about 6 m higher (the top's last 6 m, entered a step below),
+        # never climbing on to cruise
+        top = new["height"].max() - ground
+        assert d["cut_m"] + 5.5 <= top <= d["cut_m"] + 7.0
+        assert d["top_m"] >= 24.0 and d["left_out_m"] == pytest.approx(d["top_m"] - top, abs=0.5)
+        # continuous: no step longer than the flight's own, no turn at the seam
+        steps = np.linalg.norm(np.diff(new[["e", "n", "u"]].to_numpy(), axis=0), axis=1)
+        real = np.linalg.norm(np.diff(old[["e", "n", "u"]].to_numpy(), axis=0), axis=1)
+        assert steps.max() <= real.max() + 1e-9
+        assert abs(new["yaw"].iloc[seam + 1] - new["yaw"].iloc[seam]) < 0.05
+        # and it ends 3 s after the drone first flies off
+        speed = np.hypot(new["ve"], new["vn"]).to_numpy()
+        gone = int(np.flatnonzero(speed >= 1.0)[0])
+        assert new["t"].iloc[-1] - new["t"].iloc[gone] == pytest.approx(3.0, abs=0.11)
+        # what the drone was doing stays that of the real rows it comes from
+        assert set(map(tuple, new[LABEL_COLUMNS].to_numpy())) <= set(
+            map(tuple, old[LABEL_COLUMNS].to_numpy()))
+
+
+def test_a_low_take_off_is_seeded_and_needs_a_climb(labelled):
+    a, da = streams.low_takeoff(labelled, seed=2)
+    b, db = streams.low_takeoff(labelled, seed=2)
+    pd.testing.assert_frame_equal(a, b)
+    assert da == db and streams.low_takeoff(labelled, seed=3)[1] != da
+    grounded = labelled.assign(**{"state_ASCEND": 0})
+    with pytest.raises(ValueError, match="no flight has a take-off climb"):
+        streams.low_takeoff(grounded, seed=0)
+
+
 # Leave one value out
 
 

@@ -66,3 +66,7 @@ protocols:
     current_scale: [0.5, 2.0]
     current_offset_a: [-3.0, 3.0]
     cells: [3, 4, 8, 12]    # the M100's pack is 6S
+  low_takeoff:
+    cut_m: [1.0, 5.0]       # the take-off cut at a seeded height above the ground (streams.cut_climb)
+    after_s: 3.0            # each stream ends this long after the drone flies off
+    depart_mps: 1.0         # flying off: the horizontal speed first reaches this

@@ -15,6 +15,9 @@ never what happened.
   seeded downward drift.
 - `another_pack`: battery current scaled and offset and voltage of another cell count, seeded
   per flight, as another airframe's pack would read.
+- `low_takeoff`: each flight's take-off cut short at a seeded low height and spliced onto the
+  same flight's real level-off at the top of its climb, moved down to go on from the cut: a
+  take-off that levels off a few metres up, which no R1 flight does.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from mlfst import STATES
 from mlfst.kinematics import turn_columns
 
 HOVER = f"state_{STATES[0]}"
+ASCEND = f"state_{STATES[1]}"
 STATE_COLUMNS = [f"state_{s}" for s in STATES]
 # the columns that carry height above the first fix (the ENU origin) or the GPS altitude
 ALTITUDE = ("u", "height", "alt")
@@ -201,4 +205,90 @@ def another_pack(steps: pd.DataFrame, seed: int, current_scale: Sequence[float] 
         parts.append(g)
         done.append({"flight": f, "current_scale": round(scale, 6),
                      "current_offset_a": round(offset, 4), "cells": n})
+    return pd.concat(parts, ignore_index=True), done
+
+
+def cut_climb(flight: pd.DataFrame, cut_m: float, after_s: float, depart_mps: float,
+              levelling_m: float = 6.0, min_removed_m: float = 2.0,
+              ) -> tuple[pd.DataFrame, dict[str, Any]] | None:
+    """One flight's take-off levelling off at `cut_m` metres above the ground, or None when it
+    has no such climb to cut (or no `after_s` seconds of flight after its departure).
+
+    The take-off: from the flight's first climbing row (airborne, ASCEND) to its departure,
+    the first row after it whose horizontal speed reaches `depart_mps`, in one segment; its
+    top, the highest row before the departure. The stream: the flight's rows up to row i, the
+    first at `cut_m` above the height it lifted off from; then its own rows from the level-off
+    into the top (its last `levelling_m` of climb), from row j, the first there whose vertical
+    speed is down to row i's, moved and turned so that row j lies on row i (`turn_columns`, as
+    the held hover's blocks are), up to `after_s` seconds after the departure. Position and yaw
+    go on at the seam, and the vertical speed does wherever the level-off passes through row
+    i's; the climb between the two, at least `min_removed_m`, is left out. Labels, the
+    airborne flag, the battery and the attitude stay those of the real rows."""
+    g = flight.reset_index(drop=True)
+    seg, airborne = g["segment"].to_numpy(), g["airborne"].to_numpy(bool)
+    climbing = airborne & g[ASCEND].to_numpy(bool)
+    if not climbing.any():
+        return None
+    a0 = int(np.argmax(climbing))
+    rows = np.flatnonzero(seg == seg[a0])
+    rows = rows[rows >= a0]
+    speed = np.hypot(g["ve"].to_numpy(np.float64), g["vn"].to_numpy(np.float64))
+    gone = rows[speed[rows] >= depart_mps]
+    if len(gone) == 0:
+        return None
+    depart = int(gone[0])
+    height, vu = g["height"].to_numpy(np.float64), g["vu"].to_numpy(np.float64)
+    top = a0 + int(np.argmax(height[a0:depart + 1]))
+    grounded = np.flatnonzero(~airborne[:a0])
+    ground = float(height[grounded[-1]] if len(grounded) else height[0])
+    high = np.flatnonzero(height[a0:top] - ground >= cut_m)
+    if len(high) == 0:
+        return None
+    i = a0 + int(high[0])
+    # the level-off: the climb's last `levelling_m` below its top, entered where the vertical
+    # speed has fallen to row i's
+    below = np.flatnonzero(height[i:top] < height[top] - levelling_m)
+    k = i + int(below[-1]) if len(below) else i
+    slow = k + np.flatnonzero(vu[k:top + 1] <= vu[i])
+    j = int(slow[0]) if len(slow) else top
+    t = g["t"].to_numpy(np.float64)
+    ends = rows[t[rows] >= t[depart] + after_s]
+    if height[j] - height[i] < min_removed_m or len(ends) == 0:
+        return None
+    end = int(ends[0])
+    yaw = g["yaw"].to_numpy(np.float64)
+    block = turn_columns({c: g[c].to_numpy()[j:end + 1] for c in g.columns
+                          if c not in ("lat", "lon")}, float(yaw[i] - yaw[j]))
+    p = np.column_stack([block["e"], block["n"], block["u"]])
+    p = p - p[0] + g.loc[i, ["e", "n", "u"]].to_numpy(np.float64)
+    lowered = float(p[0, 2] - block["u"][0])
+    block["e"], block["n"], block["u"] = p[:, 0], p[:, 1], p[:, 2]
+    for col in ("height", "alt"):
+        if col in block:
+            block[col] = np.asarray(block[col], np.float64) + lowered
+    block["t"] = t[i] + (t[j:end + 1] - t[j])
+    after = pd.DataFrame({c: np.asarray(v)[1:] for c, v in block.items()})
+    before = g.iloc[:i + 1].drop(columns=[c for c in ("lat", "lon") if c in g.columns])
+    stream = pd.concat([before, after[before.columns]], ignore_index=True)
+    return stream, {"cut_m": round(float(height[i] - ground), 2),
+                    "climb_mps": round(float(vu[i]), 2),
+                    "top_m": round(float(height[top] - ground), 1),
+                    "left_out_m": round(-lowered, 1)}
+
+
+def low_takeoff(steps: pd.DataFrame, seed: int, cut_m: Sequence[float] = (1.0, 5.0),
+                after_s: float = 3.0, depart_mps: float = 1.0,
+                ) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
+    """Each flight's take-off levelling off at a seeded height in `cut_m` (`cut_climb`).
+    Flights without a climb to cut are left out."""
+    rng = np.random.default_rng(seed)
+    parts, done = [], []
+    for f, g in _flights(steps):
+        made = cut_climb(g, float(rng.uniform(*cut_m)), after_s, depart_mps)
+        if made is None:
+            continue
+        parts.append(made[0])
+        done.append({"flight": f, **made[1]})
+    if not parts:
+        raise ValueError("no flight has a take-off climb to cut short")
     return pd.concat(parts, ignore_index=True), done

@@ -9,8 +9,9 @@ Five rooms, each a folder that says what is inside, and one rule for who may tou
   predictors; `reference`: the baselines' conformal regions) in one place, on windows whose
   geometry comes from one source, the model (`suite.Geometry.of_model`).
 - `protocols/`: the generalisation protocols behind one interface (`base.PROTOCOLS`: default,
-  joined mid-air, hover hold, another pack, leave one value out), scored on one code path
-  (`score.evaluate_windows`, through `base.evaluate_test` or `streams.evaluate_stream`) and
+  joined mid-air, hover hold, another pack, a low take-off, leave one value out), scored on
+  one code path (`score.evaluate_windows`, through `base.evaluate_test` or
+  `streams.evaluate_stream`) and
   summarised one way (`base.summary`); `leave_out` is the leave-one-value-out split rule.
 - `report/`: the writers: results.json, metrics.json and the plot data (`files`, which owns
   every metric name), report.md and the figures (`markdown`, `generalise`, `regions_anticipation`,

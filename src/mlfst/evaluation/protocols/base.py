@@ -8,10 +8,11 @@ ground, its height above a take-off fix, on one airframe's battery. The protocol
 away one at a time, and every baseline is scored on the same windows:
 
 - default: the default split's test flights (stage `evaluate`);
-- joined mid-air, hover hold, another pack: streams built from the test flights
-  (`Protocol.stream`, the transformations of `mlfst.data.streams`; run by `streams.run_streams`
-  in stage `evaluate`): the test flights as a monitor would see them joined in the air with GPS
-  altitude drifting, a hover held for minutes, another airframe's battery;
+- joined mid-air, hover hold, another pack, a low take-off: streams built from the test
+  flights (`Protocol.stream`, the transformations of `mlfst.data.streams`; run by
+  `streams.run_streams` in stage `evaluate`): the test flights as a monitor would see them
+  joined in the air with GPS altitude drifting, a hover held for minutes, another airframe's
+  battery, a take-off that levels off a few metres up;
 - leave one value out (`leave_out`: the split rule; stages `leave-out-train`, `leave-out`; more
   in `make studies`): a model trained with every flight of one planned altitude, speed or date
   held out.
@@ -66,6 +67,9 @@ PROTOCOLS: dict[str, Protocol] = {
     "another_pack": Protocol(
         "another airframe's battery", "streams built from the test flights",
         lambda s, seed, hz, p: streams.another_pack(s, seed, **p)),
+    "low_takeoff": Protocol(
+        "a take-off that levels off low", "streams built from the test flights",
+        lambda s, seed, hz, p: streams.low_takeoff(s, seed, **p)),
     "leave_out": Protocol("leave one value out",
                           "its own model and split (stages leave-out-train, leave-out)"),
 }

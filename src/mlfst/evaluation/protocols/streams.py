@@ -1,7 +1,7 @@
 """The protocols whose windows are streams built from the test flights (joined mid-air, hover
-hold, another pack: `base.PROTOCOLS` entries with a `stream`), run on the one code path: the
-model and every baseline on every window of the built streams (`evaluate_stream`, which is
-`score.evaluate_windows`), summarised by `base.summary`.
+hold, another pack, a low take-off: `base.PROTOCOLS` entries with a `stream`), run on the one
+code path: the model and every baseline on every window of the built streams
+(`evaluate_stream`, which is `score.evaluate_windows`), summarised by `base.summary`.
 
 The baselines are those fitted for the default split (on its training flights), as the model
 was trained there. Owns: `evaluate_stream`, `run_streams`, and `transformed_flights` (each

@@ -59,6 +59,20 @@ ABOUT: dict[str, tuple[str, str, str]] = {
         "how much a predictor's trajectory hangs on the battery's absolute level (hover current "
         "read as the take-off of R1's script).",
         "another airframe's dynamics: the motion is still the M100's on R1."),
+    "low_takeoff": (
+        "Every R1 take-off climbs on to a cruise altitude of 21 m or more, so the streams are "
+        "built: each test flight's take-off cut at a seeded height of 1 to 5 m above the "
+        "ground, where it goes on with the same flight's real level-off into the top of its "
+        "climb (its last 6 m of climb, from where the vertical speed has fallen to the cut's), "
+        "moved down and turned to start at the cut, up to 3 s after the drone flies off.",
+        "whether a predictor reads a lift-off as the start of R1's climb to cruise (it is the "
+        "motion that says so here, no absolute input), as on another autopilot's take-off to a "
+        "few metres (BENCHMARKS: a PX4 SITL take-off to 2 m).",
+        "a real low take-off: the seam joins two real pieces of one flight (position and yaw "
+        "continuous, the vertical speed where the level-off passes through the cut's; the "
+        "battery and attitude as they were at each), the level-off is the M100's from cruise "
+        "climb speed, and the flight after it is R1's departure. Most windows are on the ground "
+        "before the take-off; the airborne columns are the take-offs."),
     "leave_out": (
         "A model trained with every flight of one planned value held out (stages "
         "`leave-out-train`, `leave-out`; `make studies` holds out more), scored on those "
@@ -152,6 +166,13 @@ def _streams(key: str, s: Mapping[str, Any]) -> list[str]:
         return [f"Current x{min(d['current_scale'] for d in done):.2f} to "
                 f"x{max(d['current_scale'] for d in done):.2f}; cells "
                 + ", ".join(str(c) for c in sorted({d['cells'] for d in done})) + ".", ""]
+    if key == "low_takeoff" and done:
+        return [f"{len(done)} test flights, cut at {min(d['cut_m'] for d in done):g} to "
+                f"{max(d['cut_m'] for d in done):g} m climbing at "
+                f"{min(d['climb_mps'] for d in done):g} to "
+                f"{max(d['climb_mps'] for d in done):g} m/s; "
+                f"{min(d['left_out_m'] for d in done):g} to "
+                f"{max(d['left_out_m'] for d in done):g} m of climb left out.", ""]
     if key == "leave_out" and "held" in s:
         sp = s.get("splits", {})
         return [f"Held out: every flight with {s['held'].replace('=', ' = ')} "
