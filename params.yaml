@@ -94,6 +94,10 @@ windows:
   augment:
     mirror: 0.5
     hold_s: 60.0
+    low_takeoffs: 1
+    low_takeoff_m:
+    - 1.0
+    - 5.0
   still:
     lag_s: 1.0
     speeds_mps:

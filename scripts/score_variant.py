@@ -13,8 +13,8 @@ within the horizon (`unmoving_then_changing`), on
 
 - `val`: the validation windows (the flights that choose the checkpoint);
 - `calib`: the calibration windows (the flights the regions are calibrated on; stride 1);
-- `hover_hold`, `joined_midair`: the protocols' streams (`mlfst.data.streams`) built from the
-  validation and calibration flights, windowed at stride 2.
+- `hover_hold`, `joined_midair`, `low_takeoff`: the protocols' streams (`mlfst.data.streams`)
+  built from the validation and calibration flights, windowed at stride 2.
 
 The model is scored with the still-window fallback its checkpoint carries (`windows.still`);
 `--no-still` scores the network alone, `--still LAG_S LOW_MPS HIGH_MPS LOW_CHANGE HIGH_CHANGE`
@@ -120,7 +120,8 @@ def main() -> None:
     steps = pd.read_parquet(data / "data/labelled/steps.parquet",
                             filters=[("flight", "in", flights)])
     made = {"hover_hold": streams.hover_hold(steps, SEED, hp.hz)[0],
-            "joined_midair": streams.joined_midair(steps, SEED)[0]}
+            "joined_midair": streams.joined_midair(steps, SEED)[0],
+            "low_takeoff": streams.low_takeoff(steps, SEED)[0]}
     for name, stream in made.items():
         arrays = flight_windows(stream, sorted(stream["flight"].unique()), channels, hp.ws,
                                 hp.hs, stride=2)

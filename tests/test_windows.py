@@ -110,11 +110,12 @@ def labelled(cfg, synthetic_raw) -> pd.DataFrame:
 
 
 def with_hold(win: dict, hold_s: float) -> dict:
-    return {**win, "augment": {**win["augment"], "hold_s": hold_s}}
+    """The held hovers alone (no low take-offs: below)."""
+    return {**win, "augment": {**win["augment"], "hold_s": hold_s, "low_takeoffs": 0}}
 
 
 def test_build_windows_array_shapes(cfg, labelled):
-    win = with_hold(cfg["windows"], 0.0)  # the held hovers: below
+    win = with_hold(cfg["windows"], 0.0)  # the held hovers and the low take-offs: below
     per_split, scaling = build_windows(labelled, SPLITS, win, HZ)
     channels = kin.channels_for(win["features"], win["frame"])
     assert scaling.channels == channels and scaling.frame == win["frame"] == "heading"
@@ -162,6 +163,52 @@ def test_held_hovers_join_the_training_split_only_as_flights_of_their_own(cfg, l
     future = future_displacement(train, extra, win["hs"])
     assert np.linalg.norm(future[:, -1, :2], axis=-1).mean() < 0.3
     assert np.abs(future[:, -1, 2]).max() < 0.5
+
+
+def with_takeoffs(win: dict, count: int) -> dict:
+    return {**win, "augment": {**win["augment"], "hold_s": 0.0, "low_takeoffs": count}}
+
+
+def test_low_takeoffs_join_the_training_split_only_as_take_offs_that_level_off_low(
+        cfg, labelled):
+    win = cfg["windows"]
+    plain, _ = build_windows(labelled, SPLITS, with_takeoffs(win, 0), HZ)
+    cut, _ = build_windows(labelled, SPLITS, with_takeoffs(win, 2), HZ)
+    for name in ("val", "test"):
+        for key in ARRAY_NAMES:
+            np.testing.assert_array_equal(cut[name][key], plain[name][key])
+    train, real = cut["train"], plain["train"]
+    n = len(real["t"])
+    for key in ARRAY_NAMES:
+        if key != "ends":
+            np.testing.assert_array_equal(train[key][:n], real[key])
+    np.testing.assert_array_equal(train["ends"][:len(real["ends"])], real["ends"])
+    # two copies of each training flight's take-off, under minus (its id + 1000 x the copy)
+    ids = sorted({int(f) for f in train["flight"][n:]})
+    assert sorted(-f % 1000 for f in ids) == sorted(2 * SPLITS["train"])
+    assert {-f // 1000 for f in ids} == {1, 2}
+    low, high = win["augment"]["low_takeoff_m"]
+    for f in ids:
+        rows = np.flatnonzero(train["flight"] == f)
+        own = np.flatnonzero(real["flight"] == -f % 1000)
+        up = train["pos"][rows, 2] - train["pos"][rows[0], 2]
+        # from the ground, up the flight's own climb, which goes on to its cruise...
+        assert not train["airborne"][rows[0]] and train["airborne"][rows].any()
+        top = (real["pos"][own, 2] - real["pos"][own[0], 2]).max()
+        # ...where this one levels off 6 m above a cut in [low, high]
+        assert low - 0.5 < up.max() <= high + 6.5 < top
+        # and it flies on, its steps no longer than the flight's own
+        step = np.linalg.norm(np.diff(train["pos"][rows], axis=0), axis=1)
+        assert step.max() <= np.linalg.norm(np.diff(real["pos"][own], axis=0), axis=1).max() + 1e-6
+    extra = train["ends"][len(real["ends"]):]
+    assert len(extra) and (extra >= n).all()
+
+
+def test_low_takeoffs_must_be_a_count(cfg, labelled):
+    with pytest.raises(ValueError, match="low_takeoffs"):
+        build_windows(labelled, SPLITS, with_takeoffs(cfg["windows"], -1), HZ)
+    with pytest.raises(ValueError, match="low_takeoffs"):
+        build_windows(labelled, SPLITS, with_takeoffs(cfg["windows"], 1.5), HZ)
 
 
 def test_hold_seconds_must_not_be_negative(cfg, labelled):

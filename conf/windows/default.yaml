@@ -62,9 +62,15 @@ anticipate_s: [1, 2, 3]
 # blocks of its steps, data/streams.py's hover hold), added as a flight of its own. R1's hovers
 # all end in a departure within seconds; without these, a hover teaches that a departure is
 # coming.
+# low_takeoffs: this many copies of each training flight's take-off, each levelling off at a
+# seeded height in low_takeoff_m metres above the ground (data/streams.py's cut_climb, the low
+# take-off protocol's construction), added as flights of their own. Every R1 take-off climbs on
+# to 21 m or more; without these, a climb a few metres up teaches that it goes on to cruise.
 augment:
   mirror: 0.5
   hold_s: 60.0
+  low_takeoffs: 1
+  low_takeoff_m: [1.0, 5.0]
 # A still window's fallback (kinematics.with_still_fallback): where the window's positions never
 # move faster than speeds_mps[0] over lag_s seconds and the anticipation head expects no change
 # of state (change score below change[0]), the prediction is that last lag_s's drift held on,

@@ -23,7 +23,7 @@ from mlfst import STATES, atomic
 from mlfst import kinematics as kin
 from mlfst.data.labels import LABEL_COLUMNS
 from mlfst.data.split import CALIB, SPLITS
-from mlfst.data.streams import hover_hold
+from mlfst.data.streams import cut_climb, hover_hold
 from mlfst.paths import resolve
 
 log = logging.getLogger(__name__)
@@ -217,6 +217,24 @@ def hold_seconds(win_cfg: Mapping[str, Any]) -> float:
     return s
 
 
+def low_takeoff_count(win_cfg: Mapping[str, Any]) -> int:
+    """Low take-offs added per training flight (`windows.augment.low_takeoffs`; 0: none)."""
+    n = (win_cfg.get("augment") or {}).get("low_takeoffs", 0)
+    if int(n) != n or n < 0:
+        raise ValueError(f"windows.augment.low_takeoffs is a count of take-offs per flight, "
+                         f"got {n}")
+    return int(n)
+
+
+def appended(arrays: dict[str, np.ndarray], extra: Mapping[str, np.ndarray],
+             ) -> dict[str, np.ndarray]:
+    """`arrays` with the windows of `extra` (arrays of the same channels) after them."""
+    offset = len(arrays["t"])
+    out = {k: np.concatenate([arrays[k], extra[k]]) for k in arrays if k != "ends"}
+    out["ends"] = np.concatenate([arrays["ends"], np.asarray(extra["ends"]) + offset])
+    return out
+
+
 def with_held_hovers(arrays: dict[str, np.ndarray], labelled: pd.DataFrame,
                      flights: Sequence[int], channels: Sequence[str], ws: int, hs: int,
                      stride: int, hz: float, hold_s: float, seed: int = 0,
@@ -238,12 +256,44 @@ def with_held_hovers(arrays: dict[str, np.ndarray], labelled: pd.DataFrame,
         return arrays
     held = held.assign(flight=-held["flight"])
     extra = flight_windows(held, sorted(held["flight"].unique()), channels, ws, hs, stride)
-    offset = len(arrays["t"])
-    out = {k: np.concatenate([arrays[k], extra[k]]) for k in arrays if k != "ends"}
-    out["ends"] = np.concatenate([arrays["ends"], extra["ends"] + offset])
     log.info("windows: %d held-hover training windows from %d flights (%g s each)",
              len(extra["ends"]), held["flight"].nunique(), hold_s)
-    return out
+    return appended(arrays, extra)
+
+
+def with_low_takeoffs(arrays: dict[str, np.ndarray], labelled: pd.DataFrame,
+                      flights: Sequence[int], channels: Sequence[str], ws: int, hs: int,
+                      stride: int, hz: float, count: int, cut_m: Sequence[float],
+                      seed: int = 0) -> dict[str, np.ndarray]:
+    """Training arrays with `count` low take-offs of each training flight appended, each a
+    flight of its own (id: minus the flight's, minus 1000 times the copy's number): its climb
+    levelling off at a seeded height in `cut_m` above the ground (`streams.cut_climb`, the low
+    take-off protocol's construction), from `ws + hs` steps before its lift-off (the ground
+    windows before are the flight's own, already in training) to `hs` steps after it flies off.
+
+    Every R1 take-off climbs on to cruise, 21 m or more, so without these a low climb teaches
+    "the climb goes on for tens of metres": another vehicle's take-off to a hover at 2 m would
+    be predicted to climb on. Nothing in a window a few metres up says which climb it is."""
+    rng = np.random.default_rng(seed)
+    by_flight = dict(tuple(labelled[labelled["flight"].isin(list(flights))].groupby("flight")))
+    parts = []
+    for copy in range(1, count + 1):
+        for f, g in sorted(by_flight.items()):
+            made = cut_climb(g, float(rng.uniform(*cut_m)), after_s=hs / hz, depart_mps=1.0)
+            if made is None:
+                continue
+            stream = made[0]
+            lift = int(np.argmax(stream["airborne"].to_numpy(bool)))
+            parts.append(stream.iloc[max(0, lift - ws - hs):].assign(flight=-(f + 1000 * copy)))
+    if not parts:
+        log.warning("windows: no low take-off training windows (windows.augment.low_takeoffs=%d):"
+                    " no training flight has a take-off climb to cut short", count)
+        return arrays
+    cut = pd.concat(parts, ignore_index=True)
+    extra = flight_windows(cut, sorted(cut["flight"].unique()), channels, ws, hs, stride)
+    log.info("windows: %d low take-off training windows from %d take-offs (levelling off at "
+             "%g to %g m)", len(extra["ends"]), len(parts), *cut_m)
+    return appended(arrays, extra)
 
 
 def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
@@ -267,6 +317,11 @@ def build_windows(labelled: pd.DataFrame, splits: Mapping[str, Sequence[int]],
     if hold_s > 0:
         out["train"] = with_held_hovers(out["train"], labelled, splits["train"], channels, ws,
                                         hs, int(strides["train"]), hz, hold_s)
+    takeoffs = low_takeoff_count(win_cfg)
+    if takeoffs > 0:
+        out["train"] = with_low_takeoffs(out["train"], labelled, splits["train"], channels, ws,
+                                         hs, int(strides["train"]), hz, takeoffs,
+                                         win_cfg["augment"]["low_takeoff_m"])
     scaling = fit_scaling(out["train"], out["train"]["ends"], win_cfg, hz)
     return out, scaling
 

@@ -72,7 +72,10 @@ ABOUT: dict[str, tuple[str, str, str]] = {
         "continuous, the vertical speed where the level-off passes through the cut's; the "
         "battery and attitude as they were at each), the level-off is the M100's from cruise "
         "climb speed, and the flight after it is R1's departure. Most windows are on the ground "
-        "before the take-off; the airborne columns are the take-offs."),
+        "before the take-off; the airborne columns are the take-offs. The model is trained "
+        "with low take-offs of the training flights built the same way "
+        "(windows.augment.low_takeoffs), so on the model this checks what that teaches rather "
+        "than testing it blind."),
     "leave_out": (
         "A model trained with every flight of one planned value held out (stages "
         "`leave-out-train`, `leave-out`; `make studies` holds out more), scored on those "
