@@ -205,6 +205,33 @@ def test_airborne_flickers_shorter_than_smooth_s_are_removed():
     assert air[:60].all()
 
 
+def climbing_flight(current_a: np.ndarray | float) -> pd.DataFrame:
+    """A still flight that climbs 2 m from its 5th second, drawing `current_a`."""
+    df = still_flight(seconds=20.0)
+    up = np.clip(df["time"].to_numpy() - 5.0, 0.0, 2.0)
+    lat, lon, alt = pymap3d.enu2geodetic(0.0, 0.0, up, *ORIGIN)
+    df["position_y"], df["position_x"], df["position_z"] = lat, lon, alt
+    df["battery_current"] = current_a
+    return df
+
+
+@pytest.mark.parametrize("current_a", [0.0, -1.0, 20.0])
+def test_a_current_that_never_changes_cannot_tell_lift_so_the_height_does(cfg, current_a):
+    # no battery monitor (0 A), a simulator's constant reading (PX4 SITL: -1 A) and a constant
+    # lifting current alike: airborne from 0.5 m up
+    steps = prepare_flight(climbing_flight(current_a), 1, cfg["data"])
+    air, height = steps["airborne"].to_numpy(bool), steps["height"].to_numpy()
+    assert air.any() and not air[height < 0.3].any() and air[height > 0.7].all()
+
+
+def test_a_current_that_changes_below_the_lifting_level_says_on_the_ground(cfg):
+    df = climbing_flight(0.0)
+    df["battery_current"] = np.where(df["time"] >= 5.0, 8.0, 2.0)   # under min_current_a
+    assert not prepare_flight(df, 1, cfg["data"])["airborne"].any()
+    df["battery_current"] = np.where(df["time"] >= 5.0, 18.0, 2.0)  # a hover's current
+    assert prepare_flight(df, 1, cfg["data"])["airborne"].any()
+
+
 # prepare_folder
 
 

@@ -55,6 +55,13 @@ def mark_airborne(current: np.ndarray, height: np.ndarray, airborne_cfg: Mapping
     return median_filter(raw.astype(np.uint8), size=size, mode="nearest").astype(bool)
 
 
+def reads_current(current: np.ndarray) -> bool:
+    """Whether a log's battery current can tell lift: a log without a battery monitor logs none
+    (zeros), and a simulator's monitor one constant value (a PX4 SITL log reads -1 A from take-off
+    to landing); for either, airborne is the height alone (`mark_airborne`)."""
+    return bool(np.ptp(current) > 0)
+
+
 def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -> pd.DataFrame:
     """Resample one validated flight onto a uniform grid inside its gap-free segments.
 
@@ -69,8 +76,7 @@ def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -
            "alt": df["position_z"].to_numpy(), **{c: df[c].to_numpy() for c in LINEAR_CHANNELS},
            **dict(zip(QUAT, quat.T, strict=True))}
     raw["wind_sin"], raw["wind_cos"] = wind_components(df["wind_angle"].to_numpy())
-    # a log without a battery monitor logs no current at all: airborne is then the height alone
-    has_current = bool(np.any(df["battery_current"].to_numpy() != 0))
+    has_current = reads_current(df["battery_current"].to_numpy())
     parts = []
     for seg, (a, b) in enumerate(segment_bounds(t, float(data_cfg["max_gap_s"]))):
         grid = uniform_grid(t[a], t[b - 1], hz)
