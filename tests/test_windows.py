@@ -204,6 +204,25 @@ def test_low_takeoffs_join_the_training_split_only_as_take_offs_that_level_off_l
     assert len(extra) and (extra >= n).all()
 
 
+def test_low_takeoffs_of_flights_numbered_past_1000_keep_ids_of_their_own(cfg, labelled):
+    # training flights 1 and 1001: with a fixed step of 1000, flight 1's second copy and flight
+    # 1001's first would share an id (and be windowed as one stream)
+    number = {1: 1, 2: 1001, 3: 3, 4: 4}
+    shifted = labelled.assign(flight=labelled["flight"].map(number))
+    splits = {name: [number[f] for f in flights] for name, flights in SPLITS.items()}
+    cut, _ = build_windows(shifted, splits, with_takeoffs(cfg["windows"], 2), HZ)
+    plain, _ = build_windows(shifted, splits, with_takeoffs(cfg["windows"], 0), HZ)
+    extra = cut["train"]["flight"][len(plain["train"]["t"]):]
+    ids = {int(f) for f in extra}
+    # two copies of each training flight, each under an id of its own: minus (flight + copy x
+    # 10,000), none equal to a flight's or a held hover's
+    assert sorted(-f % 10_000 for f in ids) == sorted(2 * splits["train"])
+    assert {-f // 10_000 for f in ids} == {1, 2}
+    for f in ids:  # each is one take-off: one lift-off from the ground
+        air = cut["train"]["airborne"][cut["train"]["flight"] == f].astype(int)
+        assert (np.diff(air) == 1).sum() == 1
+
+
 def test_low_takeoffs_must_be_a_count(cfg, labelled):
     with pytest.raises(ValueError, match="low_takeoffs"):
         build_windows(labelled, SPLITS, with_takeoffs(cfg["windows"], -1), HZ)

@@ -266,7 +266,9 @@ def with_low_takeoffs(arrays: dict[str, np.ndarray], labelled: pd.DataFrame,
                       stride: int, hz: float, count: int, cut_m: Sequence[float],
                       seed: int = 0) -> dict[str, np.ndarray]:
     """Training arrays with `count` low take-offs of each training flight appended, each a
-    flight of its own (id: minus the flight's, minus 1000 times the copy's number): its climb
+    flight of its own (id: minus the flight's, minus the copy's number times `id_step`, the
+    first power of ten from 1000 above every flight id, so that no two share one and none is a
+    held hover's): its climb
     levelling off at a seeded height in `cut_m` above the ground (`streams.cut_climb`, the low
     take-off protocol's construction), from `ws + hs` steps before its lift-off (the ground
     windows before are the flight's own, already in training) to `hs` steps after it flies off.
@@ -276,6 +278,7 @@ def with_low_takeoffs(arrays: dict[str, np.ndarray], labelled: pd.DataFrame,
     be predicted to climb on. Nothing in a window a few metres up says which climb it is."""
     rng = np.random.default_rng(seed)
     by_flight = dict(tuple(labelled[labelled["flight"].isin(list(flights))].groupby("flight")))
+    id_step = 10 ** max(3, len(str(int(labelled["flight"].abs().max()))))
     parts = []
     for copy in range(1, count + 1):
         for f, g in sorted(by_flight.items()):
@@ -284,7 +287,7 @@ def with_low_takeoffs(arrays: dict[str, np.ndarray], labelled: pd.DataFrame,
                 continue
             stream = made[0]
             lift = int(np.argmax(stream["airborne"].to_numpy(bool)))
-            parts.append(stream.iloc[max(0, lift - ws - hs):].assign(flight=-(f + 1000 * copy)))
+            parts.append(stream.iloc[max(0, lift - ws - hs):].assign(flight=-(f + id_step * copy)))
     if not parts:
         log.warning("windows: no low take-off training windows (windows.augment.low_takeoffs=%d):"
                     " no training flight has a take-off climb to cut short", count)
