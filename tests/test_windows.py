@@ -138,20 +138,28 @@ def test_build_windows_array_shapes(cfg, labelled):
     assert scaling.features == list(win["features"])
 
 
-def test_held_hovers_join_the_training_split_only_as_flights_of_their_own(cfg, labelled):
-    win = cfg["windows"]
-    plain, _ = build_windows(labelled, SPLITS, with_hold(win, 0.0), HZ)
-    held, _ = build_windows(labelled, SPLITS, with_hold(win, 20.0), HZ)
+def assert_only_appended_to_training(augmented: dict, plain: dict) -> int:
+    """The validation and test arrays as they were, and the training arrays the plain ones with
+    more rows and window ends after them; returns the plain training rows."""
     for name in ("val", "test"):
         for key in ARRAY_NAMES:
-            np.testing.assert_array_equal(held[name][key], plain[name][key])
-    train, real = held["train"], plain["train"]
+            np.testing.assert_array_equal(augmented[name][key], plain[name][key])
+    train, real = augmented["train"], plain["train"]
     n = len(real["t"])
     for key in ARRAY_NAMES:
         if key != "ends":
             np.testing.assert_array_equal(train[key][:n], real[key])
-    extra = train["ends"][len(real["ends"]):]
     np.testing.assert_array_equal(train["ends"][:len(real["ends"])], real["ends"])
+    return n
+
+
+def test_held_hovers_join_the_training_split_only_as_flights_of_their_own(cfg, labelled):
+    win = cfg["windows"]
+    plain, _ = build_windows(labelled, SPLITS, with_hold(win, 0.0), HZ)
+    held, _ = build_windows(labelled, SPLITS, with_hold(win, 20.0), HZ)
+    n = assert_only_appended_to_training(held, plain)
+    train, real = held["train"], plain["train"]
+    extra = train["ends"][len(real["ends"]):]
     # each held flight is a training flight's own hover, 20 s long, under minus its id
     ids = sorted({int(f) for f in train["flight"][n:]})
     assert ids and all(-f in SPLITS["train"] for f in ids)
@@ -174,15 +182,8 @@ def test_low_takeoffs_join_the_training_split_only_as_take_offs_that_level_off_l
     win = cfg["windows"]
     plain, _ = build_windows(labelled, SPLITS, with_takeoffs(win, 0), HZ)
     cut, _ = build_windows(labelled, SPLITS, with_takeoffs(win, 2), HZ)
-    for name in ("val", "test"):
-        for key in ARRAY_NAMES:
-            np.testing.assert_array_equal(cut[name][key], plain[name][key])
+    n = assert_only_appended_to_training(cut, plain)
     train, real = cut["train"], plain["train"]
-    n = len(real["t"])
-    for key in ARRAY_NAMES:
-        if key != "ends":
-            np.testing.assert_array_equal(train[key][:n], real[key])
-    np.testing.assert_array_equal(train["ends"][:len(real["ends"])], real["ends"])
     # two copies of each training flight's take-off, under minus (its id + 1000 x the copy)
     ids = sorted({int(f) for f in train["flight"][n:]})
     assert sorted(-f % 1000 for f in ids) == sorted(2 * SPLITS["train"])
