@@ -400,6 +400,30 @@ def test_window_batches_mirror_inputs_and_targets_of_the_same_windows(cfg, label
     np.testing.assert_array_equal(again["x"].numpy(), half["x"].numpy())
 
 
+def test_window_batches_computed_once_are_the_windows_gathered_directly(cfg, labelled):
+    """The windows are computed once in chunks; a batch in any order, across the chunks'
+    edges, is what gathering its windows directly gives, and mirroring a batch leaves the
+    stored windows as they were."""
+    win = cfg["windows"]
+    per_split, scaling = build_windows(labelled, SPLITS, win, HZ)
+    train = per_split["train"]
+    args = {"ws": win["ws"], "hs": win["hs"], "hz": HZ, "target": win["target"]}
+    pick = np.random.default_rng(0).permutation(len(train["ends"]))[:40]
+    ends = np.asarray(train["ends"])[pick]
+    direct_x = scale_inputs(raw_inputs(train, ends, win["ws"], scaling.channels,
+                                       scaling.features), scaling)
+    direct_y = future_targets(train, ends, win["hs"], HZ, win["target"], scaling.frame)
+    for chunk in (7, 1024):
+        batch = WindowBatches(train, scaling, chunk=chunk, **args)[pick]
+        np.testing.assert_array_equal(batch["x"].numpy(), direct_x)
+        np.testing.assert_array_equal(batch["y_m"].numpy(), direct_y.astype(np.float32))
+        np.testing.assert_array_equal(batch["state"].numpy(),
+                                      np.asarray(train["labels"])[ends])
+    every = WindowBatches(train, scaling, mirror=1.0, chunk=7, **args)
+    first, second = every[pick], every[pick]
+    np.testing.assert_array_equal(first["y_m"].numpy(), second["y_m"].numpy())
+    np.testing.assert_array_equal(first["x"].numpy(), second["x"].numpy())
+
 # gather_inputs and future_targets on hand-made arrays
 
 

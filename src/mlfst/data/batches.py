@@ -1,4 +1,5 @@
-"""Batches of windows for Lightning: gathered from the memory-mapped step arrays per batch."""
+"""Batches of windows for Lightning: each split's windows computed once from the memory-mapped
+step arrays, then mirrored and scaled per batch."""
 
 from __future__ import annotations
 
@@ -31,42 +32,56 @@ from mlfst.kinematics import MIRROR_AXIS, mirror_features
 class WindowBatches(Dataset):
     """Indexed by an array of window numbers; returns one batch as a dict of tensors.
 
-    With `mirror` > 0 each window of a batch is mirrored (x -> -x in the heading frame, inputs
-    and target alike) with that probability, from a seeded generator. `ahead` holds the labels
-    `ahead_steps` after each window's t (the anticipation targets; a mirror leaves them).
+    Every window's unscaled inputs, targets and labels are computed once, at construction, in
+    chunks of `chunk` windows: they are the same every epoch, and gathering them per batch was a
+    quarter of an epoch's time on one core. What changes per batch stays per batch: with
+    `mirror` > 0 each window of a batch is mirrored (x -> -x in the heading frame, inputs and
+    target alike) with that probability, from a seeded generator, then scaled. `ahead` holds
+    the labels `ahead_steps` after each window's t (the anticipation targets; a mirror leaves
+    them).
     """
 
     def __init__(self, arrays: Mapping[str, np.ndarray], scaling: Scaling, ws: int, hs: int,
                  hz: float, target: str = "cv_residual", mirror: float = 0.0,
-                 seed: int = 0, ahead_steps: Sequence[int] = ()) -> None:
-        self.arrays, self.scaling = arrays, scaling
-        self.ahead_steps = np.asarray(ahead_steps, dtype=np.int64)
-        self.ws, self.hs, self.hz, self.target = ws, hs, hz, target
-        self.ends = np.asarray(arrays["ends"])
-        self.mirror = mirror
+                 seed: int = 0, ahead_steps: Sequence[int] = (), chunk: int = 1024) -> None:
+        self.scaling, self.mirror = scaling, mirror
         self.rng = np.random.default_rng(seed)
+        ends = np.asarray(arrays["ends"])
+        ahead = np.asarray(ahead_steps, dtype=np.int64)
+        labels = arrays["labels"]
+        parts: dict[str, list[np.ndarray]] = {"x": [], "y": [], "state": [], "ahead": []}
+        for i in range(0, len(ends), chunk):
+            e = ends[i:i + chunk]
+            parts["x"].append(raw_inputs(arrays, e, ws, scaling.channels, scaling.features))
+            # float32 here, before any mirror: a sign flip commutes with the rounding
+            parts["y"].append(future_targets(arrays, e, hs, hz, target, scaling.frame)
+                              .astype(np.float32))
+            parts["state"].append(np.asarray(labels[e], dtype=np.float32))
+            # (n, A, 5): the labels A steps after each t
+            parts["ahead"].append(np.asarray(labels[e[:, None] + ahead[None, :]],
+                                             dtype=np.float32)
+                                  .reshape(len(e), len(ahead), np.shape(labels)[1]))
+        empty = {"x": (0, ws, len(scaling.features)), "y": (0, hs, 3),
+                 "state": (0, np.shape(labels)[1]), "ahead": (0, len(ahead), np.shape(labels)[1])}
+        self.windows = {k: np.concatenate(v) if v else np.zeros(empty[k], np.float32)
+                        for k, v in parts.items()}
 
     def __len__(self) -> int:
-        return len(self.ends)
+        return len(self.windows["x"])
 
     def __getitem__(self, windows: list[int] | np.ndarray) -> dict[str, torch.Tensor]:
-        ends = self.ends[np.asarray(windows)]
-        a = self.arrays
-        x = raw_inputs(a, ends, self.ws, self.scaling.channels, self.scaling.features)
-        y = future_targets(a, ends, self.hs, self.hz, self.target, self.scaling.frame)
+        pick = np.asarray(windows)
+        w = self.windows
+        x, y = w["x"][pick], w["y"][pick]
         if self.mirror > 0:
-            flip = self.rng.random(len(ends)) < self.mirror
+            flip = self.rng.random(len(pick)) < self.mirror
             x = mirror_features(x, self.scaling.features, flip)
             y[flip, :, MIRROR_AXIS] *= -1.0
-        x = scale_inputs(x, self.scaling)
         return {
-            "x": torch.from_numpy(x),
-            "y_m": torch.from_numpy(y.astype(np.float32)),
-            "state": torch.from_numpy(np.asarray(a["labels"][ends], dtype=np.float32)),
-            # (B, A, 5): the labels A steps after each t
-            "ahead": torch.from_numpy(np.asarray(
-                a["labels"][ends[:, None] + self.ahead_steps[None, :]], dtype=np.float32
-            ).reshape(len(ends), len(self.ahead_steps), np.shape(a["labels"])[1])),
+            "x": torch.from_numpy(scale_inputs(x, self.scaling)),
+            "y_m": torch.from_numpy(y),
+            "state": torch.from_numpy(w["state"][pick]),
+            "ahead": torch.from_numpy(w["ahead"][pick]),
         }
 
 
