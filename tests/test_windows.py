@@ -423,6 +423,12 @@ def test_window_batches_computed_once_are_the_windows_gathered_directly(cfg, lab
     first, second = every[pick], every[pick]
     np.testing.assert_array_equal(first["y_m"].numpy(), second["y_m"].numpy())
     np.testing.assert_array_equal(first["x"].numpy(), second["x"].numpy())
+    # a split without windows: empty batches of the same shapes
+    none = WindowBatches({**train, "ends": np.zeros(0, np.int64)}, scaling, **args)
+    assert len(none) == 0
+    assert none.windows["x"].shape == (0, win["ws"], len(scaling.features))
+    assert none.windows["y"].shape == (0, win["hs"], 3)
+
 
 # gather_inputs and future_targets on hand-made arrays
 

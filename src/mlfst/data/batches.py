@@ -50,7 +50,8 @@ class WindowBatches(Dataset):
         ahead = np.asarray(ahead_steps, dtype=np.int64)
         labels = arrays["labels"]
         parts: dict[str, list[np.ndarray]] = {"x": [], "y": [], "state": [], "ahead": []}
-        for i in range(0, len(ends), chunk):
+        # at least one chunk, so that a split without windows gives arrays of their shapes
+        for i in range(0, max(len(ends), 1), chunk):
             e = ends[i:i + chunk]
             parts["x"].append(raw_inputs(arrays, e, ws, scaling.channels, scaling.features))
             # float32 here, before any mirror: a sign flip commutes with the rounding
@@ -61,10 +62,7 @@ class WindowBatches(Dataset):
             parts["ahead"].append(np.asarray(labels[e[:, None] + ahead[None, :]],
                                              dtype=np.float32)
                                   .reshape(len(e), len(ahead), np.shape(labels)[1]))
-        empty = {"x": (0, ws, len(scaling.features)), "y": (0, hs, 3),
-                 "state": (0, np.shape(labels)[1]), "ahead": (0, len(ahead), np.shape(labels)[1])}
-        self.windows = {k: np.concatenate(v) if v else np.zeros(empty[k], np.float32)
-                        for k, v in parts.items()}
+        self.windows = {k: np.concatenate(v) for k, v in parts.items()}
 
     def __len__(self) -> int:
         return len(self.windows["x"])
