@@ -12,6 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mlfst.data.prepare import (
+    began_in_air,
     mark_airborne,
     prepare_checked,
     prepare_flight,
@@ -230,6 +231,41 @@ def test_a_current_that_changes_below_the_lifting_level_says_on_the_ground(cfg):
     assert not prepare_flight(df, 1, cfg["data"])["airborne"].any()
     df["battery_current"] = np.where(df["time"] >= 5.0, 18.0, 2.0)  # a hover's current
     assert prepare_flight(df, 1, cfg["data"])["airborne"].any()
+
+
+def flight_with_height(up_m: np.ndarray, current_a: np.ndarray) -> pd.DataFrame:
+    """A still flight (`still_flight`, 10 Hz) whose altitude is `up_m` above its first fix."""
+    df = still_flight(seconds=(len(up_m) - 1) / 10.0)
+    lat, lon, alt = pymap3d.enu2geodetic(0.0, 0.0, up_m, *ORIGIN)
+    df["position_y"], df["position_x"], df["position_z"] = lat, lon, alt
+    df["battery_current"] = current_a
+    return df
+
+
+def test_a_log_that_began_in_the_air_is_airborne_where_its_current_lifts(cfg):
+    # a hover log: lifting current from its first row, its GPS altitude drifting 3 m below the
+    # first fix over a minute, then 10 s on the ground with the motors off
+    up = np.r_[np.linspace(0.0, -3.0, 600), np.full(100, -3.0)]
+    current = np.r_[np.full(600, 18.0), np.full(100, 0.5)]
+    df = flight_with_height(up, current)
+    assert began_in_air(current, up, cfg["data"]["airborne"])
+    air = prepare_flight(df, 1, cfg["data"])["airborne"].to_numpy(bool)
+    assert air[:595].all() and not air[606:].any()
+    # the rule of a log that starts on the ground would call the whole hover landed
+    assert not mark_airborne(current, up, cfg["data"]["airborne"], 10.0).any()
+
+
+def test_a_log_that_starts_at_its_lift_off_keeps_the_height_rule(cfg):
+    # as two R1 flights start: 33 A at the first row, climbing away from the first fix
+    up = np.minimum(np.arange(300) / 10.0 * 3.0, 20.0)
+    current = np.full(300, 33.0)
+    assert not began_in_air(current, up, cfg["data"]["airborne"])
+    steps = prepare_flight(flight_with_height(up, current), 1, cfg["data"])
+    air, height = steps["airborne"].to_numpy(bool), steps["height"].to_numpy()
+    assert not air[height < 0.3].any() and air[height > 0.7].all()
+    # nor does a first row without lifting current, whatever the altitude does later
+    current[:5] = 2.0
+    assert not began_in_air(current, -up, cfg["data"]["airborne"])
 
 
 # prepare_folder

@@ -9,7 +9,8 @@ min_segment_s: 6.0
 airborne:
   # The drone draws well over this current only when its motors lift it (hover is about 18 A).
   min_current_a: 10.0
-  # ... and is at least this high above its take-off altitude (GPS altitude drifts on the ground).
+  # ... and is at least this high above its take-off altitude (GPS altitude drifts on the ground);
+  # a log that began in the air has none, and is airborne by the current alone (prepare.began_in_air).
   min_height_m: 0.5
   # Short flickers of the airborne flag (seconds) are removed with a centred median filter.
   smooth_s: 1.0

@@ -12,7 +12,8 @@ resample_hz: 10
 max_gap_s: 1.0
 min_segment_s: 6.0
 airborne:
-  # a log without a battery monitor has no current: airborne is then the height alone
+  # a log without a battery monitor has no current: airborne is then the height alone; a log
+  # that began in the air (lifting at its first row, later below that fix) by the current alone
   min_current_a: 10.0
   min_height_m: 0.5
   smooth_s: 1.0

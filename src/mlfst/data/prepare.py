@@ -45,12 +45,19 @@ log = logging.getLogger(__name__)
 
 
 def mark_airborne(current: np.ndarray, height: np.ndarray, airborne_cfg: Mapping[str, Any],
-                  hz: float, has_current: bool = True) -> np.ndarray:
+                  hz: float, has_current: bool = True, began_in_air: bool = False) -> np.ndarray:
     """Airborne where the motors draw lifting current and the drone is above its take-off
-    point; without a current (a log without a battery monitor), above it alone."""
-    raw = height >= airborne_cfg["min_height_m"]
-    if has_current:
-        raw &= current >= airborne_cfg["min_current_a"]
+    point; without a current (a log without a battery monitor), above it alone. A log that
+    began in the air (`began_in_air`) has no take-off point to be above: there, where the
+    current lifts, whatever the height above the first fix."""
+    lifting = current >= airborne_cfg["min_current_a"]
+    above = height >= airborne_cfg["min_height_m"]
+    if not has_current:
+        raw = above
+    elif began_in_air:
+        raw = lifting
+    else:
+        raw = above & lifting
     size = max(1, int(round(airborne_cfg["smooth_s"] * hz)) | 1)
     return median_filter(raw.astype(np.uint8), size=size, mode="nearest").astype(bool)
 
@@ -62,10 +69,23 @@ def reads_current(current: np.ndarray) -> bool:
     return bool(np.ptp(current) > 0)
 
 
+def began_in_air(current: np.ndarray, height: np.ndarray, airborne_cfg: Mapping[str, Any]
+                 ) -> bool:
+    """Whether a log's first fix is in the air, not its take-off point: its motors lift at its
+    first row, and while lifting it later flies more than `min_height_m` below that fix, which a
+    drone that took off there cannot (GPS drift on the ground stays within it). A hover log that
+    starts airborne and whose GPS altitude drifts metres down is one; a log that starts at the
+    lift-off (two R1 flights do, drawing 33 A at their first row) is not."""
+    lifting = current >= airborne_cfg["min_current_a"]
+    return bool(len(current) and lifting[0]
+                and np.any(lifting & (height < -airborne_cfg["min_height_m"])))
+
+
 def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -> pd.DataFrame:
     """Resample one validated flight onto a uniform grid inside its gap-free segments.
 
-    The ENU origin is the flight's first fix, so `height` (u) is height above take-off.
+    The ENU origin is the flight's first fix, so `height` (u) is height above take-off (above
+    the first fix, for a log that began in the air: `began_in_air`).
     Segments shorter than `min_segment_s` are dropped (the stage records them).
     """
     hz = float(data_cfg["resample_hz"])
@@ -77,6 +97,8 @@ def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -
            **dict(zip(QUAT, quat.T, strict=True))}
     raw["wind_sin"], raw["wind_cos"] = wind_components(df["wind_angle"].to_numpy())
     has_current = reads_current(df["battery_current"].to_numpy())
+    in_air = has_current and began_in_air(df["battery_current"].to_numpy(),
+                                          raw["alt"] - alt0, data_cfg["airborne"])
     parts = []
     for seg, (a, b) in enumerate(segment_bounds(t, float(data_cfg["max_gap_s"]))):
         grid = uniform_grid(t[a], t[b - 1], hz)
@@ -87,7 +109,7 @@ def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -
         resampled = {c: np.interp(grid, t[a:b], raw[c][a:b]) for c in RESAMPLED}
         out.update(step_channels(resampled, (lat0, lon0, alt0)))
         out["airborne"] = mark_airborne(out["battery_current"], out["u"],
-                                        data_cfg["airborne"], hz, has_current)
+                                        data_cfg["airborne"], hz, has_current, in_air)
         parts.append(pd.DataFrame(out))
     if not parts:
         return pd.DataFrame()
