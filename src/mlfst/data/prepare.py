@@ -96,9 +96,9 @@ def prepare_flight(df: pd.DataFrame, flight: int, data_cfg: Mapping[str, Any]) -
            "alt": df["position_z"].to_numpy(), **{c: df[c].to_numpy() for c in LINEAR_CHANNELS},
            **dict(zip(QUAT, quat.T, strict=True))}
     raw["wind_sin"], raw["wind_cos"] = wind_components(df["wind_angle"].to_numpy())
-    has_current = reads_current(df["battery_current"].to_numpy())
-    in_air = has_current and began_in_air(df["battery_current"].to_numpy(),
-                                          raw["alt"] - alt0, data_cfg["airborne"])
+    current = df["battery_current"].to_numpy()
+    has_current = reads_current(current)
+    in_air = has_current and began_in_air(current, raw["alt"] - alt0, data_cfg["airborne"])
     parts = []
     for seg, (a, b) in enumerate(segment_bounds(t, float(data_cfg["max_gap_s"]))):
         grid = uniform_grid(t[a], t[b - 1], hz)

@@ -268,10 +268,10 @@ def with_low_takeoffs(arrays: dict[str, np.ndarray], labelled: pd.DataFrame,
     """Training arrays with `count` low take-offs of each training flight appended, each a
     flight of its own (id: minus the flight's, minus the copy's number times `id_step`, the
     first power of ten from 1000 above every flight id, so that no two share one and none is a
-    held hover's): its climb
-    levelling off at a seeded height in `cut_m` above the ground (`streams.cut_climb`, the low
-    take-off protocol's construction), from `ws + hs` steps before its lift-off (the ground
-    windows before are the flight's own, already in training) to `hs` steps after it flies off.
+    held hover's): its climb levelling off at a seeded height in `cut_m` above the ground
+    (`streams.cut_climb`, the low take-off protocol's construction), from `ws + hs` steps
+    before its lift-off (the ground windows before are the flight's own, already in training)
+    to `hs` steps after it flies off.
 
     Every R1 take-off climbs on to cruise, 21 m or more, so without these a low climb teaches
     "the climb goes on for tens of metres": another vehicle's take-off to a hover at 2 m would
